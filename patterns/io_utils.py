@@ -1,0 +1,54 @@
+"""Safe file output: atomic writes (temp file + rename) and no silent overwrites."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from .errors import DeepironError
+
+
+class OutputExistsError(DeepironError, FileExistsError):
+    """An output file exists and ``--force`` was not given."""
+
+    def __init__(self, path):
+        super().__init__(f"file {path}: output exists; pass --force to overwrite")
+
+
+def check_output(path: str | os.PathLike, force: bool) -> Path:
+    """Return ``path`` as a Path, raising :class:`OutputExistsError` if it exists and ``force`` is false."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
+    """Call ``write(tmp_path)`` then atomically rename the temp file to ``path``.
+
+    The temp file lives in the destination folder and keeps the destination's suffix, so writers that infer the format
+    from the extension (trimesh, PIL) work. A failed write leaves any previous file untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            fh.write(text)
+
+    return atomic_write(path, w)

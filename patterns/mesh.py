@@ -1,0 +1,260 @@
+"""Simulation-ready triangle meshes of sewing patterns, with seam-consistent boundaries and atlas UVs."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import igl.triangle
+import numpy as np
+
+from .errors import PatternError
+from .spec import Pattern
+
+DEFAULT_RESOLUTION = 0.015  # m, target edge length
+
+
+def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, int], int]:
+    """Number of segments per (panel, edge) at target spacing ``resolution`` [m].
+
+    Both edges of a stitch get the count of the longer one, so their vertices pair one to one. Curved edges get at
+    least 2 segments.
+    """
+    counts = {}
+    for p in pattern.ordered_panels:
+        for k, e in enumerate(p.edges):
+            n = int(np.ceil(p.edge_length(k) / resolution - 1e-9))
+            counts[(p.name, k)] = max(n, 1 if e.curvature is None else 2)
+    for s in pattern.stitches:
+        ka, kb = (s.a.panel, s.a.edge), (s.b.panel, s.b.edge)
+        counts[ka] = counts[kb] = max(counts[ka], counts[kb])
+    return counts
+
+
+def triangulate_polygon(boundary: np.ndarray, max_area: float,
+                        min_angle: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """Quality constrained Delaunay triangulation of a simple closed polygon (libigl's Triangle).
+
+    Args:
+        boundary: (B, 2) polygon vertices in order (closing edge implied) [m].
+        max_area: Maximum triangle area [m^2].
+        min_angle: Minimum angle [deg] (Triangle's ``q`` switch).
+
+    Returns:
+        ``(V (N, 2), F (M, 3))``; the first B rows of V are ``boundary`` unchanged (no Steiner points on the boundary),
+        triangles are counter-clockwise.
+    """
+    b = len(boundary)
+    edges = np.stack([np.arange(b), (np.arange(b) + 1) % b], axis=1).astype(np.int64)
+    v, f, *_ = igl.triangle.triangulate(np.ascontiguousarray(boundary, dtype=np.float64), edges,
+                                        flags=f"pq{min_angle:g}a{max_area:.12f}YQ")
+    if len(v) < b or not np.allclose(v[:b], boundary):
+        raise PatternError("triangulation moved boundary vertices")
+    a = v[f[:, 1]] - v[f[:, 0]]
+    c = v[f[:, 2]] - v[f[:, 0]]
+    flip = (a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0]) < 0
+    f[flip] = f[flip][:, [0, 2, 1]]
+    return v, f.astype(np.int64)
+
+
+@dataclass(eq=False)
+class PatternMesh:
+    """A pattern meshed for simulation. All panels share one vertex array.
+
+    Attributes:
+        pattern: The source :class:`Pattern`.
+        resolution: Target edge length used for meshing [m].
+        rest_2d: (V, 2) float64 panel-local rest positions [m] (the 2D pattern coordinates).
+        faces: (F, 3) int64 triangles, counter-clockwise in the panel plane.
+        vertex_panel: (V,) int32 panel index (into ``panel_names``) of each vertex.
+        face_panel: (F,) int32 panel index of each triangle.
+        panel_names: Panel names in ``pattern.panel_order``.
+        edge_vertices: (panel, edge) -> ordered int64 vertex indices along that edge, start to end inclusive.
+        seam_pairs: (S, 2) int64 vertex pairs joined by the stitches (one partner per seam vertex and stitch).
+        seam_stitch: (S,) int32 index of the stitch each pair belongs to.
+        boundary: (B,) int64 indices of all outline vertices.
+        attachment: (A,) int64 indices of vertices on attachment edges (neckline / waistband).
+        positions_3d: (V, 3) float64 initial world positions from the panel placements [m], z-up.
+        uv: (V, 2) float64 texture-atlas coordinates in [0, 1], v up.
+    """
+
+    pattern: Pattern
+    resolution: float
+    rest_2d: np.ndarray
+    faces: np.ndarray
+    vertex_panel: np.ndarray
+    face_panel: np.ndarray
+    panel_names: list[str]
+    edge_vertices: dict[tuple[str, int], np.ndarray]
+    seam_pairs: np.ndarray
+    seam_stitch: np.ndarray
+    boundary: np.ndarray
+    attachment: np.ndarray
+    positions_3d: np.ndarray
+    uv: np.ndarray
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.rest_2d)
+
+    @functools.cached_property
+    def atlas(self):
+        from .atlas import Atlas
+
+        return Atlas(self.pattern)
+
+    @functools.cached_property
+    def edges(self) -> np.ndarray:
+        """(E, 2) int64 unique undirected mesh edges, sorted."""
+        e = np.concatenate([self.faces[:, [0, 1]], self.faces[:, [1, 2]], self.faces[:, [2, 0]]])
+        return np.unique(np.sort(e, axis=1), axis=0)
+
+    @functools.cached_property
+    def face_areas(self) -> np.ndarray:
+        """(F,) float64 rest triangle areas [m^2]."""
+        a = self.rest_2d[self.faces[:, 1]] - self.rest_2d[self.faces[:, 0]]
+        b = self.rest_2d[self.faces[:, 2]] - self.rest_2d[self.faces[:, 0]]
+        return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+    @functools.cached_property
+    def min_angles(self) -> np.ndarray:
+        """(F,) float64 smallest interior angle of each triangle [deg]."""
+        p = self.rest_2d[self.faces]
+        ang = []
+        for i in range(3):
+            u = p[:, (i + 1) % 3] - p[:, i]
+            v = p[:, (i + 2) % 3] - p[:, i]
+            c = (u * v).sum(1) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+            ang.append(np.degrees(np.arccos(np.clip(c, -1, 1))))
+        return np.min(ang, axis=0)
+
+    def panel_vertices(self, name: str) -> np.ndarray:
+        """Indices of the vertices of panel ``name``."""
+        return np.flatnonzero(self.vertex_panel == self.panel_names.index(name))
+
+    def to_trimesh(self, *, positions: np.ndarray | None = None):
+        """A ``trimesh.Trimesh`` of the 3D placement (or ``positions``) with the atlas UVs attached."""
+        import trimesh
+
+        verts = self.positions_3d if positions is None else positions
+        vis = trimesh.visual.TextureVisuals(uv=self.uv)
+        return trimesh.Trimesh(verts, self.faces, visual=vis, process=False)
+
+    def to_trimesh_flat(self):
+        """The flat 2D pattern (z = 0) as a trimesh with UVs, panels laid out as in the atlas."""
+        import trimesh
+
+        lay = self.atlas.layout_positions(self)
+        verts = np.concatenate([lay, np.zeros((len(lay), 1))], axis=1)
+        return trimesh.Trimesh(verts, self.faces, visual=trimesh.visual.TextureVisuals(uv=self.uv), process=False)
+
+
+def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, min_angle: float = 30.0) -> PatternMesh:
+    """Mesh every panel of ``pattern`` with target edge length ``resolution`` [m].
+
+    Each edge is sampled at equal arc-length spacing; both edges of a stitch get the same vertex count. Panels are
+    triangulated with a quality constrained Delaunay triangulation (max area of an equilateral triangle of side
+    ``resolution``, min angle ``min_angle``) that keeps the boundary samples unchanged.
+    """
+    if not resolution > 0:
+        raise PatternError(f"resolution must be positive, got {resolution}")
+    counts = edge_segment_counts(pattern, resolution)
+    max_area = np.sqrt(3) / 4 * resolution**2
+    verts, faces, vpanel, fpanel, boundary = [], [], [], [], []
+    edge_vertices: dict[tuple[str, int], np.ndarray] = {}
+    offset = 0
+    names = list(pattern.panel_order)
+    for pid, p in enumerate(pattern.ordered_panels):
+        loop, starts = [], []
+        for k in range(len(p.edges)):
+            starts.append(sum(len(x) for x in loop))
+            loop.append(p.sample_edge(k, counts[(p.name, k)])[:-1])
+        bnd = np.concatenate(loop)
+        nb = len(bnd)
+        v, f = triangulate_polygon(bnd, max_area, min_angle)
+        for k in range(len(p.edges)):
+            n = counts[(p.name, k)]
+            idx = (starts[k] + np.arange(n + 1)) % nb
+            edge_vertices[(p.name, k)] = idx + offset
+        verts.append(v)
+        faces.append(f + offset)
+        vpanel.append(np.full(len(v), pid, np.int32))
+        fpanel.append(np.full(len(f), pid, np.int32))
+        boundary.append(np.arange(nb) + offset)
+        offset += len(v)
+    rest = np.concatenate(verts)
+    vpanel = np.concatenate(vpanel)
+    pairs, pstitch = [], []
+    for s_id, s in enumerate(pattern.stitches):
+        ia = edge_vertices[(s.a.panel, s.a.edge)]
+        ib = edge_vertices[(s.b.panel, s.b.edge)]
+        if not s.right_wrong:
+            ia = ia[::-1]
+        pairs.append(np.stack([ia, ib], axis=1))
+        pstitch.append(np.full(len(ia), s_id, np.int32))
+    att = [edge_vertices[k] for k in pattern.attachment_edges()]
+    pos3 = np.zeros((len(rest), 3))
+    for pid, p in enumerate(pattern.ordered_panels):
+        sel = vpanel == pid
+        pos3[sel] = p.to_world(rest[sel])
+    pm = PatternMesh(
+        pattern=pattern,
+        resolution=float(resolution),
+        rest_2d=rest,
+        faces=np.concatenate(faces),
+        vertex_panel=vpanel,
+        face_panel=np.concatenate(fpanel),
+        panel_names=names,
+        edge_vertices=edge_vertices,
+        seam_pairs=np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64),
+        seam_stitch=np.concatenate(pstitch) if pstitch else np.zeros(0, np.int32),
+        boundary=np.concatenate(boundary),
+        attachment=np.unique(np.concatenate(att)) if att else np.zeros(0, np.int64),
+        positions_3d=pos3,
+        uv=np.zeros((len(rest), 2)),
+    )
+    pm.uv = pm.atlas.uv_of(pm)
+    return pm
+
+
+def write_obj(pm: PatternMesh, path, *, positions: np.ndarray | None = None, texture: np.ndarray | None = None,
+              flat: bool = False, force: bool = False):
+    """Write an OBJ with atlas UVs plus its MTL and texture PNG beside it, atomically.
+
+    Args:
+        pm: The pattern mesh.
+        path: Output ``.obj``; ``<stem>.mtl`` and ``<stem>.png`` are written next to it.
+        positions: (V, 3) vertex positions [m] (default: the initial 3D placement).
+        texture: (H, W, 3) uint8 atlas image (default: one color per panel with a 5 cm grid).
+        flat: Write the flat 2D atlas layout (z = 0) instead of 3D positions.
+        force: Overwrite existing files.
+
+    Returns:
+        The list of written paths.
+    """
+    from pathlib import Path
+
+    import trimesh
+    from PIL import Image
+
+    from .atlas import panel_color_texture
+    from .io_utils import atomic_write, check_output
+
+    path = Path(path)
+    outs = [check_output(path.with_suffix(s), force) for s in (".obj", ".mtl", ".png")]
+    tm = pm.to_trimesh_flat() if flat else pm.to_trimesh(positions=positions)
+    img = panel_color_texture(pm.atlas) if texture is None else np.asarray(texture, np.uint8)
+    tm.visual = trimesh.visual.TextureVisuals(uv=pm.uv, material=trimesh.visual.material.SimpleMaterial(
+        image=Image.fromarray(img)))
+    obj, files = trimesh.exchange.obj.export_obj(tm, include_texture=True, return_texture=True,
+                                                 mtl_name=outs[1].name)
+    png_name = next(k for k in files if k.endswith(".png"))
+    mtl = files[outs[1].name].decode().replace(png_name, outs[2].name)
+    atomic_write(outs[2], lambda tmp: Image.fromarray(img).save(tmp, format="PNG"))
+
+    def _txt(text):
+        return lambda tmp: open(tmp, "w").write(text)
+
+    atomic_write(outs[1], _txt(mtl))
+    atomic_write(outs[0], _txt(obj))
+    return outs

@@ -1,0 +1,69 @@
+"""``deepiron demo``: run the whole pipeline on its embedded defaults, as far as it exists.
+
+Each stage either runs for real and writes its outputs under ``--out``, or is reported as missing. Nothing is faked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from patterns.errors import DeepironError
+
+
+def _stage_patterns(out: Path, force: bool) -> list[str]:
+    import patterns
+    from patterns.mesh import write_obj
+    from patterns.plot import draw_pattern
+
+    lines = []
+    for name in patterns.builtin_names():
+        pat = patterns.load(name)
+        pm = patterns.mesh_pattern(pat)
+        png = draw_pattern(pat, out / f"{name}_pattern.png", mesh=pm, force=force)
+        obj = write_obj(pm, out / f"{name}_placed.obj", force=force)[0]
+        lines.append(f"{name}: {len(pat.panels)} panels, {len(pat.stitches)} seams, {pm.n_vertices} vertices -> "
+                     f"{png.name}, {obj.name}")
+    return lines
+
+
+# (name, description, runner or None while the stage does not exist yet)
+STAGES = [
+    ("patterns", "sewing patterns, panel meshes and texture atlas", _stage_patterns),
+    ("body", "posable anny body (garmentsim.body)", None),
+    ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", None),
+    ("render", "ray-cast correspondences and training data (garmentsim.render)", None),
+    ("unwarp", "texture unwarper: image -> atlas texture (unwarp)", None),
+]
+
+
+def run_demo(out: str | Path = "deepiron_demo", *, force: bool = False) -> dict[str, str]:
+    """Run every existing stage; return ``{stage: "ok" | "missing"}``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    status = {}
+    for name, desc, runner in STAGES:
+        if runner is None:
+            print(f"[{name}] missing: {desc} is not implemented yet")
+            status[name] = "missing"
+            continue
+        t = time.perf_counter()
+        try:
+            lines = runner(out, force)
+        except DeepironError:
+            raise
+        print(f"[{name}] ok ({time.perf_counter() - t:.1f} s): {desc}")
+        for line in lines:
+            print(f"    {line}")
+        status[name] = "ok"
+    missing = [k for k, v in status.items() if v == "missing"]
+    print(f"outputs in {out}/" + (f"; stages still missing: {', '.join(missing)}" if missing else ""))
+    return status
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run the pipeline on its built-in defaults (the stages that exist)")
+    p.add_argument("--out", default="deepiron_demo", help="output folder (default ./deepiron_demo)")
+    p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier demo")
+    p.set_defaults(func=lambda a: run_demo(a.out, force=a.force))
