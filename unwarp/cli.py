@@ -4,6 +4,7 @@ them. Any deepiron error is printed on one line and the command exits with statu
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from patterns.errors import DeepironError
@@ -19,16 +20,34 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True)
     demo.add_subcommands(sub)
     patterns_cli.add_subcommands(sub)
-    try:
-        from garmentsim import cli as garmentsim_cli
-    except ImportError:  # garmentsim has no CLI yet
-        garmentsim_cli = None
-    if garmentsim_cli is not None:
-        garmentsim_cli.add_subcommands(sub)
+    from garmentsim import cli as garmentsim_cli
+
+    garmentsim_cli.add_subcommands(sub)
     return parser
 
 
+def _quiet_libraries() -> None:
+    """Keep the terminal for deepiron's own output: no Warp banner or module-load lines (DEEPIRON_VERBOSE=1 keeps
+    them)."""
+    if os.environ.get("DEEPIRON_VERBOSE"):
+        return
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_ERROR
+    # Warp's native library prints a CUDA-driver notice on machines without a GPU: initialize with stderr muted
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def main(argv: list[str] | None = None) -> int:
+    _quiet_libraries()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

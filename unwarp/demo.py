@@ -28,10 +28,23 @@ def _stage_patterns(out: Path, force: bool) -> list[str]:
     return lines
 
 
+def _stage_body(out: Path, force: bool) -> list[str]:
+    from garmentsim import Body, named_pose
+    from garmentsim.viz import BODY_COLOR, grid, render_views, save_image
+
+    body = Body.default()
+    names = ["a-pose", "walk", "arm-raised", "crouch"]
+    ims = [render_views([dict(vertices=body.pose(named_pose(n)), faces=body.faces, color=BODY_COLOR)],
+                        views=("front",), size=(260, 400), target=(0, -0.05, -0.05), distance=3.6) for n in names]
+    png = save_image(grid(ims, len(ims), names), out / "body_poses.png", force=force)
+    return [f"{body.name}: {body.n_vertices} vertices, {len(body.joint_names)} bones, poses {', '.join(names)} -> "
+            f"{png.name}"]
+
+
 # (name, description, runner or None while the stage does not exist yet)
 STAGES = [
     ("patterns", "sewing patterns, panel meshes and texture atlas", _stage_patterns),
-    ("body", "posable anny body (garmentsim.body)", None),
+    ("body", "posable anny body (garmentsim.body)", _stage_body),
     ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", None),
     ("render", "ray-cast correspondences and training data (garmentsim.render)", None),
     ("unwarp", "texture unwarper: image -> atlas texture (unwarp)", None),

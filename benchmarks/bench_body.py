@@ -1,0 +1,76 @@
+"""Benchmark: posing the default body per frame (forward kinematics + Warp skinning kernel) vs anny's own forward pass.
+
+    python benchmarks/bench_body.py [--device cpu|cuda:0] [--frames 200]
+
+Prints one Markdown table row per measurement; paste into docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import subprocess
+import time
+
+import numpy as np
+import warp as wp
+
+from garmentsim import Body, named_pose
+from garmentsim.body.pose import slerp_rotations
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--anny", action="store_true", help="also time anny's torch forward pass (needs anny)")
+    args = ap.parse_args()
+    wp.config.log_level = wp.LOG_ERROR
+    body = Body.default()
+    sk = body.skinner(args.device)
+    r0, r1 = body.joint_rotations("a-pose"), body.joint_rotations("walk")
+    sk.skin(body.bone_transforms(r1))
+    wp.synchronize_device(args.device)
+    fk, skin = [], []
+    for i in range(args.frames):
+        t0 = time.perf_counter()
+        tr = body.bone_transforms(slerp_rotations(r0, r1, i / args.frames))
+        t1 = time.perf_counter()
+        sk.skin(tr)
+        wp.synchronize_device(args.device)
+        t2 = time.perf_counter()
+        fk.append(t1 - t0)
+        skin.append(t2 - t1)
+    dev = wp.get_device(args.device)
+    name = dev.name if dev.is_cuda else f"CPU ({platform.processor() or platform.machine()}, 1 thread)"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    day = time.strftime("%Y-%m-%d")
+    print(f"| pose default body: slerp + FK (numpy) | {name} | {np.median(fk) * 1e3:.2f} ms | {day} | {commit} |")
+    print(f"| pose default body: Warp LBS kernel, {body.n_vertices} verts | {name} | {np.median(skin) * 1e3:.3f} ms "
+          f"| {day} | {commit} |")
+    if args.anny:
+        import anny
+        import torch
+
+        m = anny.Anny()
+        pose = named_pose("walk")
+        rots = body.joint_rotations(pose)
+        deltas = {}
+        for j, n in enumerate(body.joint_names):
+            if not np.allclose(rots[j], np.eye(3)):
+                h = torch.eye(4, dtype=torch.float64)[None].clone()
+                h[0, :3, :3] = torch.from_numpy(rots[j])
+                deltas[n] = h
+        with torch.no_grad():
+            m(pose_parameters=deltas, phenotype_kwargs={"gender": 1.0})
+            t = []
+            for _ in range(20):
+                t0 = time.perf_counter()
+                m(pose_parameters=deltas, phenotype_kwargs={"gender": 1.0})
+                t.append(time.perf_counter() - t0)
+        print(f"| peer: anny torch forward (full model) | CPU | {np.median(t) * 1e3:.1f} ms | "
+              f"{time.strftime('%Y-%m-%d')} | {commit} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+"""Warp kernels of the body: linear blend skinning."""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.kernel
+def skin_vertices(
+    rest: wp.array(dtype=wp.vec3),
+    bone_index: wp.array2d(dtype=wp.int32),
+    bone_weight: wp.array2d(dtype=wp.float32),
+    transforms: wp.array(dtype=wp.mat44),
+    out: wp.array(dtype=wp.vec3),
+):
+    """Linear blend skinning, one thread per vertex: ``out[v] = sum_k w[v,k] * T[b[v,k]] @ rest[v]``.
+
+    Args:
+        rest: (V,) skinning rest positions [m].
+        bone_index: (V, K) influencing bone indices.
+        bone_weight: (V, K) weights summing to 1 per vertex.
+        transforms: (J,) bone transforms, rest space -> posed world [m].
+        out: (V,) posed positions [m].
+    """
+    v = wp.tid()
+    p = rest[v]
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(bone_index.shape[1]):
+        w = bone_weight[v, k]
+        if w > 0.0:
+            acc = acc + w * wp.transform_point(transforms[bone_index[v, k]], p)
+    out[v] = acc
