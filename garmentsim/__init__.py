@@ -4,7 +4,11 @@ Wings: ``body/`` (the posable body), ``cloth/`` (builder, model, solver, kernels
 (ray caster, dataset, export).
 """
 
-from .body import Body, Pose, named_pose, sample_pose
-from .errors import BodyError, SimulationError
+__version__ = "0.1.0"
 
-__all__ = ["Body", "BodyError", "Pose", "SimulationError", "named_pose", "sample_pose"]
+from .body import Body, Pose, named_pose, sample_pose  # noqa: E402
+from .cloth import Drape, DrapeReport, simulate  # noqa: E402
+from .errors import BodyError, SimulationError  # noqa: E402
+
+__all__ = ["Body", "BodyError", "Drape", "DrapeReport", "Pose", "SimulationError", "__version__", "named_pose",
+           "sample_pose", "simulate"]

@@ -79,15 +79,15 @@ def _mirror_frame(origin, ex, ey):
 def tshirt() -> Pattern:
     hem_z, y_front, y_back = -0.03, -0.21, 0.16
     body = Draft(
-        pts=[(-23.5, 0), (23.5, 0), (21.5, 30), (17, 48), (7.5, 52.5), (-7.5, 52.5), (-17, 48), (-21.5, 30)],
+        pts=[(-23.5, 0), (23.5, 0), (22.5, 28.5), (18.5, 47.5), (7.5, 52.5), (-7.5, 52.5), (-18.5, 47.5), (-22.5, 28.5)],
         edges=[
             ("hem", None, [], "hem"),
             ("side_l", None, [], None),
-            ("armhole_l", "quadratic", [(17.2, 35.0)], None),
+            ("armhole_l", "quadratic", [(18.6, 34.0)], None),
             ("shoulder_l", None, [], None),
             ("neck", "cubic", [(7.5, 43.0), (-7.5, 43.0)], "neckline"),
             ("shoulder_r", None, [], None),
-            ("armhole_r", "quadratic", [(-17.2, 35.0)], None),
+            ("armhole_r", "quadratic", [(-18.6, 34.0)], None),
             ("side_r", None, [], None),
         ],
     )
@@ -96,9 +96,9 @@ def tshirt() -> Pattern:
     # sleeve half, cap up as on a cutting table: y along the arm towards the shoulder, x across it (the top seam at
     # x = 0, the underarm seam on the -x side); cap top at the origin
     sleeve = Draft(
-        pts=[(0, 0), (-15.0, -9.0), (-14.5, -17.5), (0, -19.5)],
+        pts=[(0, 0), (-16.0, -10.0), (-15.0, -17.5), (0, -19.0)],
         edges=[
-            ("cap", "cubic", [(-7.0, 0.0), (-14.5, -4.5)], None),
+            ("cap", "cubic", [(-7.5, 0.0), (-15.5, -5.0)], None),
             ("underarm", None, [], None),
             ("hem", None, [], "hem"),
             ("top", None, [], None),
@@ -108,7 +108,7 @@ def tshirt() -> Pattern:
     d = np.array([0.164, 0.0, -0.183])
     d /= np.linalg.norm(d)
     up = np.array([-d[2], 0.0, d[0]])  # across the arm, towards its top side
-    cap_top = np.array([0.185, 0.0, 0.452])
+    cap_top = np.array([0.195, 0.0, 0.447])
     x, z = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
     drafts, panels = {}, []
 
@@ -146,28 +146,30 @@ def tshirt() -> Pattern:
 def pants() -> Pattern:
     waist_z, y_front, y_back = 0.10, -0.20, 0.19
     front = Draft(
-        pts=[(-5.5, -25), (8.5, -86), (25.5, -86), (23.5, -18), (18.5, 0), (0, 0)],
+        pts=[(-6.0, -27), (5.0, -86), (22.0, -86), (23.5, -18), (18.5, 0), (0, 0)],
         edges=[
-            ("inseam", "quadratic", [(5.0, -40.0)], None),
+            ("inseam", "quadratic", [(2.5, -40.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
             ("hip", "quadratic", [(24.0, -7.0)], None),
             ("waist", None, [], "waistband"),
-            ("crotch", "cubic", [(0.0, -15.0), (-1.5, -23.5)], None),
+            ("crotch", "cubic", [(0.0, -16.0), (-1.5, -25.5)], None),
         ],
     )
     back = Draft(
-        pts=[(-9.5, -26.5), (7.5, -86), (27.5, -86), (24.5, -18), (18.5, 0), (0, 3)],
+        pts=[(-10.0, -28.5), (4.0, -86), (24.0, -86), (24.5, -18), (18.5, 0), (0, 3)],
         edges=[
-            ("inseam", "quadratic", [(4.5, -41.0)], None),
+            ("inseam", "quadratic", [(1.5, -41.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
             ("hip", "quadratic", [(25.0, -7.0)], None),
             ("waist", None, [], "waistband"),
-            ("crotch", "cubic", [(0.0, -14.0), (-3.0, -25.0)], None),
+            ("crotch", "cubic", [(0.0, -15.0), (-3.0, -27.0)], None),
         ],
     )
-    shift_f, shift_b = 0.065, 0.10  # keep the crotch extensions of left and right apart at the start
+    # Sideways shifts put each leg's crotch points at the body's midline and its inseams between the legs; the
+    # left and right pieces sit 1.5 cm apart in depth where their crotch extensions overlap.
+    shift_f, shift_b, dy = 0.05, 0.08, 0.015
     x, z = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
     drafts, panels = {}, []
 
@@ -177,8 +179,8 @@ def pants() -> Pattern:
 
     add("front_l", front, [shift_f, y_front, waist_z], x, z, "leg.L")
     add("back_l", back.mirrored(), [shift_b, y_back, waist_z], -x, z, "leg.L")
-    add("front_r", front.mirrored(), [-shift_f, y_front, waist_z], x, z, "leg.R")
-    add("back_r", back, [-shift_b, y_back, waist_z], -x, z, "leg.R")
+    add("front_r", front.mirrored(), [-shift_f, y_front - dy, waist_z], x, z, "leg.R")
+    add("back_r", back, [-shift_b, y_back + dy, waist_z], -x, z, "leg.R")
     stitches = _stitches(drafts, [
         (("front_l", "outseam"), ("back_l", "outseam")),
         (("front_l", "hip"), ("back_l", "hip")),

@@ -1,0 +1,12 @@
+"""Our Warp cloth simulator: builder -> model -> solver, the drape protocol and its quality report."""
+
+from .builder import GarmentBuilder
+from .drape import DEFAULT_RESOLUTION, Drape, SimConfig, simulate
+from .materials import MATERIALS, Material, get_material
+from .model import ClothModel, ClothState
+from .report import GATES, DrapeReport, measure_drape
+from .solver import BodyCollider, ClothSolver
+
+__all__ = ["BodyCollider", "ClothModel", "ClothSolver", "ClothState", "DEFAULT_RESOLUTION", "Drape", "DrapeReport",
+           "GATES", "GarmentBuilder", "MATERIALS", "Material", "SimConfig", "get_material", "measure_drape",
+           "simulate"]

@@ -1,0 +1,192 @@
+"""``GarmentBuilder``: a ``PatternMesh`` plus a ``Body`` -> a ``ClothModel`` of static Warp arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph  # noqa: F401
+import warp as wp
+
+from ..errors import SimulationError
+from .materials import Material, get_material
+from .model import BEND, SEAM, STRETCH, ClothModel
+
+SEAM_COMPLIANCE = 1.0e-6  # m/N: seams are nearly rigid once closed
+
+
+def interior_edges(faces: np.ndarray) -> np.ndarray:
+    """(B, 4) int64 ``[i, j, k, l]`` for every edge (i, j) shared by two triangles with opposite vertices k and l."""
+    f = np.asarray(faces, np.int64)
+    he = np.concatenate([f[:, [0, 1, 2]], f[:, [1, 2, 0]], f[:, [2, 0, 1]]])  # (a, b, opposite)
+    key = np.sort(he[:, :2], axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, he = key[order], he[order]
+    same = np.all(key[1:] == key[:-1], axis=1)
+    idx = np.flatnonzero(same)
+    return np.stack([key[idx, 0], key[idx, 1], he[idx, 2], he[idx + 1, 2]], axis=1)
+
+
+def greedy_colors(ci: np.ndarray, cj: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Color constraints (i, j) so that no two of one color share a vertex (greedy, deterministic)."""
+    used = [0] * n_vertices
+    colors = np.empty(len(ci), np.int64)
+    for k, (a, b) in enumerate(zip(ci.tolist(), cj.tolist(), strict=True)):
+        m = used[a] | used[b]
+        c = (~m & (m + 1)).bit_length() - 1  # lowest free color
+        colors[k] = c
+        used[a] |= 1 << c
+        used[b] |= 1 << c
+    return colors
+
+
+def self_collision_exclusions(faces: np.ndarray, n_vertices: int, seam_pairs: np.ndarray, rings: int = 2):
+    """Per vertex, the sorted triangles within ``rings`` rings of it on the garment with seams closed.
+
+    Returns:
+        ``(offsets (V+1,), faces (X,))`` int32 CSR arrays.
+    """
+    f = np.asarray(faces, np.int64)
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    if len(seam_pairs):
+        rows = np.concatenate([rows, seam_pairs[:, 0], seam_pairs[:, 1]])
+        cols = np.concatenate([cols, seam_pairs[:, 1], seam_pairs[:, 0]])
+    adj = sp.csr_matrix((np.ones(len(rows), bool), (rows, cols)), shape=(n_vertices, n_vertices))
+    reach = adj + sp.identity(n_vertices, dtype=bool, format="csr")
+    for _ in range(rings - 1):
+        reach = reach @ (adj + sp.identity(n_vertices, dtype=bool, format="csr"))
+    inc = sp.csr_matrix((np.ones(3 * len(f), bool), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
+                        shape=(n_vertices, len(f)))
+    ex = (reach.astype(np.int32) @ inc.astype(np.int32)).tocsr()
+    ex.sort_indices()
+    return ex.indptr.astype(np.int32), ex.indices.astype(np.int32)
+
+
+def seam_groups(seam_pairs: np.ndarray, n_vertices: int):
+    """Connected components of the seam graph (a corner where several panels meet is one group).
+
+    Returns:
+        ``(weld_group (V,) int32 with -1 off seams, offsets (G+1,) int32, members (M,) int32)``.
+    """
+    if len(seam_pairs) == 0:
+        return np.full(n_vertices, -1, np.int32), np.zeros(1, np.int32), np.zeros(0, np.int32)
+    g = sp.csr_matrix((np.ones(len(seam_pairs)), (seam_pairs[:, 0], seam_pairs[:, 1])), shape=(n_vertices,) * 2)
+    _, label = sp.csgraph.connected_components(g, directed=False)
+    on = np.zeros(n_vertices, bool)
+    on[seam_pairs.ravel()] = True
+    uniq, comp = np.unique(label[on], return_inverse=True)
+    weld = np.full(n_vertices, -1, np.int32)
+    idx = np.flatnonzero(on)
+    weld[idx] = comp
+    order = np.argsort(comp, kind="stable")
+    members = idx[order].astype(np.int32)
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(comp, minlength=len(uniq)))]).astype(np.int32)
+    return weld, offsets, members
+
+
+def collision_groups(pattern_mesh) -> tuple[np.ndarray, list[tuple[str, ...]]]:
+    """Body-part filter: per vertex, the group of body parts its panel must not touch.
+
+    A panel labeled ``leg.L`` never touches the right leg (and ``leg.R`` the left); ``arm.L`` never touches the
+    right arm. Other panels may touch the whole body.
+    """
+    other = {"leg.L": ("leg.R",), "leg.R": ("leg.L",), "arm.L": ("arm.R",), "arm.R": ("arm.L",)}
+    groups: list[tuple[str, ...]] = [()]
+    per_panel = []
+    for name in pattern_mesh.panel_names:
+        ex = other.get(pattern_mesh.pattern.panels[name].label or "", ())
+        if ex not in groups:
+            groups.append(ex)
+        per_panel.append(groups.index(ex))
+    return np.asarray(per_panel, np.int32)[pattern_mesh.vertex_panel], groups
+
+
+class GarmentBuilder:
+    """Turns a meshed pattern into a simulation model (Newton-style: configure, then :meth:`finalize`).
+
+    Args:
+        pattern_mesh: The :class:`patterns.PatternMesh` (its ``positions_3d`` is the initial placement).
+        body: The :class:`garmentsim.body.Body` the garment is dressed on (for the body-part filter).
+        material: A :class:`Material` or preset name (default by garment: jersey for tshirt, denim for pants).
+        positions: Optional (V, 3) initial positions overriding the pattern placement [m].
+    """
+
+    def __init__(self, pattern_mesh, body=None, *, material: Material | str | None = None,
+                 positions: np.ndarray | None = None):
+        self.pattern_mesh = pattern_mesh
+        self.body = body
+        self.material = get_material(material, pattern_mesh.pattern.name)
+        self.positions = np.asarray(pattern_mesh.positions_3d if positions is None else positions, np.float64)
+        if self.positions.shape != (pattern_mesh.n_vertices, 3):
+            raise SimulationError(f"positions must be ({pattern_mesh.n_vertices}, 3), got {self.positions.shape}")
+
+    def finalize(self, device: str = "cpu") -> ClothModel:
+        pm, mat = self.pattern_mesh, self.material
+        n = pm.n_vertices
+        faces = pm.faces.astype(np.int64)
+        rest = pm.rest_2d
+        area = pm.face_areas
+        mass = np.zeros(n)
+        np.add.at(mass, faces.ravel(), np.repeat(area * mat.density / 3.0, 3))
+        if (mass <= 0).any():
+            raise SimulationError("pattern mesh has vertices without triangles")
+        # per-triangle rest matrices
+        d1 = rest[faces[:, 1]] - rest[faces[:, 0]]
+        d2 = rest[faces[:, 2]] - rest[faces[:, 0]]
+        dm = np.stack([d1, d2], axis=2)  # columns are the rest edge vectors
+        dm_inv = np.linalg.inv(dm)
+        # stretch: mesh edges, with the area each edge represents
+        edges = pm.edges
+        e_rest = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+        e_area = np.zeros(len(edges))
+        fe = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+        e_index = {tuple(e): k for k, e in enumerate(edges.tolist())}
+        fe_k = np.array([e_index[tuple(e)] for e in fe.tolist()])
+        np.add.at(e_area, fe_k, np.tile(area / 3.0, 3))
+        stretch_c = e_rest**2 / (mat.stretch_stiffness * e_area)
+        bend = interior_edges(faces)
+        b_rest = np.linalg.norm(rest[bend[:, 2]] - rest[bend[:, 3]], axis=1)
+        bend_c = np.full(len(bend), 1.0 / mat.bend_stiffness)
+        seams = pm.seam_pairs.astype(np.int64)
+        ci = np.concatenate([edges[:, 0], bend[:, 2], seams[:, 0]])
+        cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])
+        c_rest = np.concatenate([e_rest, b_rest, np.zeros(len(seams))])
+        c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
+        c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
+        c_type = c_type.astype(np.int8)
+        colors = greedy_colors(ci, cj, n)
+        order = np.lexsort((np.arange(len(ci)), colors))
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
+        offsets = [0] + list(np.flatnonzero(np.diff(colors)) + 1) + [len(ci)]
+        seam_con = inv[len(edges) + len(bend):]
+        groups, group_names = collision_groups(pm)
+        ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
+        weld, w_off, w_mem = seam_groups(seams, n)
+        att = pm.attachment.astype(np.int32)
+
+        def arr(x, dtype):
+            return wp.array(x, dtype=dtype, device=device)
+
+        return ClothModel(
+            device=wp.get_device(device), material=mat, pattern_mesh=pm,
+            particle_q0=arr(self.positions.astype(np.float32), wp.vec3),
+            particle_mass=arr(mass.astype(np.float32), wp.float32),
+            particle_inv_mass=arr((1.0 / mass).astype(np.float32), wp.float32),
+            tri_indices=arr(faces.astype(np.int32), wp.int32),
+            tri_rest_inv=arr(dm_inv.astype(np.float32), wp.mat22),
+            tri_area=arr(area.astype(np.float32), wp.float32),
+            bend_edges=arr(bend.astype(np.int32), wp.int32),
+            seam_pairs=arr(seams.astype(np.int32).reshape(-1, 2), wp.int32),
+            con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
+            con_rest=arr(c_rest.astype(np.float32), wp.float32),
+            con_compliance=arr(c_comp.astype(np.float32), wp.float32),
+            vertex_group=arr(groups, wp.int32),
+            excl_offsets=arr(ex_off, wp.int32), excl_faces=arr(ex_f, wp.int32),
+            attachment=arr(att, wp.int32),
+            weld_group=arr(weld, wp.int32), weld_offsets=arr(w_off, wp.int32), weld_members=arr(w_mem, wp.int32),
+            con_type=c_type, con_rest_np=c_rest, seam_con=seam_con, color_offsets=[int(o) for o in offsets],
+            group_names=group_names, edges=edges, edge_rest=e_rest, faces=faces, seam_pairs_np=seams,
+            attachment_np=att.astype(np.int64),
+        )

@@ -1,0 +1,79 @@
+"""Fit a pattern's 3D panel placement to our body.
+
+Built-in patterns (their ``properties`` carry a ``deepiron`` entry) are drafted and placed for the default body and
+are used as they are. A foreign placement (a GarmentCode file, placed for GarmentCode's own body: another height,
+origin at the floor) is moved by landmarks, never scaled (pattern sizes are physical): tops by the neck base, bottoms
+by the waist, centered on the body axis; then every panel is pushed along its normal until it clears the body.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from . import kernels as K
+
+GC_TOP_MIN_Z = 1.25  # m: a GarmentCode garment reaching above this (floor at 0) is a top
+
+
+def body_landmarks(body) -> dict[str, float]:
+    """Heights [m] of the neck base and waist and the torso axis (x, y) of a body in its rest pose."""
+    v = body.rest_vertices
+    z0, h = v[:, 2].min(), np.ptp(v[:, 2])
+    if body.posable and "neck" in body.joints and "hip.L" in body.joints:
+        neck = body.joint_positions[body.joints["neck"].bones[0]][2]
+        hip = body.joint_positions[body.joints["hip.L"].bones[0]][2]
+        spine = body.joint_positions[body.joints["spine"].bones[-1]][2]
+        waist = hip + 0.45 * (spine - hip)
+    else:
+        neck, waist = z0 + 0.82 * h, z0 + 0.62 * h
+    torso = v[(v[:, 2] > waist) & (v[:, 2] < neck)]
+    axis = 0.5 * (torso.min(0) + torso.max(0))[:2] if len(torso) else np.zeros(2)
+    return {"neck": float(neck), "waist": float(waist), "axis_x": float(axis[0]), "axis_y": float(axis[1]),
+            "floor": float(z0)}
+
+
+def is_foreign(pattern) -> bool:
+    return "deepiron" not in (pattern.properties or {})
+
+
+def clear_panels(pm, positions: np.ndarray, body, clearance: float = 0.025, step: float = 0.01,
+                 max_steps: int = 40) -> np.ndarray:
+    """Push each panel along its outward normal until all its vertices are ``clearance`` [m] outside the body."""
+    mesh = body.to_warp_mesh("cpu")
+    out = positions.copy()
+    center = body.rest_vertices.mean(0)
+    for pid, name in enumerate(pm.panel_names):
+        sel = pm.vertex_panel == pid
+        n = pm.pattern.panels[name].normal
+        c = out[sel].mean(0)
+        if np.dot(c - center, n) < 0:
+            n = -n
+        n = n - np.array([0.0, 0.0, n[2]])  # move horizontally only
+        if np.linalg.norm(n) < 1e-6:
+            continue
+        n /= np.linalg.norm(n)
+        for _ in range(max_steps):
+            q = wp.array(out[sel].astype(np.float32), dtype=wp.vec3, device="cpu")
+            sd = wp.zeros(int(sel.sum()), dtype=wp.float32, device="cpu")
+            wp.launch(K.body_signed_distance, dim=q.shape[0], inputs=[q, mesh.id, 1.0], outputs=[sd], device="cpu")
+            if sd.numpy().min() >= clearance:
+                break
+            out[sel] += step * n
+    return out
+
+
+def fit_placement(pm, body) -> np.ndarray:
+    """(V, 3) initial positions of a :class:`PatternMesh` on ``body``."""
+    pos = pm.positions_3d.copy()
+    if not is_foreign(pm.pattern):
+        return pos
+    lm = body_landmarks(body)
+    top = pos[:, 2].max()
+    if top >= GC_TOP_MIN_Z:  # a top: its highest torso point (the neck side points) to our neck base
+        dz = lm["neck"] + 0.01 - top
+    else:  # a bottom: the waistline to our waist
+        dz = lm["waist"] - top
+    lo, hi = pos.min(0), pos.max(0)
+    shift = np.array([lm["axis_x"] - 0.5 * (lo[0] + hi[0]), lm["axis_y"] - 0.5 * (lo[1] + hi[1]), dz])
+    return clear_panels(pm, pos + shift, body)

@@ -1,0 +1,56 @@
+"""Fabric presets in SI units."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from ..errors import SimulationError
+
+
+@dataclass(frozen=True)
+class Material:
+    """A fabric.
+
+    Attributes:
+        name: Preset name.
+        density: Areal density [kg/m^2].
+        stretch_stiffness: In-plane (stretch and shear) stiffness of the sheet [N/m]; edge springs get
+            ``k_e = stretch_stiffness`` (per unit of strain), turned into XPBD compliance ``1 / k_e``.
+        bend_stiffness: Stiffness of the bending springs [N/m]: one spring across every interior edge, between the
+            two vertices opposite it, resisting the fold of the two triangles.
+        friction: Coulomb friction coefficient against the body.
+        damping: Velocity damping rate [1/s].
+        thickness: Collision offset from the body and between cloth layers [m].
+    """
+
+    name: str
+    density: float
+    stretch_stiffness: float
+    bend_stiffness: float
+    friction: float
+    damping: float
+    thickness: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+MATERIALS = {
+    # 180 g/m^2 single jersey, soft drape
+    "cotton_jersey": Material("cotton_jersey", density=0.18, stretch_stiffness=2.0e3, bend_stiffness=4.0,
+                              friction=0.4, damping=1.0, thickness=0.004),
+    # 350 g/m^2 denim twill, stiff
+    "denim": Material("denim", density=0.35, stretch_stiffness=8.0e3, bend_stiffness=40.0, friction=0.5,
+                      damping=1.0, thickness=0.004),
+}
+DEFAULT_MATERIAL = {"tshirt": "cotton_jersey", "pants": "denim"}
+
+
+def get_material(m: Material | str | None, garment: str | None = None) -> Material:
+    if isinstance(m, Material):
+        return m
+    if m is None:
+        m = DEFAULT_MATERIAL.get(garment or "", "cotton_jersey")
+    if m not in MATERIALS:
+        raise SimulationError(f"unknown material '{m}' (presets: {', '.join(MATERIALS)})")
+    return MATERIALS[m]

@@ -1,0 +1,102 @@
+"""``ClothModel``: the static Warp arrays of a garment ready to simulate, and ``ClothState``: what changes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .materials import Material
+
+STRETCH, BEND, SEAM = 0, 1, 2
+
+
+@dataclass(eq=False)
+class ClothModel:
+    """A finalized garment (built by :class:`GarmentBuilder`). Arrays live on :attr:`device`.
+
+    Constraints of every kind are XPBD distance constraints ``C = |x_i - x_j| - rest``, sorted by graph color so that
+    the constraints of one color share no vertex and are solved in parallel (Gauss-Seidel between colors).
+    """
+
+    device: object
+    material: Material
+    pattern_mesh: object
+    #: (V,) vec3 initial positions [m].
+    particle_q0: wp.array = None
+    #: (V,) float32 lumped particle masses [kg].
+    particle_mass: wp.array = None
+    #: (V,) float32 inverse masses [1/kg].
+    particle_inv_mass: wp.array = None
+    #: (F, 3) int32 triangle vertex indices.
+    tri_indices: wp.array = None
+    #: (F,) mat22 inverse rest-shape matrices ``Dm^-1`` from the 2D pattern [1/m].
+    tri_rest_inv: wp.array = None
+    #: (F,) float32 rest areas [m^2].
+    tri_area: wp.array = None
+    #: (B, 4) int32 bending edges: the edge's two vertices, then the two opposite vertices.
+    bend_edges: wp.array = None
+    #: (S, 2) int32 seam vertex pairs.
+    seam_pairs: wp.array = None
+    #: (C,) int32 first / second particle of each distance constraint.
+    con_i: wp.array = None
+    con_j: wp.array = None
+    #: (C,) float32 rest length [m] (seam rest lengths shrink to 0 while dressing).
+    con_rest: wp.array = None
+    #: (C,) float32 XPBD compliance [m/N].
+    con_compliance: wp.array = None
+    #: (V,) int32 collision group (index into :attr:`group_names`): which body parts a vertex may touch.
+    vertex_group: wp.array = None
+    #: (V+1,) int32 offsets into :attr:`excl_faces`.
+    excl_offsets: wp.array = None
+    #: (X,) int32 sorted triangles that vertex v never self-collides with (its seam-aware 2-ring).
+    excl_faces: wp.array = None
+    #: (A,) int32 attachment vertices (neckline / waistband).
+    attachment: wp.array = None
+    #: (V,) int32 seam group of each particle (-1 off seams): partners and multi-panel corners weld together.
+    weld_group: wp.array = None
+    #: (G+1,) int32 CSR offsets and (M,) int32 members of the seam groups.
+    weld_offsets: wp.array = None
+    weld_members: wp.array = None
+    # host-side metadata
+    con_type: np.ndarray = None  #: (C,) int8 STRETCH / BEND / SEAM
+    con_rest_np: np.ndarray = None  #: (C,) float64 rest lengths as built [m]
+    seam_con: np.ndarray = None  #: (S,) int64 constraint index of each seam pair
+    color_offsets: list = field(default_factory=list)  #: constraint index where each color starts (+ the end)
+    group_names: list = field(default_factory=list)  #: each group's excluded body parts, e.g. ('leg.R',)
+    edges: np.ndarray = None  #: (E, 2) int64 mesh edges
+    edge_rest: np.ndarray = None  #: (E,) float64 rest lengths [m]
+    faces: np.ndarray = None  #: (F, 3) int64
+    seam_pairs_np: np.ndarray = None
+    attachment_np: np.ndarray = None
+
+    @property
+    def particle_count(self) -> int:
+        return self.particle_q0.shape[0]
+
+    @property
+    def tri_count(self) -> int:
+        return self.tri_indices.shape[0]
+
+    def state(self) -> ClothState:
+        """A new state at the initial (placed) positions, at rest."""
+        q = wp.clone(self.particle_q0)
+        return ClothState(particle_q=q, particle_qd=wp.zeros_like(q))
+
+
+@dataclass(eq=False)
+class ClothState:
+    """What changes during simulation.
+
+    Attributes:
+        particle_q: (V,) vec3 positions [m].
+        particle_qd: (V,) vec3 velocities [m/s].
+    """
+
+    particle_q: wp.array
+    particle_qd: wp.array
+
+    def assign(self, other: ClothState) -> None:
+        wp.copy(self.particle_q, other.particle_q)
+        wp.copy(self.particle_qd, other.particle_qd)
