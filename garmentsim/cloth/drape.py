@@ -1,4 +1,4 @@
-"""``simulate``: dress a garment on the body in its rest pose, move the body into a target pose, settle; -> ``Drape``."""
+"""``simulate``: dress a garment on the body at rest, move the body into a target pose, settle; -> ``Drape``."""
 
 from __future__ import annotations
 

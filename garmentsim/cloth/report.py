@@ -70,9 +70,10 @@ class DrapeReport:
         return cls(**d)
 
     def summary(self) -> str:
-        s = (f"penetration p99 {self.penetration_p99_mm:.2f} mm (max {self.penetration_max_mm:.1f}), seam gap "
-             f"{self.seam_gap_max_mm:.2f} mm, stretch p95 {self.stretch_p95 * 100:.2f} % (max "
-             f"{self.stretch_max * 100:.1f} %), |strain| p95 {self.strain_p95 * 100:.2f} %, body-crossing edges {self.body_crossing_edges}, self-intersections {self.self_intersections}")
+        s = (f"penetration p99 {self.penetration_p99_mm:.2f} mm (max {self.penetration_max_mm:.1f}), "
+             f"seam gap {self.seam_gap_max_mm:.2f} mm, stretch p95 {self.stretch_p95 * 100:.2f} % "
+             f"(max {self.stretch_max * 100:.1f} %), |strain| p95 {self.strain_p95 * 100:.2f} %, "
+             f"body-crossing edges {self.body_crossing_edges}, self-intersections {self.self_intersections}")
         return s + (f"; FAILED: {', '.join(self.failed)}" if self.failed else "; passes the gates")
 
 
