@@ -53,6 +53,26 @@ def body_figures():
     save_image(img, OUT / "body_parts.png")
 
 
+DRAPE_POSES = {"tshirt": ["a-pose", "walk", "t-pose", "arm-raised", "hands-on-hips", "crouch", "twist"],
+               "pants": ["a-pose", "walk", "wide-stance", "crouch", "twist", "arms-forward"]}
+
+
+def drape_figures():
+    from garmentsim import Body, simulate
+    from garmentsim.cloth.cli import drape_image
+    from garmentsim.viz import grid, save_image
+
+    body = Body.default()
+    for garment, poses in DRAPE_POSES.items():
+        ims, labels = [], []
+        for pose in poses:
+            d = simulate(garment, body, pose, resolution=0.02)
+            ims.append(drape_image(d, views=("front", "back"), size=(300, 440)))
+            labels.append(f"{pose}: {'pass' if d.report.passed else 'FAIL ' + ','.join(d.report.failed)}")
+            print(garment, pose, d.report.summary(), flush=True)
+        save_image(grid(ims, 4 if garment == "tshirt" else 3, labels), OUT / f"drape_{garment}.png")
+
+
 if __name__ == "__main__":
     import warp as wp
 

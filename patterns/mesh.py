@@ -219,11 +219,11 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
 
 def write_obj(pm: PatternMesh, path, *, positions: np.ndarray | None = None, texture: np.ndarray | None = None,
               flat: bool = False, force: bool = False):
-    """Write an OBJ with atlas UVs plus its MTL and texture PNG beside it, atomically.
+    """Write an OBJ with atlas UVs plus its MTL and texture PNG beside it (or a ``.glb``), atomically.
 
     Args:
         pm: The pattern mesh.
-        path: Output ``.obj``; ``<stem>.mtl`` and ``<stem>.png`` are written next to it.
+        path: Output ``.obj`` (``<stem>.mtl`` and ``<stem>.png`` go next to it) or ``.glb``.
         positions: (V, 3) vertex positions [m] (default: the initial 3D placement).
         texture: (H, W, 3) uint8 atlas image (default: one color per panel with a 5 cm grid).
         flat: Write the flat 2D atlas layout (z = 0) instead of 3D positions.
@@ -232,29 +232,12 @@ def write_obj(pm: PatternMesh, path, *, positions: np.ndarray | None = None, tex
     Returns:
         The list of written paths.
     """
-    from pathlib import Path
-
-    import trimesh
-    from PIL import Image
-
     from .atlas import panel_color_texture
-    from .io_utils import atomic_write, check_output
+    from .export import write_textured_mesh
 
-    path = Path(path)
-    outs = [check_output(path.with_suffix(s), force) for s in (".obj", ".mtl", ".png")]
-    tm = pm.to_trimesh_flat() if flat else pm.to_trimesh(positions=positions)
-    img = panel_color_texture(pm.atlas) if texture is None else np.asarray(texture, np.uint8)
-    tm.visual = trimesh.visual.TextureVisuals(uv=pm.uv, material=trimesh.visual.material.SimpleMaterial(
-        image=Image.fromarray(img)))
-    obj, files = trimesh.exchange.obj.export_obj(tm, include_texture=True, return_texture=True,
-                                                 mtl_name=outs[1].name)
-    png_name = next(k for k in files if k.endswith(".png"))
-    mtl = files[outs[1].name].decode().replace(png_name, outs[2].name)
-    atomic_write(outs[2], lambda tmp: Image.fromarray(img).save(tmp, format="PNG"))
-
-    def _txt(text):
-        return lambda tmp: open(tmp, "w").write(text)
-
-    atomic_write(outs[1], _txt(mtl))
-    atomic_write(outs[0], _txt(obj))
-    return outs
+    if flat:
+        verts = np.concatenate([pm.atlas.layout_positions(pm), np.zeros((pm.n_vertices, 1))], axis=1)
+    else:
+        verts = pm.positions_3d if positions is None else positions
+    img = panel_color_texture(pm.atlas) if texture is None else texture
+    return write_textured_mesh(verts, pm.faces, pm.uv, img, path, force=force)

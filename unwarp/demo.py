@@ -41,11 +41,28 @@ def _stage_body(out: Path, force: bool) -> list[str]:
             f"{png.name}"]
 
 
+def _stage_drape(out: Path, force: bool) -> list[str]:
+    from garmentsim import Body, simulate
+    from garmentsim.cloth.cli import drape_image
+    from garmentsim.viz import save_image
+
+    body = Body.default()
+    lines = []
+    for garment in ("tshirt", "pants"):
+        d = simulate(garment, body, "walk", resolution=0.03, progress=True)
+        npz = d.save(out / f"{garment}_walk_drape.npz", force=force)
+        png = save_image(drape_image(d), out / f"{garment}_walk_drape.png", force=force)
+        secs = sum(v for v in d.report.wall_time_s.values())
+        lines.append(f"{garment} in pose walk: {len(d.vertices)} vertices, {secs:.1f} s, {d.report.summary()} -> "
+                     f"{npz.name}, {png.name}")
+    return lines
+
+
 # (name, description, runner or None while the stage does not exist yet)
 STAGES = [
     ("patterns", "sewing patterns, panel meshes and texture atlas", _stage_patterns),
     ("body", "posable anny body (garmentsim.body)", _stage_body),
-    ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", None),
+    ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", _stage_drape),
     ("render", "ray-cast correspondences and training data (garmentsim.render)", None),
     ("unwarp", "texture unwarper: image -> atlas texture (unwarp)", None),
 ]

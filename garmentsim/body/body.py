@@ -418,8 +418,11 @@ def _cache_dir() -> Path:
 def _anny_body(pheno: tuple, cache: bool) -> Body:
     import importlib.metadata
 
-    version = importlib.metadata.version("anny")
-    key = hashlib.sha1(repr((version, pheno, 2)).encode()).hexdigest()[:12]
+    try:
+        version = importlib.metadata.version("anny")
+    except importlib.metadata.PackageNotFoundError:  # e.g. a GPU box fed with a cached body
+        version = None
+    key = hashlib.sha1(repr((pheno, 2)).encode()).hexdigest()[:12]
     f = _cache_dir() / f"anny_{key}.npz"
     data = None
     if cache and f.is_file():
@@ -428,8 +431,14 @@ def _anny_body(pheno: tuple, cache: bool) -> Body:
                 data = {k: z[k] for k in z.files}
         except (OSError, ValueError):
             data = None
+        if data is not None and version is not None and str(data.get("anny_version", "")) != version:
+            data = None  # built by another anny release
     if data is None:
+        if version is None:
+            raise BodyError("the anny package is not installed and no cached anny body was found in "
+                            f"{_cache_dir()} (pip install anny)")
         data = _extract_anny(dict(pheno))
+        data["anny_version"] = np.array(version)
         if cache:
             from patterns.io_utils import atomic_write
 
@@ -437,13 +446,13 @@ def _anny_body(pheno: tuple, cache: bool) -> Body:
                 atomic_write(f, lambda tmp: np.savez_compressed(tmp, **data))
             except OSError:
                 pass
+    version = str(data["anny_version"])
     names = [str(x) for x in data["names"]]
-    body = Body(name="anny", skin_rest=data["skin_rest"], faces=data["faces"], joint_names=names,
+    return Body(name="anny", skin_rest=data["skin_rest"], faces=data["faces"], joint_names=names,
                 parents=data["parents"], joint_positions=data["heads"], bind=data["bind"],
                 bone_index=data["bone_index"], bone_weight=data["bone_weight"], parts=data["parts"],
                 joints=_joint_specs(names, data["heads"], ANNY_JOINTS),
                 metadata={"source": "anny", "anny_version": version, "phenotype": dict(pheno), "up": "z"})
-    return body
 
 
 def _extract_anny(pheno: dict) -> dict:

@@ -216,7 +216,10 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         collider.hold_still()
 
     solver.friction = cfg.dress_friction
-    run_phase("dress", int(round(cfg.dress_max_s * cfg.fps)), int(round(cfg.dress_min_s * cfg.fps)), dress_frame)
+    # never stop dressing before the seams have closed and welded
+    dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(seam) else 0.0)
+    dress_max = max(cfg.dress_max_s, dress_min)
+    run_phase("dress", int(round(dress_max * cfg.fps)), int(round(dress_min * cfg.fps)), dress_frame)
     solver.hold_attachments(None)
     solver.friction = model.material.friction
     # 2. pose: per-joint slerp from rest to the target over pose_s

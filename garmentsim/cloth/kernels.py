@@ -214,37 +214,31 @@ def collide_cloth(
     query = wp.mesh_query_aabb(cloth_mesh, x - r, x + r)
     f = 0
     push = wp.vec3(0.0, 0.0, 0.0)
-    count = 0
+    count = 0.0
     while wp.mesh_query_aabb_next(query, f):
         ta = tri[f, 0]
         tb = tri[f, 1]
         tc = tri[f, 2]
-        if ta == i or tb == i or tc == i:
-            continue
-        a = q[ta]
-        b = q[tb]
-        c = q[tc]
-        # cheap distance bound before the exclusion search
-        lo = wp.min(wp.min(a, b), c)
-        hi = wp.max(wp.max(a, b), c)
-        if (x[0] < lo[0] - thickness or x[0] > hi[0] + thickness or x[1] < lo[1] - thickness
-                or x[1] > hi[1] + thickness or x[2] < lo[2] - thickness or x[2] > hi[2] + thickness):
-            continue
-        if is_excluded(excl_offsets, excl_faces, i, f):
-            continue
-        cp = closest_on_triangle(x, a, b, c)
-        d = x - cp
-        dist = wp.length(d)
-        if dist < thickness:
-            n = wp.normalize(wp.cross(b - a, c - a))
-            if dist > 1.0e-7:
-                n = d / dist
-            elif wp.dot(n, d) < 0.0:
-                n = -n
-            push = push + n * (0.5 * (thickness - dist))
-            count += 1
-    if count > 0:
-        q_out[i] = x + push / float(count)
+        if ta != i and tb != i and tc != i:
+            a = q[ta]
+            b = q[tb]
+            c = q[tc]
+            lo = wp.min(wp.min(a, b), c) - r
+            hi = wp.max(wp.max(a, b), c) + r
+            near = x[0] >= lo[0] and x[0] <= hi[0] and x[1] >= lo[1] and x[1] <= hi[1] and x[2] >= lo[2]
+            if near and x[2] <= hi[2]:
+                if not is_excluded(excl_offsets, excl_faces, i, f):
+                    cp = closest_on_triangle(x, a, b, c)
+                    d = x - cp
+                    dist = wp.length(d)
+                    if dist < thickness:
+                        n = wp.normalize(wp.cross(b - a, c - a))
+                        if dist > 1.0e-7:
+                            n = d / dist
+                        push = push + n * (0.5 * (thickness - dist))
+                        count = count + 1.0
+    if count > 0.0:
+        q_out[i] = x + push / count
 
 
 @wp.kernel

@@ -149,7 +149,7 @@ def pants() -> Pattern:
     front = Draft(
         pts=[(-6.0, -27), (5.0, -86), (22.0, -86), (23.5, -18), (18.5, 0), (0, 0)],
         edges=[
-            ("inseam", "quadratic", [(2.5, -40.0)], None),
+            ("inseam", "quadratic", [(-1.5, -55.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
             ("hip", "quadratic", [(24.0, -7.0)], None),
@@ -158,9 +158,9 @@ def pants() -> Pattern:
         ],
     )
     back = Draft(
-        pts=[(-10.0, -28.5), (4.0, -86), (24.0, -86), (24.5, -18), (18.5, 0), (0, 3)],
+        pts=[(-10.0, -28.5), (2.0, -86), (23.0, -86), (24.5, -18), (18.5, 0), (0, 3)],
         edges=[
-            ("inseam", "quadratic", [(1.5, -41.0)], None),
+            ("inseam", "quadratic", [(-5.0, -56.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
             ("hip", "quadratic", [(25.0, -7.0)], None),

@@ -1,0 +1,57 @@
+"""Quality sweep: drape a garment on N seeded random poses and record every DrapeReport (resumable).
+
+    python benchmarks/sweep_drape.py --garment tshirt --n 50 --out docs/sweeps/tshirt.jsonl [--device cpu]
+
+Each line of the output is one sample: seed, pose, report. Rerunning skips the seeds already recorded. The summary
+(pass rate per gate, timing) is printed at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--garment", default="tshirt")
+    ap.add_argument("--n", type=int, default=50)
+    ap.add_argument("--spread", type=float, default=0.5)
+    ap.add_argument("--resolution", type=float, default=0.02)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    wp.config.log_level = wp.LOG_ERROR
+    from garmentsim import Body, sample_pose, simulate
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = set()
+    if out.exists():
+        done = {json.loads(line)["seed"] for line in out.read_text().splitlines() if line.strip()}
+    body = Body.default()
+    for seed in range(args.n):
+        if seed in done:
+            continue
+        pose = sample_pose(np.random.default_rng(seed), spread=args.spread, body=body)
+        t = time.perf_counter()
+        d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed)
+        rec = {"seed": seed, "garment": args.garment, "resolution": args.resolution, "device": args.device,
+               "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
+               "report": d.report.to_dict()}
+        with open(out, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+        print(f"seed {seed}: {d.report.summary()} ({rec['wall_s']:.1f} s)", flush=True)
+    recs = [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
+    passed = [not r["report"]["failed"] for r in recs]
+    print(f"{args.garment}: {sum(passed)}/{len(recs)} pass ({100 * np.mean(passed):.0f} %), "
+          f"median {np.median([r['wall_s'] for r in recs]):.1f} s per sample")
+
+
+if __name__ == "__main__":
+    main()

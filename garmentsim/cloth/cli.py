@@ -1,0 +1,100 @@
+"""``deepiron simulate`` and ``deepiron preview``."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import SimulationError
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    from ..body.cli import add_body_arguments
+
+    p = sub.add_parser("simulate", help="dress a garment on the body, pose it, settle (Warp cloth simulation)")
+    p.add_argument("garment", help="tshirt, pants or a GarmentCode specification JSON")
+    p.add_argument("--pose", default="walk", help="named pose or pose JSON (default walk; a-pose stays at rest)")
+    p.add_argument("--out", required=True, help="output drape .npz")
+    p.add_argument("--preview", default=None, help="also write a front/back/side PNG")
+    p.add_argument("--resolution", type=float, default=0.02, help="mesh edge length [m] (default 0.02)")
+    p.add_argument("--material", default=None, help="cotton_jersey or denim (default by garment)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    add_body_arguments(p)
+    p.set_defaults(func=_simulate)
+
+    v = sub.add_parser("preview", help="show a drape: pyvista window, or --out PNG offscreen")
+    v.add_argument("drape", help="drape .npz from deepiron simulate")
+    v.add_argument("--out", default=None, help="write a PNG instead of opening a window")
+    v.add_argument("--views", default="front,back,side")
+    v.add_argument("--force", action="store_true")
+    v.set_defaults(func=_preview)
+
+
+def _device(name: str) -> str:
+    import warp as wp
+
+    name = "cuda:0" if name == "cuda" else name
+    try:
+        wp.get_device(name)
+    except (RuntimeError, ValueError):
+        raise SimulationError(f"device '{name}' is not available (devices: "
+                              f"{', '.join(str(d) for d in wp.get_devices())})") from None
+    return name
+
+
+def drape_image(drape, views=("front", "back", "side"), size=(380, 560)):
+    from ..viz import BODY_COLOR, render_views
+
+    garment_z = drape.vertices[:, 2]
+    target = (0.0, float(drape.vertices[:, 1].mean()), float(0.5 * (garment_z.min() + garment_z.max())))
+    dist = 1.9 * float(max(garment_z.max() - garment_z.min(), 0.6)) + 0.8
+    return render_views([dict(vertices=drape.body_vertices, faces=drape.body_faces, color=BODY_COLOR),
+                         dict(vertices=drape.vertices, faces=drape.faces, scalars=drape.vertex_panel.astype(float),
+                              cmap="tab10", clim=(0, 9))],
+                        views=views, size=size, target=target, distance=dist,
+                        titles=[f"{drape.meta.get('garment', '')} {drape.pose.name} ({v})" for v in views])
+
+
+def _simulate(args) -> None:
+    from patterns.io_utils import check_output
+
+    from ..body.cli import body_from_args
+    from ..viz import save_image
+    from .drape import simulate
+
+    out = check_output(args.out, args.force)
+    prev = check_output(args.preview, args.force) if args.preview else None
+    drape = simulate(args.garment, body_from_args(args), args.pose, resolution=args.resolution,
+                     material=args.material, device=_device(args.device), seed=args.seed, progress=True)
+    drape.save(out, force=True)
+    if prev:
+        save_image(drape_image(drape), prev)
+    r = drape.report
+    frames = ", ".join(f"{k} {v}" for k, v in r.frames.items())
+    secs = sum(v for k, v in r.wall_time_s.items())
+    print(f"wrote {out}{' and ' + str(prev) if prev else ''}: {len(drape.vertices)} vertices, frames {frames}, "
+          f"{secs:.1f} s on {drape.meta['device']}")
+    print(r.summary())
+
+
+def _preview(args) -> None:
+    from ..viz import save_image
+    from .drape import Drape
+
+    drape = Drape.load(args.drape)
+    views = tuple(v.strip() for v in args.views.split(",") if v.strip())
+    if args.out:
+        print(f"wrote {save_image(drape_image(drape, views), args.out, force=args.force)}")
+        return
+    import pyvista as pv
+
+    from ..viz import BODY_COLOR, polydata
+
+    pl = pv.Plotter()
+    pl.add_mesh(polydata(drape.body_vertices, drape.body_faces), color=BODY_COLOR, smooth_shading=True)
+    cloth = polydata(drape.vertices, drape.faces)
+    cloth["panel"] = drape.vertex_panel.astype(float)
+    pl.add_mesh(cloth, scalars="panel", cmap="tab10", clim=(0, 9), smooth_shading=True, show_scalar_bar=False)
+    pl.add_text(drape.report.summary(), font_size=8)
+    pl.show()

@@ -1,0 +1,254 @@
+"""The correspondence dataset: per (garment, pose, view) the atlas UV, masks and shading of a rendered drape.
+
+Layout of a dataset folder::
+
+    meta.json              garment, resolution, views, seed, pattern hash, code version
+    index.jsonl            one line per written sample: id, pose_id, view, split, shard, row, camera, lights, report
+    failures.jsonl         poses whose drape failed a gate (excluded), with the failed gates
+    shards/shard_<job>_<k>.npz   compressed arrays of up to ``shard_size`` samples
+
+A pose is finished once its samples' index lines are written, which happens right after their shard was renamed into
+place (atomic). Rerunning skips finished poses, so a killed job resumes without losing or duplicating samples.
+``--shard i/N`` gives job ``i`` the poses with ``pose_id % N == i``. Splits follow the pose seed, so test poses never
+appear in training: ``split = train | val | test`` from a hash of the pose id (80/10/10).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from patterns.io_utils import atomic_write, atomic_write_text
+
+from ..camera import Camera, frame_legs, frame_torso
+from ..errors import SimulationError
+from .raycast import Correspondence, Lights, Scene, render_correspondence
+
+SPLITS = ("train", "val", "test")
+
+
+def split_of(pose_id: int, seed: int = 0) -> str:
+    h = int(hashlib.sha256(f"{seed}:{pose_id}".encode()).hexdigest()[:8], 16) % 10
+    return "train" if h < 8 else ("val" if h == 8 else "test")
+
+
+def pose_seed(seed: int, pose_id: int) -> int:
+    return int(hashlib.sha256(f"pose:{seed}:{pose_id}".encode()).hexdigest()[:8], 16)
+
+
+def sample_camera(body, vertices, garment: str, rng: np.random.Generator, res: int, view: int, n_views: int) -> Camera:
+    """A seeded camera framing the garment's body region; views spread around the body (front first)."""
+    base = 360.0 * view / max(n_views, 1)
+    az = base + rng.uniform(-35.0, 35.0)
+    el = rng.uniform(-5.0, 20.0)
+    frame = frame_legs if garment == "pants" else frame_torso
+    return frame(body, vertices, azimuth=az, elevation=el, fov_y=float(rng.uniform(30.0, 45.0)), width=res,
+                 height=res, margin=float(rng.uniform(1.05, 1.25)))
+
+
+def pack_sample(corr: Correspondence) -> dict:
+    """Arrays stored for one sample (float16 UV and shading, uint8 coverages)."""
+    return {
+        "uv": np.nan_to_num(corr.uv, nan=-1.0).astype(np.float16),
+        "coverage": np.round(corr.coverage * 255).astype(np.uint8),
+        "body_coverage": np.round(corr.body_coverage * 255).astype(np.uint8),
+        "shading": corr.shading.astype(np.float16),
+        "body_shading": corr.body_shading.astype(np.float16),
+        "body_only_coverage": np.round(corr.body_only_coverage * 255).astype(np.uint8),
+        "depth": corr.depth.astype(np.float16),
+    }
+
+
+def unpack_sample(arrays: dict, camera: Camera, lights: Lights) -> Correspondence:
+    uv = arrays["uv"].astype(np.float32)
+    cov = arrays["coverage"].astype(np.float32) / 255
+    uv[(uv[..., 0] < 0) | (cov <= 0)] = np.nan
+    h, w = cov.shape
+    return Correspondence(uv=uv, garment_id=np.where(cov > 0, 0, -1).astype(np.int8), coverage=cov,
+                          body_coverage=arrays["body_coverage"].astype(np.float32) / 255,
+                          face=np.full((h, w), -1, np.int32), bary=np.zeros((h, w, 2), np.float32),
+                          normal=np.zeros((h, w, 3), np.float32), depth=arrays["depth"].astype(np.float32),
+                          shading=arrays["shading"].astype(np.float32),
+                          body_shading=arrays["body_shading"].astype(np.float32),
+                          body_only_coverage=arrays["body_only_coverage"].astype(np.float32) / 255,
+                          camera=camera, lights=lights)
+
+
+@dataclass
+class GenerateSummary:
+    poses_done: int
+    poses_skipped: int
+    samples: int
+    failed: int
+    seconds: float
+
+    def __str__(self):
+        n = self.poses_done + self.failed
+        rate = 100.0 * self.poses_done / n if n else 100.0
+        per = self.seconds / max(self.samples, 1)
+        return (f"{self.samples} samples from {self.poses_done} poses ({self.poses_skipped} already done), "
+                f"{self.failed} poses failed the gates (pass rate {rate:.0f} %), {per:.2f} s per sample")
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass  # a line torn by a kill is ignored (its pose is redone)
+    return out
+
+
+def _append_jsonl(path: Path, rows: list[dict]) -> None:
+    with open(path, "a") as fh:
+        fh.write("".join(json.dumps(r) + "\n" for r in rows))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2, res: int = 256, device: str = "cpu",
+             seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
+             shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
+             sim_config=None, stop_after: int | None = None) -> GenerateSummary:
+    """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
+
+    Args:
+        garment: Built-in name or specification file.
+        out: Dataset folder.
+        poses: Number of pose ids (0 .. poses-1) in the whole dataset; this job takes its share of them.
+        views: Cameras per pose. res: Image size (square). device: Warp device.
+        seed: Dataset seed (poses, cameras, lights). shard: ``(i, N)``: this job's share.
+        resolution: Garment mesh edge length [m]. spread: Pose sampler spread.
+        shard_size: Samples per shard file. stop_after: Stop after this many new poses (tests use it to simulate a
+            kill; the partial shard buffer is dropped, as a kill would).
+    """
+    from tqdm.auto import tqdm
+
+    import patterns
+
+    from ..body import Body, sample_pose
+    from ..cloth import simulate
+
+    i_job, n_jobs = shard
+    if not (n_jobs >= 1 and 0 <= i_job < n_jobs):
+        raise SimulationError(f"--shard must be i/N with 0 <= i < N, got {i_job}/{n_jobs}")
+    out = Path(out)
+    (out / "shards").mkdir(parents=True, exist_ok=True)
+    pattern = patterns.load(garment)
+    meta = {"garment": pattern.name, "pattern_hash": pattern.content_hash(), "res": res, "views": views,
+            "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
+    meta_file = out / "meta.json"
+    if meta_file.exists():
+        old = json.loads(meta_file.read_text())
+        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v}
+        if diff:
+            raise SimulationError(f"folder {out} holds a dataset with other settings {diff}; use another --out")
+    else:
+        from .. import __version__
+
+        atomic_write_text(meta_file, json.dumps(dict(meta, code_version=__version__), indent=1) + "\n")
+    index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
+    done = {r["pose_id"] for r in _read_jsonl(index_file)} | {r["pose_id"] for r in _read_jsonl(fail_file)}
+    mine = [p for p in range(poses) if p % n_jobs == i_job]
+    todo = [p for p in mine if p not in done]
+    existing = sorted((out / "shards").glob(f"shard_{i_job:03d}of{n_jobs:03d}_*.npz"))
+    next_shard = 1 + max([int(f.stem.rsplit("_", 1)[1]) for f in existing], default=-1)
+    body = Body.default() if body is None else body
+    t0 = time.perf_counter()
+    buf: list[tuple[dict, dict]] = []  # (arrays, index row)
+    n_samples = n_failed = n_new = 0
+    bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=not progress, unit="pose")
+
+    def flush():
+        nonlocal next_shard, buf
+        if not buf:
+            return
+        name = f"shard_{i_job:03d}of{n_jobs:03d}_{next_shard:05d}.npz"
+        arrays = {}
+        for k in buf[0][0]:
+            arrays[k] = np.stack([a[k] for a, _ in buf])
+        atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
+        rows = []
+        for row_i, (_, row) in enumerate(buf):
+            rows.append(dict(row, shard=name, row=row_i))
+        _append_jsonl(index_file, rows)
+        next_shard += 1
+        buf = []
+
+    for pose_id in todo:
+        if stop_after is not None and n_new >= stop_after:
+            break
+        rng = np.random.default_rng(pose_seed(seed, pose_id))
+        pose = sample_pose(rng, spread=spread, body=body)
+        drape = simulate(pattern, body, pose, resolution=resolution, device=device, seed=pose_id, config=sim_config)
+        n_new += 1
+        bar.update(1)
+        if not drape.report.passed:
+            n_failed += 1
+            _append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
+                                       "report": drape.report.to_dict(), "pose": pose.to_dict()}])
+            continue
+        scene = Scene.from_drapes([drape], device)
+        for view in range(views):
+            cam = sample_camera(body, drape.body_vertices, pattern.name, rng, res, view, views)
+            lights = Lights.random(rng, cam)
+            corr = render_correspondence(scene, cam, lights=lights, supersample=supersample, ao_rays=ao_rays,
+                                         seed=pose_id * 16 + view)
+            row = {"id": f"{pose_id:07d}_{view}", "pose_id": pose_id, "view": view,
+                   "split": split_of(pose_id, seed), "camera": cam.to_dict(), "lights": lights.to_dict(),
+                   "pose": pose.to_dict(), "report": drape.report.to_dict(), "device": str(drape.meta["device"]),
+                   "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
+                   "code_version": drape.meta["code_version"], "seed": seed}
+            buf.append((pack_sample(corr), row))
+            n_samples += 1
+        # a pose's views always share a shard, so a pose is either fully indexed or not at all
+        if len(buf) >= shard_size:
+            flush()
+    if stop_after is None or n_new < stop_after:
+        flush()
+    bar.close()
+    return GenerateSummary(poses_done=n_new - n_failed, poses_skipped=len(mine) - len(todo), samples=n_samples,
+                           failed=n_failed, seconds=time.perf_counter() - t0)
+
+
+class CorrespondenceDataset:
+    """Read a generated dataset: ``len(ds)``, ``ds[i] -> (Correspondence, row)``, filtered by split."""
+
+    def __init__(self, path: str | os.PathLike, split: str | None = None):
+        self.path = Path(path)
+        if not (self.path / "index.jsonl").exists():
+            raise SimulationError(f"folder {self.path}: no index.jsonl (not a dataset)")
+        self.meta = json.loads((self.path / "meta.json").read_text())
+        rows = _read_jsonl(self.path / "index.jsonl")
+        if split is not None:
+            if split not in SPLITS:
+                raise SimulationError(f"unknown split '{split}' ({', '.join(SPLITS)})")
+            rows = [r for r in rows if r["split"] == split]
+        self.rows = rows
+        self._cache: dict[str, dict] = {}
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def _shard(self, name: str) -> dict:
+        if name not in self._cache:
+            with np.load(self.path / "shards" / name) as z:
+                self._cache = {name: {k: z[k] for k in z.files}}
+        return self._cache[name]
+
+    def __getitem__(self, i: int) -> tuple[Correspondence, dict]:
+        row = self.rows[i]
+        sh = self._shard(row["shard"])
+        arrays = {k: v[row["row"]] for k, v in sh.items()}
+        return unpack_sample(arrays, Camera.from_dict(row["camera"]), Lights.from_dict(row["lights"])), row

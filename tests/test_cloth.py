@@ -1,0 +1,224 @@
+"""Warp cloth simulator: kernels per device, sphere drop, seam closing, coarse garments through the gates."""
+
+import numpy as np
+import pytest
+import trimesh
+import warp as wp
+
+import patterns
+from garmentsim import Body, SimulationError, simulate
+from garmentsim.cloth import BodyCollider, ClothSolver, Drape, GarmentBuilder, SimConfig
+from garmentsim.cloth import kernels as K
+from patterns.spec import Pattern
+
+from .warp_devices import add_device_tests
+
+COARSE = 0.03
+FAST = SimConfig(dress_min_s=0.8, dress_max_s=1.2, pose_s=1.0, settle_max_s=0.5)
+
+
+def _square_pattern(side=0.6, n_panels=1, gap=0.1, z=0.0):
+    s = side * 100
+    panels, stitches = {}, []
+    for k in range(n_panels):
+        panels[f"p{k}"] = {"translation": [k * (s + gap * 100) - s / 2, 100 * z, s / 2], "rotation": [-90, 0, 0],
+                           "vertices": [[0, 0], [s, 0], [s, s], [0, s]],
+                           "edges": [{"endpoints": [i, (i + 1) % 4]} for i in range(4)]}
+    if n_panels == 2:
+        stitches = [[{"panel": "p0", "edge": 1}, {"panel": "p1", "edge": 3}]]
+    return Pattern.from_spec({"pattern": {"panels": panels, "stitches": stitches},
+                              "properties": {"units_in_meter": 100, "deepiron": {"test": True}}})
+
+
+def _sphere_body(tmp_path, radius=0.25, center=(0.0, 0.0, 0.0)):
+    s = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    s.vertices += np.asarray(center)
+    f = tmp_path / "sphere.ply"
+    s.export(f)
+    return Body.from_mesh(f)
+
+
+# ------------------------------------------------------------------ kernels, per device
+@wp.kernel
+def _closest_kernel(p: wp.array(dtype=wp.vec3), tri: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    out[i] = K.closest_on_triangle(p[i], tri[0], tri[1], tri[2])
+
+
+def _kernel_closest_point(device):
+    rng = np.random.default_rng(0)
+    tri = np.array([[0, 0, 0], [1, 0, 0], [0.2, 0.9, 0.1]], np.float32)
+    p = rng.uniform(-1, 2, size=(200, 3)).astype(np.float32)
+    out = wp.zeros(200, dtype=wp.vec3, device=device)
+    wp.launch(_closest_kernel, dim=200, inputs=[wp.array(p, dtype=wp.vec3, device=device),
+                                                wp.array(tri, dtype=wp.vec3, device=device)], outputs=[out],
+              device=device)
+    # brute force on a fine barycentric grid
+    u, v = np.meshgrid(np.linspace(0, 1, 301), np.linspace(0, 1, 301))
+    keep = u + v <= 1
+    grid = tri[0] + u[keep, None] * (tri[1] - tri[0]) + v[keep, None] * (tri[2] - tri[0])
+    best = np.sqrt(((p[:, None] - grid[None]) ** 2).sum(-1)).min(1)
+    np.testing.assert_allclose(np.linalg.norm(out.numpy() - p, axis=1), best, atol=5e-3)
+
+
+def _kernel_distance_constraint(device):
+    q = wp.array(np.array([[0, 0, 0], [0.3, 0, 0]], np.float32), dtype=wp.vec3, device=device)
+    w = wp.array(np.array([1.0, 1.0], np.float32), dtype=wp.float32, device=device)
+    ci = wp.array(np.array([0], np.int32), dtype=wp.int32, device=device)
+    cj = wp.array(np.array([1], np.int32), dtype=wp.int32, device=device)
+    rest = wp.array(np.array([0.2], np.float32), dtype=wp.float32, device=device)
+    comp = wp.zeros(1, dtype=wp.float32, device=device)
+    lam = wp.zeros(1, dtype=wp.float32, device=device)
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, lam, 0, 1e-3], device=device)
+    x = q.numpy()
+    assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.2, abs=1e-6)
+    np.testing.assert_allclose(x.mean(0), [0.15, 0, 0], atol=1e-6)  # equal masses move equally
+
+
+def _kernel_body_push_out(device, tmp_path):
+    body = _sphere_body(tmp_path)
+    col = BodyCollider(body, [()], device)
+    pts = np.array([[0.0, 0.0, 0.24], [0.0, 0.0, 0.5], [0.1, 0.0, 0.2]], np.float32)
+    q = wp.array(pts, dtype=wp.vec3, device=device)
+    out = wp.zeros_like(q)
+    w = wp.ones(3, dtype=wp.float32, device=device)
+    g = wp.zeros(3, dtype=wp.int32, device=device)
+    wp.launch(K.collide_body, dim=3, inputs=[q, q, w, g, col.mesh_ids, col.disp, 0.004, 0.0, 0.05], outputs=[out],
+              device=device)
+    r = np.linalg.norm(out.numpy(), axis=1)
+    assert r[0] >= 0.25 - 0.002 + 0.004 - 1e-3 and r[2] >= 0.25 - 0.002 + 0.004 - 1e-3  # pushed out (+thickness)
+    assert r[1] == pytest.approx(0.5, abs=1e-6)  # far points untouched
+
+
+def _kernel_weld(device):
+    q = wp.array(np.array([[0, 0, 0], [1, 0, 0], [0, 2, 0], [5, 5, 5]], np.float32), dtype=wp.vec3, device=device)
+    grp = wp.array(np.array([0, 0, 0, -1], np.int32), dtype=wp.int32, device=device)
+    off = wp.array(np.array([0, 3], np.int32), dtype=wp.int32, device=device)
+    mem = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
+    out = wp.zeros_like(q)
+    wp.launch(K.weld_seams, dim=4, inputs=[q, grp, off, mem], outputs=[out], device=device)
+    x = out.numpy()
+    np.testing.assert_allclose(x[:3], np.tile([1 / 3, 2 / 3, 0], (3, 1)), atol=1e-6)
+    np.testing.assert_allclose(x[3], [5, 5, 5])
+
+
+def _sphere_drop(device, tmp_path):
+    body = _sphere_body(tmp_path)
+    pm = patterns.mesh_pattern(_square_pattern(z=0.32), 0.04)
+    model = GarmentBuilder(pm, body).finalize(device)
+    solver = ClothSolver(model, substeps=20, iterations=2)
+    col = BodyCollider(body, model.group_names, device)
+    state = model.state()
+    for _ in range(90):
+        solver.step(state, state, col, 1 / 60)
+    q = state.particle_q.numpy()
+    assert np.all(np.isfinite(q))
+    r = np.linalg.norm(q, axis=1)
+    assert r.min() > 0.25 - 0.002  # rests outside the sphere (flat facets are 1-2 mm inside the true sphere)
+    center = np.argmin(np.linalg.norm(pm.rest_2d - pm.rest_2d.mean(0), axis=1))
+    assert q[center, 2] > 0.24  # held up by the sphere
+    assert q[:, 2].min() < q[center, 2] - 0.1  # the rest drapes down around it
+
+
+for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_body_push_out, _kernel_weld, _sphere_drop):
+    add_device_tests(globals(), _f, "test" + _f.__name__)
+
+
+# ------------------------------------------------------------------ protocol
+def test_two_panels_close_their_seam(tmp_path):
+    body = _sphere_body(tmp_path, radius=0.05, center=(0, 0, -3.0))  # far away: free cloth
+    pat = _square_pattern(side=0.3, n_panels=2, gap=0.1)
+    pm = patterns.mesh_pattern(pat, 0.03)
+    model = GarmentBuilder(pm, body).finalize("cpu")
+    solver = ClothSolver(model, substeps=20, iterations=4)
+    solver.set_gravity(0.0)
+    col = BodyCollider(body, model.group_names, "cpu")
+    state = model.state()
+    sp = model.seam_pairs_np
+    q0 = state.particle_q.numpy()
+    gap0 = np.linalg.norm(q0[sp[:, 0]] - q0[sp[:, 1]], axis=1)
+    assert gap0.min() > 0.09
+    for k in range(60):
+        solver.set_seam_rest(gap0 * max(0.0, 1 - (k + 1) / 30))
+        solver.step(state, state, col, 1 / 60)
+    q = state.particle_q.numpy()
+    gap = np.linalg.norm(q[sp[:, 0]] - q[sp[:, 1]], axis=1)
+    assert gap.max() <= 0.003
+    e = model.edges
+    strain = np.abs(np.linalg.norm(q[e[:, 0]] - q[e[:, 1]], axis=1) / model.edge_rest - 1)
+    assert np.percentile(strain, 95) < 0.05  # closed without tearing the panels
+
+
+@pytest.fixture(scope="module")
+def body():
+    return Body.default()
+
+
+@pytest.mark.parametrize("garment", ["tshirt", "pants"])
+def test_coarse_garment_dressed_passes_gates(body, garment):
+    d = simulate(garment, body, None, resolution=COARSE, config=FAST)
+    r = d.report
+    assert r.finite and r.passed, r.summary()
+    assert r.penetration_p99_mm <= 2.0 and r.seam_gap_max_mm <= 3.0 and r.stretch_p95 <= 0.05
+    # worn, not fallen: the garment sits at its body region
+    z = d.vertices[:, 2]
+    if garment == "tshirt":
+        assert z.max() > 0.40 and z.min() > -0.15  # on the shoulders, hem above the crotch
+    else:
+        assert z.max() > 0.0 and z.min() < -0.6  # waist at the hips, legs down to the ankles
+
+
+def test_coarse_tshirt_pose_transition_keeps_gates(body):
+    d = simulate("tshirt", body, "walk", resolution=COARSE, config=FAST)
+    assert d.report.passed, d.report.summary()
+    assert d.report.frames["pose"] == 60
+    np.testing.assert_allclose(d.body_vertices, body.pose("walk"), atol=1e-4)  # ended on the posed body
+
+
+def test_same_seed_same_result(body):
+    cfg = SimConfig(dress_min_s=0.3, dress_max_s=0.3, seam_close_s=0.2, weld_after_s=0.05, hold_s=0.2, pose_s=0.2,
+                    settle_max_s=0.1)
+    a = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3)
+    b = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3)
+    c = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=4)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert not np.array_equal(a.vertices, c.vertices)
+
+
+def test_foreign_garmentcode_placement_is_fitted(body, tmp_path):
+    # our T-shirt as GarmentCode would place it: floor at z = 0 for a 1.7 m body, 10 cm further apart
+    p = patterns.load("tshirt")
+    for panel in p.panels.values():
+        panel.translation = panel.translation + np.array([0.0, 0.0, 0.839 + 0.12])
+        panel.translation[1] *= 1.4
+    p.properties.pop("deepiron")
+    f = p.save(tmp_path / "gc_tshirt_specification.json")
+    from garmentsim.cloth.fit import fit_placement
+
+    pm = patterns.mesh_pattern(patterns.load(f), COARSE)
+    pos = fit_placement(pm, body)
+    top = pos[:, 2].max()
+    assert abs(top - (body.joint_positions[body.joint_names.index("neck01"), 2] + 0.01)) < 1e-6
+    d = simulate(f, body, None, resolution=COARSE, config=FAST)
+    assert d.report.passed, d.report.summary()
+    assert d.vertices[:, 2].max() > 0.40  # on the shoulders
+
+
+def test_drape_save_load_and_cli(body, tmp_path, capsys):
+    from unwarp.cli import main
+
+    d = simulate("tshirt", body, None, resolution=0.05,
+                 config=SimConfig(dress_min_s=0.3, dress_max_s=0.3, settle_max_s=0.1))
+    f = d.save(tmp_path / "d.npz")
+    e = Drape.load(f)
+    np.testing.assert_allclose(e.vertices, d.vertices, atol=1e-6)
+    assert e.report.to_dict() == d.report.to_dict() and e.pose.joints == d.pose.joints
+    with pytest.raises(FileExistsError):
+        d.save(f)
+    png = tmp_path / "p.png"
+    assert main(["preview", str(f), "--out", str(png), "--views", "front"]) == 0
+    assert png.stat().st_size > 1000
+    assert main(["simulate", "tshirt", "--out", str(tmp_path / "x.npz"), "--material", "silk"]) == 2
+    assert "silk" in capsys.readouterr().err
+    with pytest.raises(SimulationError):
+        Drape.load(tmp_path / "missing.npz")

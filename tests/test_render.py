@@ -1,0 +1,178 @@
+"""Ray caster, textured rendering, pyvista cross-check, dataset generation and exports."""
+
+import json
+
+import numpy as np
+import pytest
+
+import patterns
+from garmentsim import Body, simulate
+from garmentsim.camera import Camera, frame_torso
+from garmentsim.cloth import SimConfig
+from garmentsim.render import Scene, render_correspondence, render_textured
+from garmentsim.render.dataset import CorrespondenceDataset, generate, split_of
+from garmentsim.render.textures import checkerboard
+
+from .warp_devices import add_device_tests
+
+FAR_BODY = (np.array([[0, 0, -50.0], [1, 0, -50], [0, 1, -50]]), np.array([[0, 1, 2]]))
+FAST = SimConfig(dress_min_s=0.5, dress_max_s=0.8, pose_s=0.5, settle_max_s=0.3)
+
+
+def _quad_uv_exact(device):
+    v = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0.0]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    scene = Scene(*FAR_BODY, [(v, f, v[:, :2] + 0.5, np.zeros(4, int))], device=device)
+    cam = Camera((0.1, -0.2, 2.0), (0.1, -0.2, 0.0), (0, 1, 0), 35.0, 64, 48)
+    c = render_correspondence(scene, cam, supersample=1, ao_rays=0)
+    d = cam.pixel_rays()
+    hit = np.asarray(cam.eye) + (-2.0 / d[..., 2])[..., None] * d
+    inside = (np.abs(hit[..., 0]) < 0.5) & (np.abs(hit[..., 1]) < 0.5)
+    assert np.array_equal(c.garment_mask, inside)
+    np.testing.assert_allclose(c.uv[inside], hit[inside][:, :2] + 0.5, atol=1e-5)
+    np.testing.assert_allclose(c.depth[inside], 2.0, atol=1e-5)
+    assert np.isnan(c.uv[~inside]).all()
+
+
+def _sphere_mask_depth_analytic(device):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.3)
+    scene = Scene(s.vertices, s.faces, [], device=device)
+    cam = Camera((0, -2.0, 0), (0, 0, 0), (0, 0, 1), 30.0, 80, 80)
+    c = render_correspondence(scene, cam, supersample=2, ao_rays=0)
+    d = cam.pixel_rays()
+    o = np.asarray(cam.eye)
+    b = d @ o
+    disc = b**2 - (o @ o - 0.09)
+    inside = disc > 0
+    t = -b - np.sqrt(np.maximum(disc, 0))
+    agree = (c.body_coverage >= 0.5) == inside
+    assert agree.mean() > 0.99  # only silhouette pixels may differ
+    core = inside & (disc > 0.02)
+    depth = t * (d @ np.array([0, 1.0, 0]))
+    np.testing.assert_allclose(c.depth[core], depth[core], atol=2e-3)  # tessellation error of the sphere
+    n = (o + t[..., None] * d)[core] / 0.3
+    assert (np.sum(c.normal[core] * n, axis=1) > 0.995).all()
+    assert not c.garment_mask.any()
+
+
+for _f in (_quad_uv_exact, _sphere_mask_depth_analytic):
+    add_device_tests(globals(), _f, "test" + _f.__name__)
+
+
+@pytest.fixture(scope="module")
+def body():
+    return Body.default()
+
+
+@pytest.fixture(scope="module")
+def drape(body):
+    return simulate("tshirt", body, "walk", resolution=0.03, config=FAST)
+
+
+def test_textured_render_matches_pyvista(body, drape):
+    from garmentsim.render.compare import compare_with_pyvista
+
+    cam = frame_torso(body, drape.body_vertices, width=240, height=300, azimuth=25)
+    r = compare_with_pyvista(drape, cam)
+    assert r["iou"] >= 0.98
+    assert r["pixels"] > 5000
+    assert r["uv_color_error_mean"] < 0.01  # the texture lands in the same places (u -> red, v -> green)
+
+
+def test_render_textured_composites(body, drape):
+    cam = frame_torso(body, drape.body_vertices, width=96, height=120)
+    corr = render_correspondence(Scene.from_drapes([drape]), cam, supersample=2, ao_rays=2)
+    atlas = drape.pattern_mesh.atlas
+    img = render_textured(corr, checkerboard(atlas, 512), body_color=(0, 0, 1.0), background=(0, 1.0, 0))
+    assert img.shape == (120, 96, 3) and img.dtype == np.uint8
+    g = corr.garment_mask & (corr.coverage == 1)
+    bg = (corr.coverage == 0) & (corr.body_only_coverage == 0)
+    assert (img[bg] == [0, 255, 0]).all()
+    body_px = corr.body_mask & (corr.body_only_coverage == 1) & (corr.coverage == 0)
+    assert (img[body_px][:, 0] == 0).all() and (img[body_px][:, 2] > 0).all()
+    checks = img[g].astype(int).sum(1)
+    assert checks.std() > 40  # both check colors are visible on the garment
+
+
+def test_dataset_generate_resume_shards(body, tmp_path):
+    out = tmp_path / "ds"
+    kw = dict(poses=3, views=2, res=48, resolution=0.05, body=body, sim_config=FAST, shard_size=2, ao_rays=0)
+    s1 = generate("tshirt", out, stop_after=2, **kw)  # "killed" after 2 poses: the last shard buffer is lost
+    rows1 = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
+    assert s1.poses_done + s1.failed == 2
+    s2 = generate("tshirt", out, **kw)  # resume
+    rows = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
+    fails = [json.loads(x) for x in (out / "failures.jsonl").read_text().splitlines()] \
+        if (out / "failures.jsonl").exists() else []
+    ids = [r["id"] for r in rows]
+    assert len(ids) == len(set(ids))  # nothing duplicated
+    assert {r["pose_id"] for r in rows} | {f["pose_id"] for f in fails} == {0, 1, 2}  # nothing lost
+    assert set(r["id"] for r in rows1) <= set(ids)
+    assert len(rows) == 2 * len({r["pose_id"] for r in rows})
+    assert s2.poses_skipped >= 1
+    # index integrity: every row points at an existing shard row with the stored shapes
+    ds = CorrespondenceDataset(out)
+    for i in range(len(ds)):
+        corr, row = ds[i]
+        assert corr.uv.shape == (48, 48, 2) and corr.coverage.max() > 0.5
+        assert row["split"] == split_of(row["pose_id"], 0)
+        assert "report" in row and row["camera"]["width"] == 48
+    # a second run skips everything
+    s3 = generate("tshirt", out, **kw)
+    assert s3.samples == 0 and len((out / "index.jsonl").read_text().splitlines()) == len(rows)
+
+
+def test_dataset_shards_are_disjoint(body, tmp_path):
+    kw = dict(poses=4, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, ao_rays=0)
+    generate("tshirt", tmp_path / "a", shard=(0, 2), **kw)
+    generate("tshirt", tmp_path / "b", shard=(1, 2), **kw)
+
+    def poses(p):
+        ok = [json.loads(x)["pose_id"] for x in (p / "index.jsonl").read_text().splitlines()] \
+            if (p / "index.jsonl").exists() else []
+        bad = [json.loads(x)["pose_id"] for x in (p / "failures.jsonl").read_text().splitlines()] \
+            if (p / "failures.jsonl").exists() else []
+        return set(ok) | set(bad)
+
+    a, b = poses(tmp_path / "a"), poses(tmp_path / "b")
+    assert a == {0, 2} and b == {1, 3} and not a & b
+
+
+def test_splits_by_pose():
+    s = [split_of(i) for i in range(2000)]
+    frac = {k: s.count(k) / len(s) for k in ("train", "val", "test")}
+    assert 0.75 < frac["train"] < 0.85 and 0.07 < frac["val"] < 0.13 and 0.07 < frac["test"] < 0.13
+    assert split_of(17) == split_of(17)
+
+
+def test_export_obj_glb_and_cli(drape, tmp_path, capsys):
+    import trimesh
+
+    from garmentsim.render.export import export
+    from unwarp.cli import main
+
+    outs = export(drape, tmp_path / "shirt.obj", with_body=True)
+    assert [p.suffix for p in outs] == [".obj", ".mtl", ".png", ".obj"]
+    assert "map_Kd shirt.png" in (tmp_path / "shirt.mtl").read_text()
+    m = trimesh.load(tmp_path / "shirt.obj", process=False)
+    assert hasattr(m.visual, "uv") and len(m.visual.uv) > 0
+    export(drape, tmp_path / "shirt.glb")
+    g = trimesh.load(tmp_path / "shirt.glb", force="mesh")
+    assert len(g.faces) == len(drape.faces)
+    f = drape.save(tmp_path / "d.npz")
+    assert main(["render", str(f), "--out", str(tmp_path / "r.png"), "--res", "64", "--texture", "stripes"]) == 0
+    assert main(["export", str(f), "--out", str(tmp_path / "shirt.obj")]) == 2  # exists, no --force
+    assert main(["render", str(f), "--out", str(tmp_path / "r2.png"), "--texture", "nope.png"]) == 2
+    assert "nope.png" in capsys.readouterr().err
+
+
+def test_dataset_show_cli(body, tmp_path):
+    from unwarp.cli import main
+
+    generate("tshirt", tmp_path / "ds", poses=1, views=2, res=40, resolution=0.05, body=body, sim_config=FAST,
+             ao_rays=0)
+    assert main(["dataset", "show", str(tmp_path / "ds"), "--n", "4", "--out", str(tmp_path / "g.png")]) == 0
+    assert (tmp_path / "g.png").stat().st_size > 500
+    assert patterns.load("tshirt").name == "tshirt"
