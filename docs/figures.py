@@ -73,6 +73,53 @@ def drape_figures():
         save_image(grid(ims, 4 if garment == "tshirt" else 3, labels), OUT / f"drape_{garment}.png")
 
 
+RENDER_POSES = {"tshirt": ["a-pose", "walk", "arm-raised"], "pants": ["a-pose", "walk", "crouch"]}
+
+
+def render_figures():
+    import tempfile
+
+    from garmentsim import Body, simulate
+    from garmentsim.camera import frame_legs, frame_torso
+    from garmentsim.cloth import Drape
+    from garmentsim.render import Lights, Scene, render_correspondence, render_textured
+    from garmentsim.render.cli import correspondence_panels
+    from garmentsim.render.compare import pyvista_render
+    from garmentsim.render.textures import checkerboard, photo_print, stripes
+    from garmentsim.viz import grid, save_image
+
+    body = Body.default()
+    cache = Path(tempfile.gettempdir()) / "deepiron_fig_cache"
+    cache.mkdir(exist_ok=True)
+    for garment, poses in RENDER_POSES.items():
+        ims, labels = [], []
+        for pose in poses:
+            f = cache / f"{garment}_{pose}.npz"
+            if f.exists():
+                d = Drape.load(f)
+                import patterns
+
+                d.pattern_mesh = patterns.mesh_pattern(patterns.load(garment), d.meta["resolution"])
+            else:
+                d = simulate(garment, body, pose, resolution=0.02)
+                d.save(f, force=True)
+            frame = frame_legs if garment == "pants" else frame_torso
+            cam = frame(body, d.body_vertices, azimuth=20, elevation=8, width=256, height=256)
+            corr = render_correspondence(Scene.from_drapes([d]), cam, lights=Lights.default(), supersample=2,
+                                         ao_rays=8)
+            atlas = d.pattern_mesh.atlas
+            texs = [stripes(atlas, 1024), checkerboard(atlas, 1024), photo_print(atlas, 1024)]
+            row = correspondence_panels(corr) + [render_textured(corr, t) for t in texs]
+            ref = pyvista_render([dict(vertices=d.body_vertices, faces=d.body_faces, color=(0.85, 0.7, 0.55)),
+                                  dict(vertices=d.vertices, faces=d.faces, texture=texs[1], uv=d.uv)], cam,
+                                 lighting=True)
+            ims += row + [ref]
+            labels += [f"{pose}: uv", "garment / body mask", "shading (Lambert + AO)", "stripes", "checks",
+                       "photo print", "pyvista, same camera"]
+        save_image(grid(ims, 7, labels), OUT / f"render_{garment}.png")
+        print("render", garment, flush=True)
+
+
 if __name__ == "__main__":
     import warp as wp
 

@@ -212,9 +212,9 @@ def collide_cloth(
         return
     r = wp.vec3(thickness, thickness, thickness)
     query = wp.mesh_query_aabb(cloth_mesh, x - r, x + r)
-    f = 0
+    f = int(0)
     push = wp.vec3(0.0, 0.0, 0.0)
-    count = 0.0
+    count = float(0.0)
     while wp.mesh_query_aabb_next(query, f):
         ta = tri[f, 0]
         tb = tri[f, 1]
@@ -331,7 +331,7 @@ def count_segment_hits(
     if length < 1.0e-9:
         return
     d = d / length
-    t = 0.0
+    t = float(0.0)
     start = a
     remaining = length
     for _k in range(8):

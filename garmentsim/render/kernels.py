@@ -54,10 +54,10 @@ def cast_primary(
     y = (1.0 - 2.0 * (float(row) + 0.5) / float(height)) * tan_half
     d = wp.normalize(forward + x * right + y * up)
     best = max_t
-    hit = -1
-    hf = -1
-    hu = 0.0
-    hv = 0.0
+    hit = int(-1)
+    hf = int(-1)
+    hu = float(0.0)
+    hv = float(0.0)
     hn = wp.vec3(0.0, 0.0, 0.0)
     for m in range(meshes.shape[0]):
         q = wp.mesh_query_ray(meshes[m], eye, d, best)
@@ -125,7 +125,7 @@ def shade_samples(
     c = wp.vec3(0.0, 0.0, 0.0)
     for k in range(light_dir.shape[0]):
         c = c + light_color[k] * wp.max(0.0, wp.dot(n, light_dir[k]))
-    vis = 1.0
+    vis = float(1.0)
     if ao_rays > 0:
         # frame around n
         t = wp.vec3(1.0, 0.0, 0.0)
@@ -133,14 +133,14 @@ def shade_samples(
             t = wp.vec3(0.0, 1.0, 0.0)
         b1 = wp.normalize(wp.cross(n, t))
         b2 = wp.cross(n, b1)
-        free = 0.0
+        free = float(0.0)
         for r in range(ao_rays):
             u1 = hash_float(tid, r, seed)
             u2 = hash_float(tid, r + 7919, seed)
             rr = wp.sqrt(u1)
             phi = 6.2831853 * u2
             d = wp.normalize(b1 * (rr * wp.cos(phi)) + b2 * (rr * wp.sin(phi)) + n * wp.sqrt(wp.max(0.0, 1.0 - u1)))
-            blocked = 0.0
+            blocked = float(0.0)
             for m in range(meshes.shape[0]):
                 q = wp.mesh_query_ray(meshes[m], p, d, ao_radius)
                 if q.result:
