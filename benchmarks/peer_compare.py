@@ -34,6 +34,7 @@ def run_ours(drape, q0, *, device, frames, substeps, dt):
     solver.weld_seams(True)
     col = BodyCollider(body, model.group_names, device, vertices=drape.body_vertices)
     state = model.state()
+    solver.rebuild_cloth_bvh()
     solver.step(state, state, col, dt)  # warm-up: kernel compiles and graph capture
     wp.synchronize_device(device)
     times = []

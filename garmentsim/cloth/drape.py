@@ -222,6 +222,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     run_phase("dress", int(round(dress_max * cfg.fps)), int(round(dress_min * cfg.fps)), dress_frame)
     solver.hold_attachments(None)
     solver.friction = model.material.friction
+    solver.rebuild_cloth_bvh()  # the dressed shape is far from the flat placement the BVH was built on
     # 2. pose: per-joint slerp from rest to the target over pose_s
     target_rot = body.joint_rotations(pose)
     rest_rot = body.joint_rotations(None)
@@ -239,6 +240,8 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         run_phase("pose", n_pose, n_pose, pose_frame)
     # 3. settle
     collider.hold_still()
+    if n_pose:
+        solver.rebuild_cloth_bvh()
     run_phase("settle", int(round(cfg.settle_max_s * cfg.fps)), 1, lambda k: None)
     q = state.particle_q.numpy().astype(np.float64)
     body_v = collider.points.numpy().astype(np.float64)

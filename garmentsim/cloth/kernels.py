@@ -190,20 +190,22 @@ def collide_body(
 def collide_cloth(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
-    cloth_mesh: wp.uint64,
+    cloth_mesh_id: wp.array(dtype=wp.uint64),
     tri: wp.array2d(dtype=wp.int32),
     excl_offsets: wp.array(dtype=wp.int32),
     excl_faces: wp.array(dtype=wp.int32),
     thickness: float,
+    margin: float,
     q_out: wp.array(dtype=wp.vec3),
 ):
     """Vertex-triangle repulsion between cloth layers: each particle moves away from every non-neighboring
     triangle closer than ``thickness`` by half the overlap (the triangle's particles do their own half).
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,). cloth_mesh: BVH of the cloth triangles at ``q``.
+        q: (V,) positions [m]. inv_mass: (V,). cloth_mesh_id: (1,) id of the BVH of the cloth triangles.
         tri: (F, 3) triangles. excl_offsets, excl_faces: CSR of triangles each vertex ignores (its 2-ring).
-        thickness: layer separation [m]. q_out: (V,) out, corrected positions.
+        thickness: layer separation [m]. margin: extra query padding for a BVH refit earlier in the frame [m].
+        q_out: (V,) out, corrected positions.
     """
     i = wp.tid()
     x = q[i]
@@ -211,7 +213,8 @@ def collide_cloth(
     if inv_mass[i] == 0.0:
         return
     r = wp.vec3(thickness, thickness, thickness)
-    query = wp.mesh_query_aabb(cloth_mesh, x - r, x + r)
+    pad = r + wp.vec3(margin, margin, margin)
+    query = wp.mesh_query_aabb(cloth_mesh_id[0], x - pad, x + pad)
     f = int(0)
     push = wp.vec3(0.0, 0.0, 0.0)
     count = float(0.0)

@@ -89,6 +89,7 @@ class ClothSolver:
         self.max_speed = float(max_speed)
         self.body_query_dist = 0.02  # m: contacts are searched this far from each particle
         self.friction = model.material.friction
+        self.bvh_margin = 0.01  # m: cloth motion within one frame that the once-per-frame BVH refit tolerates
         dev = model.device
         self.device = dev
         n = model.particle_count
@@ -97,15 +98,28 @@ class ClothSolver:
         self.q_prev = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.qd = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.lam = wp.zeros(model.con_i.shape[0], dtype=wp.float32, device=dev)
-        self.cloth_mesh = wp.Mesh(points=self.x, indices=wp.array(model.faces.astype(np.int32).ravel(),
-                                                                    dtype=wp.int32, device=dev))
+        self._cloth_indices = wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev)
+        self._graphs: dict = {}
+        self.cloth_mesh = None
+        self.cloth_mesh_id = None
+        self.rebuild_cloth_bvh()
         self.hold = False
         self.weld = False
         self.hold_heights = wp.zeros(max(model.attachment.shape[0], 1), dtype=wp.float32, device=dev)
         self.use_graph = use_graph and dev.is_cuda
-        self._graphs: dict = {}
 
     # ------------------------------------------------------------------ controls
+    def rebuild_cloth_bvh(self) -> None:
+        """Build the cloth BVH anew on the current positions. On CUDA this replaces the refit (Warp's CUDA refit
+        costs ~20 ms for a 10K-vertex garment, an LBVH build far less); kernels read the mesh id from a device array,
+        so captured graphs stay valid."""
+        self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices,
+                                  bvh_constructor="lbvh" if self.device.is_cuda else None)
+        if self.cloth_mesh_id is None:
+            self.cloth_mesh_id = wp.array([self.cloth_mesh.id], dtype=wp.uint64, device=self.device)
+        else:
+            self.cloth_mesh_id.assign(np.array([self.cloth_mesh.id], dtype=np.uint64))
+
     def set_seam_rest(self, rest: np.ndarray) -> None:
         """Set the seam constraints' rest lengths (S,) [m] (shrinking them closes the seams gradually)."""
         m = self.model
@@ -134,6 +148,11 @@ class ClothSolver:
         """Advance one frame of ``dt`` seconds from ``state_in`` into ``state_out`` (they may be the same)."""
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
+        if self.self_collision:  # once per frame, outside the graph; queries pad their box by bvh_margin
+            if self.device.is_cuda:
+                self.rebuild_cloth_bvh()
+            else:
+                self.cloth_mesh.refit()
         key = (self.hold, self.weld, self.friction, tuple(self.gravity), float(dt), id(body))
         if self.use_graph:
             graph = self._graphs.get(key)
@@ -172,10 +191,9 @@ class ClothSolver:
                 wp.launch(K.hold_height, dim=m.attachment.shape[0], inputs=[self.x, m.attachment, self.hold_heights],
                           device=dev)
             if self.self_collision and s % self.self_collision_every == 0:
-                self.cloth_mesh.refit()
                 wp.launch(K.collide_cloth, dim=n,
-                          inputs=[self.x, m.particle_inv_mass, self.cloth_mesh.id, m.tri_indices, m.excl_offsets,
-                                  m.excl_faces, mat.thickness], outputs=[self.y], device=dev)
+                          inputs=[self.x, m.particle_inv_mass, self.cloth_mesh_id, m.tri_indices, m.excl_offsets,
+                                  m.excl_faces, mat.thickness, self.bvh_margin], outputs=[self.y], device=dev)
             else:
                 wp.copy(self.y, self.x)
             wp.launch(K.collide_body, dim=n,

@@ -29,6 +29,7 @@ def cast_primary(
     vnormals: wp.array(dtype=wp.vec3),
     voffset: wp.array(dtype=wp.int32),
     max_t: float,
+    samples: wp.array(dtype=wp.int32),
     obj: wp.array(dtype=wp.int32),
     face: wp.array(dtype=wp.int32),
     bary: wp.array(dtype=wp.vec2),
@@ -36,18 +37,19 @@ def cast_primary(
     normal: wp.array(dtype=wp.vec3),
     pos: wp.array(dtype=wp.vec3),
 ):
-    """One thread per (sub)pixel of a ``width x height`` grid (row 0 at the top): the nearest hit over all meshes.
+    """One thread per listed (sub)pixel of a ``width x height`` grid (row 0 at the top): the nearest hit over all
+    meshes.
 
     Args:
         eye, right, up, forward: camera frame [m]. tan_half: tan(fov_y / 2). aspect: width / height.
         meshes: (M,) mesh ids, index 0 the body, 1.. the garments.
         vnormals: per-vertex unit normals of all meshes, concatenated; voffset: (M,) each mesh's first entry.
-        max_t: far distance [m].
+        max_t: far distance [m]. samples: (S,) sub-pixel indices to cast (row-major); outputs are written there.
         obj: (N,) out, hit mesh index or -1. face: (N,) out, triangle. bary: (N,) out, barycentrics (u, v) of the
             triangle's first two vertices. depth: (N,) out, distance along the camera axis [m].
         normal: (N,) out, interpolated unit vertex normal facing the camera. pos: (N,) out, hit point [m].
     """
-    tid = wp.tid()
+    tid = samples[wp.tid()]
     row = tid // width
     col = tid - row * width
     x = (2.0 * (float(col) + 0.5) / float(width) - 1.0) * tan_half * aspect

@@ -140,18 +140,24 @@ class Scene:
                    device)
 
 
-def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int):
+def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int, samples: np.ndarray | None = None,
+          out: dict | None = None):
+    """Cast the (listed) sub-pixel rays; ``out`` (arrays of a previous cast) is updated in place when given."""
     r, u, f = camera.basis()
     w, h = camera.width * ss, camera.height * ss
     n = w * h
     dev = scene.device
-    out = dict(obj=wp.zeros(n, dtype=wp.int32, device=dev), face=wp.zeros(n, dtype=wp.int32, device=dev),
-               bary=wp.zeros(n, dtype=wp.vec2, device=dev), depth=wp.zeros(n, dtype=wp.float32, device=dev),
-               normal=wp.zeros(n, dtype=wp.vec3, device=dev), pos=wp.zeros(n, dtype=wp.vec3, device=dev))
-    wp.launch(K.cast_primary, dim=n,
+    if out is None:
+        out = dict(obj=wp.zeros(n, dtype=wp.int32, device=dev), face=wp.zeros(n, dtype=wp.int32, device=dev),
+                   bary=wp.zeros(n, dtype=wp.vec2, device=dev), depth=wp.zeros(n, dtype=wp.float32, device=dev),
+                   normal=wp.zeros(n, dtype=wp.vec3, device=dev), pos=wp.zeros(n, dtype=wp.vec3, device=dev))
+    idx = np.arange(n, dtype=np.int32) if samples is None else np.asarray(samples, np.int32)
+    if len(idx) == 0:
+        return out
+    wp.launch(K.cast_primary, dim=len(idx),
               inputs=[wp.vec3(*camera.eye), wp.vec3(*r), wp.vec3(*u), wp.vec3(*f),
                       float(np.tan(np.deg2rad(camera.fov_y) / 2)), camera.width / camera.height, w, h, ids,
-                      scene.vnormals, scene.voffset, 100.0],
+                      scene.vnormals, scene.voffset, 100.0, wp.array(idx, dtype=wp.int32, device=dev)],
               outputs=[out["obj"], out["face"], out["bary"], out["depth"], out["normal"], out["pos"]], device=dev)
     return out
 
@@ -187,7 +193,8 @@ def render_correspondence(scene: Scene, camera: Camera, *, lights: Lights | None
     ss = max(int(supersample), 1)
     h, w = camera.height, camera.width
     hits = _cast(scene, camera, scene.ids, ss)
-    shade = _shade(scene, hits, scene.ids, lights, ao_rays, ao_radius, seed).numpy()
+    shade_all = _shade(scene, hits, scene.ids, lights, ao_rays, ao_radius, seed).numpy()
+    shade = shade_all
     obj = _blocks(hits["obj"].numpy(), h, w, ss)
     face = _blocks(hits["face"].numpy(), h, w, ss)
     bary = _blocks(hits["bary"].numpy(), h, w, ss)
@@ -233,8 +240,19 @@ def render_correspondence(scene: Scene, camera: Camera, *, lights: Lights | None
     dep = (depth * hit).sum(-1) / n_hit
     g_shade = (shade * garment[..., None]).sum(2) / np.maximum(garment.sum(-1), 1)[..., None]
     # body with the garment removed (what the garment covers), for compositing any texture
-    bhits = _cast(scene, camera, scene.body_ids, ss)
-    bshade = _blocks(_shade(scene, bhits, scene.body_ids, lights, ao_rays, ao_radius, seed).numpy(), h, w, ss)
+    # only the sub-samples that hit a garment need a second ray; elsewhere the first cast already saw the body
+    obj_flat = hits["obj"].numpy()
+    bhits = {k: wp.clone(v) for k, v in hits.items()}
+    _cast(scene, camera, scene.body_ids, ss, np.flatnonzero(obj_flat >= 1), out=bhits)
+    bshade = shade_all.copy()
+    redo = np.flatnonzero(obj_flat >= 1)
+    if len(redo):
+        only = bhits["obj"].numpy()
+        keep = np.full(len(only), -1, np.int32)
+        keep[redo] = only[redo]  # shade just the re-cast samples
+        sub = dict(bhits, obj=wp.array(keep, dtype=wp.int32, device=scene.device))
+        bshade[redo] = _shade(scene, sub, scene.body_ids, lights, ao_rays, ao_radius, seed).numpy()[redo]
+    bshade = _blocks(bshade, h, w, ss)
     bobj = _blocks(bhits["obj"].numpy(), h, w, ss) == 0
     b_cov = bobj.mean(-1).astype(np.float32)
     b_shade = (bshade * bobj[..., None]).sum(2) / np.maximum(bobj.sum(-1), 1)[..., None]
