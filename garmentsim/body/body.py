@@ -155,6 +155,7 @@ class Body:
         if len(self.parts) == 0:
             self.parts = np.full(len(self.skin_rest), PART_NAMES.index("torso"), np.int8)
         self._skinners: dict[str, object] = {}
+        self._levels = _depth_levels(np.asarray(self.parents, np.int64)) if len(self.joint_names) else []
         self.rest_vertices = self.skin_rest.copy() if not self.posable else self._skin_np(self.bind)
 
     # ------------------------------------------------------------------ construction
@@ -255,9 +256,12 @@ class Body:
         local[:, :3, :3] = rotations
         local[:, :3, 3] = self.joint_positions - np.einsum("jab,jb->ja", rotations, self.joint_positions)
         world = np.empty_like(local)
-        for j in range(J):  # parents precede children (checked at load)
-            p = self.parents[j]
-            world[j] = local[j] if p < 0 else world[p] @ local[j]
+        for level in self._levels:  # one batched product per depth of the skeleton
+            p = self.parents[level]
+            if p[0] < 0:
+                world[level] = local[level]
+            else:
+                world[level] = world[p] @ local[level]
         return world @ self.bind
 
     def transforms(self, pose: Pose | str | dict | None) -> np.ndarray:
@@ -388,6 +392,16 @@ class Body:
     def pose_is_clear(self, vertices: np.ndarray, *, tolerance: int = 5) -> bool:
         """True when no checked limb has more than ``tolerance`` vertices deep inside another part."""
         return all(c <= tolerance for c in self.interpenetration(vertices).values())
+
+
+def _depth_levels(parents: np.ndarray) -> list[np.ndarray]:
+    """Bone indices grouped by depth in the skeleton (the root alone first)."""
+    depth = np.zeros(len(parents), np.int64)
+    for j, p in enumerate(parents):
+        if p >= j:
+            raise BodyError(f"bone {j} comes before its parent {p}; parents must precede children")
+        depth[j] = 0 if p < 0 else depth[p] + 1
+    return [np.flatnonzero(depth == d) for d in range(depth.max() + 1)]
 
 
 def sample_pose(rng: np.random.Generator, *, spread: float = 0.5, body: Body | None = None,
