@@ -129,7 +129,8 @@ def _smoothstep(t: float) -> float:
 def _progress(total: int, desc: str, enabled: bool):
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, unit="frame")
+    # disable=None: on a terminal only, so logs of batch jobs stay readable
+    return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False, unit="frame")
 
 
 def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None = "walk", *,

@@ -168,7 +168,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     t0 = time.perf_counter()
     buf: list[tuple[dict, dict]] = []  # (arrays, index row)
     n_samples = n_failed = n_new = 0
-    bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=not progress, unit="pose")
+    bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
 
     def flush():
         nonlocal next_shard, buf
