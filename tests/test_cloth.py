@@ -154,9 +154,10 @@ def body():
     return Body.default()
 
 
-@pytest.mark.parametrize("garment", ["tshirt", "pants"])
-def test_coarse_garment_dressed_passes_gates(body, garment):
-    d = simulate(garment, body, None, resolution=COARSE, config=FAST)
+@pytest.mark.parametrize("garment,res", [("tshirt", COARSE), ("pants", 0.025)])
+def test_coarse_garment_dressed_passes_gates(body, garment, res):
+    # pants need <= 2.5 cm edges: at 3 cm the mesh is coarser than the gap between the thighs
+    d = simulate(garment, body, None, resolution=res, config=FAST)
     r = d.report
     assert r.finite and r.passed, r.summary()
     assert r.penetration_p99_mm <= 2.0 and r.seam_gap_max_mm <= 3.0 and r.stretch_p95 <= 0.05

@@ -48,8 +48,8 @@ def _stage_drape(out: Path, force: bool) -> list[str]:
 
     body = Body.default()
     lines = []
-    for garment in ("tshirt", "pants"):
-        d = simulate(garment, body, "walk", resolution=0.03, progress=True)
+    for garment, res in (("tshirt", 0.03), ("pants", 0.025)):
+        d = simulate(garment, body, "walk", resolution=res, progress=True)
         npz = d.save(out / f"{garment}_walk_drape.npz", force=force)
         png = save_image(drape_image(d), out / f"{garment}_walk_drape.png", force=force)
         secs = sum(v for v in d.report.wall_time_s.values())

@@ -63,17 +63,57 @@ def clear_panels(pm, positions: np.ndarray, body, clearance: float = 0.025, step
     return out
 
 
+def core_panels(pm, positions: np.ndarray, axis_x: float, tol: float = 0.03) -> np.ndarray:
+    """(P,) bool: panels that reach the body's midline (bodices, skirt and pants pieces)."""
+    out = np.zeros(len(pm.panel_names), bool)
+    for pid in range(len(pm.panel_names)):
+        x = positions[pm.vertex_panel == pid, 0]
+        out[pid] = x.min() <= axis_x + tol and x.max() >= axis_x - tol
+    return out
+
+
+def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
+    """Move every other panel (sleeves, cuffs, collars) sideways and vertically so that its vertices stitched to the
+    core panels sit where their partners are; depth (y) is kept. Panels attached only to moved panels follow."""
+    pos = positions.copy()
+    placed = core.copy()
+    vp = pm.vertex_panel
+    pairs = pm.seam_pairs
+    for _ in range(len(pm.panel_names)):
+        moved = False
+        for pid in np.flatnonzero(~placed):
+            a, b = pairs[:, 0], pairs[:, 1]
+            mine_a = (vp[a] == pid) & placed[vp[b]]
+            mine_b = (vp[b] == pid) & placed[vp[a]]
+            own = np.concatenate([a[mine_a], b[mine_b]])
+            partner = np.concatenate([b[mine_a], a[mine_b]])
+            if len(own) == 0:
+                continue
+            d = pos[partner].mean(0) - pos[own].mean(0)
+            d[1] = 0.0
+            pos[vp == pid] += d
+            placed[pid] = moved = True
+        if not moved:
+            break
+    return pos
+
+
 def fit_placement(pm, body) -> np.ndarray:
     """(V, 3) initial positions of a :class:`PatternMesh` on ``body``."""
     pos = pm.positions_3d.copy()
     if not is_foreign(pm.pattern):
         return pos
     lm = body_landmarks(body)
-    top = pos[:, 2].max()
-    if top >= GC_TOP_MIN_Z:  # a top: its highest torso point (the neck side points) to our neck base
-        dz = lm["neck"] + 0.01 - top
-    else:  # a bottom: the waistline to our waist
-        dz = lm["waist"] - top
     lo, hi = pos.min(0), pos.max(0)
-    shift = np.array([lm["axis_x"] - 0.5 * (lo[0] + hi[0]), lm["axis_y"] - 0.5 * (lo[1] + hi[1]), dz])
-    return clear_panels(pm, pos + shift, body)
+    shift = np.array([lm["axis_x"] - 0.5 * (lo[0] + hi[0]), lm["axis_y"] - 0.5 * (lo[1] + hi[1]), 0.0])
+    pos = pos + shift
+    core = core_panels(pm, pos, lm["axis_x"])
+    if not core.any():
+        core[:] = True
+    top = pos[np.isin(pm.vertex_panel, np.flatnonzero(core)), 2].max()
+    if top >= GC_TOP_MIN_Z:  # a top: the highest point of its bodice (the neck side points) to our neck base
+        pos[:, 2] += lm["neck"] + 0.01 - top
+    else:  # a bottom: the waistline to our waist
+        pos[:, 2] += lm["waist"] - top
+    pos = attach_to_core(pm, pos, core)
+    return clear_panels(pm, pos, body)

@@ -11,11 +11,14 @@ import warp as wp
 
 from . import kernels as K
 
-#: Default gates: name -> (report field, maximum allowed).
+#: Default gates: name -> (report field, maximum allowed). The issue's gates (penetration p99 <= 2 mm, seam gap
+#: <= 3 mm, stretch p95 <= 5 %, no NaN) plus one that catches a garment caught inside a limb: no cloth vertex deeper
+#: than 10 mm in the body (the 99th percentile alone misses a single stuck vertex).
 GATES = {
     "penetration": ("penetration_p99_mm", 2.0),
     "seam_gap": ("seam_gap_max_mm", 3.0),
     "strain": ("stretch_p95", 0.05),
+    "deep_penetration": ("penetration_max_mm", 10.0),
 }
 
 
