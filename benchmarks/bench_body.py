@@ -53,14 +53,7 @@ def main():
         import torch
 
         m = anny.Anny()
-        pose = named_pose("walk")
-        rots = body.joint_rotations(pose)
-        deltas = {}
-        for j, n in enumerate(body.joint_names):
-            if not np.allclose(rots[j], np.eye(3)):
-                h = torch.eye(4, dtype=torch.float64)[None].clone()
-                h[0, :3, :3] = torch.from_numpy(rots[j])
-                deltas[n] = h
+        deltas = body.anny_pose_parameters(named_pose("walk"))
         with torch.no_grad():
             m(pose_parameters=deltas, phenotype_kwargs={"gender": 1.0})
             t = []

@@ -59,16 +59,10 @@ def _skinning_matches_anny(device):
     body = Body.default()
     pose = named_pose("walk")
     ours = body.pose(pose, device=device)
-    rots = body.joint_rotations(pose)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = anny.Anny()
-    deltas = {}
-    for j, name in enumerate(body.joint_names):
-        if not np.allclose(rots[j], np.eye(3)):
-            h = torch.eye(4, dtype=torch.float64)[None].clone()
-            h[0, :3, :3] = torch.from_numpy(rots[j])
-            deltas[name] = h
+    deltas = body.anny_pose_parameters(pose)
     with torch.no_grad():
         out = m(pose_parameters=deltas, phenotype_kwargs={"gender": 1.0}, pose_parameterization="local-ref")
     ref = out["vertices"][0].double().numpy()

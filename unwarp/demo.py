@@ -58,12 +58,43 @@ def _stage_drape(out: Path, force: bool) -> list[str]:
     return lines
 
 
+def _stage_render(out: Path, force: bool) -> list[str]:
+    import numpy as np
+
+    import patterns
+    from garmentsim import Body
+    from garmentsim.camera import frame_legs, frame_torso
+    from garmentsim.cloth import Drape
+    from garmentsim.render import Scene, render_correspondence, render_textured
+    from garmentsim.render.cli import correspondence_panels, texture_image
+    from garmentsim.render.export import export
+    from garmentsim.viz import save_image
+
+    body = Body.default()
+    lines = []
+    for garment in ("tshirt", "pants"):
+        f = out / f"{garment}_walk_drape.npz"
+        if not f.exists():
+            raise FileNotFoundError(f)
+        drape = Drape.load(f)
+        atlas = patterns.Atlas(patterns.load(garment))
+        frame = frame_legs if garment == "pants" else frame_torso
+        cam = frame(body, drape.body_vertices, azimuth=20, width=256, height=256)
+        corr = render_correspondence(Scene.from_drapes([drape]), cam)
+        texs = [texture_image(t, atlas) for t in ("stripes", "checks", "photo")]
+        png = save_image(np.concatenate(correspondence_panels(corr) + [render_textured(corr, t) for t in texs], 1),
+                         out / f"{garment}_walk_render.png", force=force)
+        glb = export(drape, out / f"{garment}_walk_photo.glb", texture=texs[2], force=force)[0]
+        lines.append(f"{garment}: uv, mask, shading, stripes, checks, photo -> {png.name}; textured {glb.name}")
+    return lines
+
+
 # (name, description, runner or None while the stage does not exist yet)
 STAGES = [
     ("patterns", "sewing patterns, panel meshes and texture atlas", _stage_patterns),
     ("body", "posable anny body (garmentsim.body)", _stage_body),
     ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", _stage_drape),
-    ("render", "ray-cast correspondences and training data (garmentsim.render)", None),
+    ("render", "ray-cast correspondences, textured renders and exports (garmentsim.render)", _stage_render),
     ("unwarp", "texture unwarper: image -> atlas texture (unwarp)", None),
 ]
 

@@ -304,6 +304,20 @@ class Body:
             rots = Y_UP_TO_Z_UP @ rots @ Y_UP_TO_Z_UP.T
         return self.skinner(device).skin(self.bone_transforms(rots), rotations=rots).numpy().astype(np.float64)
 
+    def anny_pose_parameters(self, pose) -> dict:
+        """The pose as anny's own ``pose_parameters`` (``local-ref`` deltas, torch (1, 4, 4) per posed bone), to
+        check our skinning against ``anny.Anny()`` or to hand a pose to anny."""
+        import torch
+
+        rots = self.joint_rotations(pose)
+        deltas = {}
+        for j, name in enumerate(self.joint_names):
+            if not np.allclose(rots[j], np.eye(3)):
+                h = torch.eye(4, dtype=torch.float64)[None].clone()
+                h[0, :3, :3] = torch.from_numpy(rots[j])
+                deltas[name] = h
+        return deltas
+
     def skinner(self, device: str = "cpu"):
         """A per-device :class:`Skinner` holding this body's arrays in Warp (cached)."""
         from .skinning import Skinner
