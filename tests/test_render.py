@@ -176,3 +176,19 @@ def test_dataset_show_cli(body, tmp_path):
     assert main(["dataset", "show", str(tmp_path / "ds"), "--n", "4", "--out", str(tmp_path / "g.png")]) == 0
     assert (tmp_path / "g.png").stat().st_size > 500
     assert patterns.load("tshirt").name == "tshirt"
+
+
+def test_simulate_and_dataset_cli(tmp_path, capsys):
+    from unwarp.cli import main
+
+    out = tmp_path / "d.npz"
+    assert main(["simulate", "tshirt", "--pose", "t-pose", "--resolution", "0.05", "--out", str(out),
+                 "--preview", str(tmp_path / "d.png")]) == 0
+    text = capsys.readouterr().out
+    assert "wrote" in text and ("passes the gates" in text or "FAILED" in text)
+    assert out.exists() and (tmp_path / "d.png").stat().st_size > 1000
+    assert main(["simulate", "tshirt", "--out", str(out)]) == 2  # exists, no --force
+    assert main(["dataset", "generate", "--garment", "tshirt", "--poses", "1", "--views", "1", "--res", "32",
+                 "--resolution", "0.05", "--out", str(tmp_path / "ds")]) == 0
+    assert "samples" in capsys.readouterr().out
+    assert main(["dataset", "generate", "--poses", "1", "--shard", "2/2", "--out", str(tmp_path / "ds2")]) == 2
