@@ -29,6 +29,7 @@ def device_name(device: str) -> str:
 
 def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     from garmentsim import Body, simulate
+    from garmentsim.cloth import SimConfig
 
     body = Body.default()
     t = time.perf_counter()
@@ -39,7 +40,7 @@ def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     frames = sum(r.frames.values())
     return {"garment": garment, "size": size, "vertices": len(d.vertices), "device": device_name(device),
             "sample_s": wall, "sim_s": sim_s, "frames": r.frames, "ms_per_frame": 1e3 * sim_s / frames,
-            "ms_per_substep": 1e3 * sim_s / (frames * 20), "report": r.to_dict(), "drape": d}
+            "ms_per_substep": 1e3 * sim_s / (frames * SimConfig().substeps), "report": r.to_dict(), "drape": d}
 
 
 def main():

@@ -140,14 +140,6 @@ class PatternMesh:
         vis = trimesh.visual.TextureVisuals(uv=self.uv)
         return trimesh.Trimesh(verts, self.faces, visual=vis, process=False)
 
-    def to_trimesh_flat(self):
-        """The flat 2D pattern (z = 0) as a trimesh with UVs, panels laid out as in the atlas."""
-        import trimesh
-
-        lay = self.atlas.layout_positions(self)
-        verts = np.concatenate([lay, np.zeros((len(lay), 1))], axis=1)
-        return trimesh.Trimesh(verts, self.faces, visual=trimesh.visual.TextureVisuals(uv=self.uv), process=False)
-
 
 def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, min_angle: float = 30.0) -> PatternMesh:
     """Mesh every panel of ``pattern`` with target edge length ``resolution`` [m].

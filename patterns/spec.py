@@ -282,12 +282,12 @@ class Pattern:
             "properties": props,
         }
 
-    def save(self, path: str | os.PathLike, *, force: bool = True) -> Path:
+    def save(self, path: str | os.PathLike, *, force: bool = False) -> Path:
         """Write the pattern as a GarmentCode specification JSON, atomically.
 
         Args:
             path: Output file.
-            force: Overwrite an existing file (the CLI passes its ``--force`` flag here).
+            force: Overwrite an existing file.
         """
         path = check_output(path, force)
         atomic_write_text(path, json.dumps(self.to_spec(), indent=2) + "\n")

@@ -9,8 +9,6 @@ import argparse
 import time
 from pathlib import Path
 
-from patterns.errors import DeepironError
-
 
 def _stage_patterns(out: Path, force: bool) -> list[str]:
     import patterns
@@ -110,10 +108,7 @@ def run_demo(out: str | Path = "deepiron_demo", *, force: bool = False) -> dict[
             status[name] = "missing"
             continue
         t = time.perf_counter()
-        try:
-            lines = runner(out, force)
-        except DeepironError:
-            raise
+        lines = runner(out, force)
         print(f"[{name}] ok ({time.perf_counter() - t:.1f} s): {desc}")
         for line in lines:
             print(f"    {line}")

@@ -206,7 +206,7 @@ def main() -> None:
             lb = pattern.panels[s.b.panel].edge_length(s.b.edge)
             print(f"{pattern.name}: {s.a.panel}[{s.a.edge}] {la * 100:5.1f} cm <-> {s.b.panel}[{s.b.edge}] "
                   f"{lb * 100:5.1f} cm")
-        print("wrote", pattern.save(HERE / f"{pattern.name}.json"))
+        print("wrote", pattern.save(HERE / f"{pattern.name}.json", force=True))
 
 
 if __name__ == "__main__":
