@@ -1,6 +1,9 @@
 """Per-kernel timing of the cloth solver on one device (for finding hot spots; not a benchmark table).
 
     python benchmarks/profile_solver.py --device cuda:0 --resolution 0.01
+
+Times one frame (graph or not), each kernel of a frame, and the BVH operations (refit and rebuild of the cloth and
+body meshes), on the T-shirt dressed for a few frames.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--resolution", type=float, default=0.01)
+    ap.add_argument("--reps", type=int, default=20)
     args = ap.parse_args()
     wp.config.log_level = wp.LOG_ERROR
     import patterns
@@ -29,64 +33,72 @@ def main():
     m = GarmentBuilder(pm, body).finalize(dev)
     n = m.particle_count
     col = BodyCollider(body, m.group_names, dev)
+    reps = args.reps
 
-    def frame_time(label, **kw):
-        s = ClothSolver(m, **kw)
-        s.weld_seams(True)
-        st = m.state()
-        s.step(st, st, col, 1 / 60)
-        s.step(st, st, col, 1 / 60)
-        wp.synchronize_device(dev)
-        t = time.perf_counter()
-        for _ in range(10):
-            s.step(st, st, col, 1 / 60)
-        wp.synchronize_device(dev)
-        print(f"frame {label:40s} {(time.perf_counter() - t) / 10 * 1e3:8.2f} ms", flush=True)
-        return s
-
-    s = frame_time("default (graph)")
-    frame_time("no graph", use_graph=False)
-    frame_time("no self-collision", self_collision=False)
-    frame_time("iterations=1", iterations=1)
-    frame_time("iterations=1, no self-collision", iterations=1, self_collision=False)
-
-    def k(label, fn, reps=50):
+    def timed(label, fn, reps=reps):
         fn()
         wp.synchronize_device(dev)
         t = time.perf_counter()
         for _ in range(reps):
             fn()
         wp.synchronize_device(dev)
-        print(f"kernel {label:39s} {(time.perf_counter() - t) / reps * 1e3:8.3f} ms", flush=True)
+        ms = (time.perf_counter() - t) / reps * 1e3
+        print(f"{label:52s} {ms:9.3f} ms", flush=True)
+        return ms
 
-    offs = m.color_offsets
-
-    def colors():
-        for c in range(len(offs) - 1):
-            wp.launch(K.solve_distance_constraints, dim=offs[c + 1] - offs[c],
-                      inputs=[s.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance, s.lam,
-                              offs[c], 1e-3], device=dev)
-
-    k(f"constraints, one sweep ({len(offs) - 1} colors)", colors)
-    k("integrate", lambda: wp.launch(K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass,
-                                                                          s.gravity, 1.0, 1e-3],
-                                     outputs=[s.q_prev, s.x], device=dev))
-    k("refit cloth mesh", lambda: s.cloth_mesh.refit())
-    k("rebuild cloth BVH", lambda: s.rebuild_cloth_bvh())
-    k("collide_cloth", lambda: wp.launch(K.collide_cloth, dim=n, inputs=[s.x, m.particle_inv_mass, s.cloth_mesh_id,
-                                                                        m.tri_indices, m.excl_offsets, m.excl_faces,
-                                                                        0.004, 0.01], outputs=[s.y], device=dev))
-    k("collide_body", lambda: wp.launch(K.collide_body, dim=n, inputs=[s.y, s.q_prev, m.particle_inv_mass,
-                                                                      m.vertex_group, col.mesh_ids, col.disp, 0.004,
-                                                                      0.4, 0.02], outputs=[s.x], device=dev))
-    k("weld", lambda: wp.launch(K.weld_seams, dim=n, inputs=[s.x, m.weld_group, m.weld_offsets, m.weld_members],
-                                outputs=[s.y], device=dev))
-    k("velocities", lambda: wp.launch(K.update_velocities, dim=n, inputs=[s.x, s.q_prev, 1e-3, 5.0],
-                                      outputs=[s.qd], device=dev))
-    k("copy", lambda: wp.copy(s.y, s.x))
-    k("lam zero", lambda: s.lam.zero_())
-    print("vertices", n, "constraints", m.con_i.shape[0], "colors", len(offs) - 1,
-          "color sizes min/max", int(np.diff(offs).min()), int(np.diff(offs).max()))
+    st = m.state()
+    s = ClothSolver(m)
+    s.set_gravity(0.0)
+    for _ in range(3):
+        s.step(st, st, col, 1 / 60)
+    timed("frame, default options" + (" (CUDA graph)" if s.use_graph else ""), lambda: s.step(st, st, col, 1 / 60))
+    if s.use_graph:
+        s2 = ClothSolver(m, use_graph=False)
+        timed("frame without graph", lambda: s2.step(st, st, col, 1 / 60), reps=3)
+    s3 = ClothSolver(m, self_collision=False)
+    timed("frame without cloth-cloth contacts", lambda: s3.step(st, st, col, 1 / 60))
+    timed("motion check (count_moving + 8-byte readback)", lambda: s.motion(st, 5e-4))
+    mat = m.material
+    h = 1 / 60 / s.substeps
+    n_con = m.con_i.shape[0]
+    timed("kernel integrate_particles", lambda: wp.launch(
+        K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass, s.gravity, s.ctrl, h],
+        outputs=[s.q_prev, s.y], device=dev))
+    timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
+        K.solve_distance_constraints, dim=n_con, inputs=[s.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest,
+                                                         m.con_compliance, m.con_is_seam, s.ctrl, 0, h],
+        outputs=[s.lam, s.corr], device=dev))
+    timed("kernel apply_constraint_corrections", lambda: wp.launch(
+        K.apply_constraint_corrections, dim=n, inputs=[s.x, s.w, m.particle_inv_mass, s.relax, m.particle_con_offsets,
+                                                       m.particle_cons, s.corr, 1.5], outputs=[s.y], device=dev))
+    timed("kernel find_body_contacts", lambda: wp.launch(
+        K.find_body_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, m.vertex_group, col.mesh_ids, col.disp,
+                                             s.body_query_dist],
+        outputs=[s.contact_point, s.contact_normal, s.contact_disp], device=dev))
+    timed("kernel find_cloth_contacts", lambda: wp.launch(
+        K.find_cloth_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, s.cloth_mesh_id, m.tri_indices,
+                                              m.excl_offsets, m.excl_faces, mat.thickness + s.contact_margin],
+        outputs=[s.candidates], device=dev))
+    timed("kernel resolve_contacts", lambda: wp.launch(
+        K.resolve_contacts, dim=n, inputs=[s.x, s.q_prev, m.particle_inv_mass, m.tri_indices, s.candidates,
+                                           mat.thickness, s.contact_point, s.contact_normal, s.contact_disp,
+                                           mat.thickness, s.ctrl], outputs=[s.z], device=dev))
+    timed("kernel finish_substep", lambda: wp.launch(
+        K.finish_substep, dim=n, inputs=[s.z, s.q_prev, m.weld_group, m.weld_offsets, m.weld_members,
+                                         m.particle_hold_z, s.ctrl, h, s.max_speed], outputs=[s.y, s.qd], device=dev))
+    timed("cloth mesh refit", lambda: s.cloth_mesh.refit())
+    timed("cloth BVH rebuild (new wp.Mesh" + (", LBVH)" if dev != "cpu" else ")"), lambda: s.rebuild_cloth_bvh())
+    timed(f"body move_to (copy + refit of {len(col.meshes)} group meshes)",
+          lambda: col.move_to(col.points, s.substeps))
+    timed("one body mesh refit", lambda: col.meshes[0].refit())
+    skinner = body.skinner(dev)
+    rots = body.joint_rotations("walk")
+    timed("body FK (host) + skinning kernel", lambda: skinner.skin(body.bone_transforms(rots)))
+    cand = s.candidates.numpy()
+    print(f"vertices {n}, triangles {m.tri_count}, constraints {n_con}, substeps {s.substeps}, iterations "
+          f"{s.iterations}; cloth contact candidates per particle: mean {(cand >= 0).sum(1).mean():.2f}")
+    print("launches per frame:", 1 + 2 + s.substeps * (3 + 2 * s.iterations) + s.substeps // s.body_contact_every)
+    np.set_printoptions(precision=3)
 
 
 if __name__ == "__main__":

@@ -62,17 +62,36 @@ def _kernel_closest_point(device):
 
 
 def _kernel_distance_constraint(device):
+    # two particles, one constraint: a full Jacobi sweep (solve + gather, relaxation 1) projects it exactly
     q = wp.array(np.array([[0, 0, 0], [0.3, 0, 0]], np.float32), dtype=wp.vec3, device=device)
     w = wp.array(np.array([1.0, 1.0], np.float32), dtype=wp.float32, device=device)
     ci = wp.array(np.array([0], np.int32), dtype=wp.int32, device=device)
     cj = wp.array(np.array([1], np.int32), dtype=wp.int32, device=device)
     rest = wp.array(np.array([0.2], np.float32), dtype=wp.float32, device=device)
     comp = wp.zeros(1, dtype=wp.float32, device=device)
+    seam = wp.zeros(1, dtype=wp.int32, device=device)
+    ctrl = wp.ones(K.CTRL_SIZE, dtype=wp.float32, device=device)
     lam = wp.zeros(1, dtype=wp.float32, device=device)
-    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, lam, 0, 1e-3], device=device)
-    x = q.numpy()
+    corr = wp.zeros(1, dtype=wp.vec3, device=device)
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, ctrl, 1, 1e-3],
+              outputs=[lam, corr], device=device)
+    off = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
+    adj = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
+    out = wp.zeros_like(q)
+    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, wp.ones(2, dtype=wp.float32, device=device),
+                                                             off, adj, corr, 1.0], outputs=[out], device=device)
+    x = out.numpy()
     assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.2, abs=1e-6)
     np.testing.assert_allclose(x.mean(0), [0.15, 0, 0], atol=1e-6)  # equal masses move equally
+    # a seam constraint's rest length (its initial gap) is scaled by the control value
+    seam.fill_(1)
+    ctrl.assign(np.array([1, 0.5, 0, 0, 0, 0, 0, 0], np.float32))
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, ctrl, 1, 1e-3],
+              outputs=[lam, corr], device=device)
+    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, wp.ones(2, dtype=wp.float32, device=device),
+                                                             off, adj, corr, 1.0], outputs=[out], device=device)
+    x = out.numpy()
+    assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.1, abs=1e-6)
 
 
 def _kernel_body_push_out(device, tmp_path):
@@ -80,26 +99,72 @@ def _kernel_body_push_out(device, tmp_path):
     col = BodyCollider(body, [()], device)
     pts = np.array([[0.0, 0.0, 0.24], [0.0, 0.0, 0.5], [0.1, 0.0, 0.2]], np.float32)
     q = wp.array(pts, dtype=wp.vec3, device=device)
-    out = wp.zeros_like(q)
     w = wp.ones(3, dtype=wp.float32, device=device)
     g = wp.zeros(3, dtype=wp.int32, device=device)
-    wp.launch(K.collide_body, dim=3, inputs=[q, q, w, g, col.mesh_ids, col.disp, 0.004, 0.0, 0.05], outputs=[out],
+    cp, cn, cd = (wp.zeros(3, dtype=wp.vec3, device=device) for _ in range(3))
+    wp.launch(K.find_body_contacts, dim=3, inputs=[q, w, g, col.mesh_ids, col.disp, 0.05], outputs=[cp, cn, cd],
               device=device)
+    n = cn.numpy()
+    assert np.linalg.norm(n[1]) == 0.0  # nothing within the search radius
+    np.testing.assert_allclose(n[0], [0, 0, 1], atol=0.05)  # outward normal of the point inside
+    cand = wp.full((3, 2), -1, dtype=wp.int32, device=device)
+    ctrl = wp.zeros(K.CTRL_SIZE, dtype=wp.float32, device=device)
+    out = wp.zeros_like(q)
+    tri = wp.zeros((1, 3), dtype=wp.int32, device=device)
+    wp.launch(K.resolve_contacts, dim=3, inputs=[q, q, w, tri, cand, 0.004, cp, cn, cd, 0.004, ctrl],
+              outputs=[out], device=device)
     r = np.linalg.norm(out.numpy(), axis=1)
     assert r[0] >= 0.25 - 0.002 + 0.004 - 1e-3 and r[2] >= 0.25 - 0.002 + 0.004 - 1e-3  # pushed out (+thickness)
     assert r[1] == pytest.approx(0.5, abs=1e-6)  # far points untouched
 
 
-def _kernel_weld(device):
+def _kernel_cloth_contacts(device):
+    # a particle 3 mm above a far-away triangle is found and pushed to the layer thickness (half the overlap: the
+    # triangle's own particles take the other half in their threads)
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.2, 0.2, 0.003], [5, 5, 5]], np.float32)
+    q = wp.array(pts, dtype=wp.vec3, device=device)
+    tri = wp.array(np.array([[0, 1, 2]], np.int32), dtype=wp.int32, device=device)
+    mesh = wp.Mesh(points=q, indices=wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device))
+    mid = wp.array([mesh.id], dtype=wp.uint64, device=device)
+    w = wp.ones(5, dtype=wp.float32, device=device)
+    off = wp.zeros(6, dtype=wp.int32, device=device)  # no exclusions
+    ex = wp.zeros(1, dtype=wp.int32, device=device)
+    cand = wp.zeros((5, 3), dtype=wp.int32, device=device)
+    wp.launch(K.find_cloth_contacts, dim=5, inputs=[q, w, mid, tri, off, ex, 0.01], outputs=[cand], device=device)
+    c = cand.numpy()
+    assert c[3].tolist() == [0, -1, -1] and (c[4] == -1).all() and (c[0] == -1).all()  # own triangle skipped
+    zero = wp.zeros(5, dtype=wp.vec3, device=device)
+    out = wp.zeros_like(q)
+    ctrl = wp.zeros(K.CTRL_SIZE, dtype=wp.float32, device=device)
+    wp.launch(K.resolve_contacts, dim=5, inputs=[q, q, w, tri, cand, 0.004, zero, zero, zero, 0.004, ctrl],
+              outputs=[out], device=device)
+    assert out.numpy()[3, 2] == pytest.approx(0.0035, abs=1e-6)
+
+
+def _kernel_finish_substep(device):
     q = wp.array(np.array([[0, 0, 0], [1, 0, 0], [0, 2, 0], [5, 5, 5]], np.float32), dtype=wp.vec3, device=device)
     grp = wp.array(np.array([0, 0, 0, -1], np.int32), dtype=wp.int32, device=device)
     off = wp.array(np.array([0, 3], np.int32), dtype=wp.int32, device=device)
     mem = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
-    out = wp.zeros_like(q)
-    wp.launch(K.weld_seams, dim=4, inputs=[q, grp, off, mem], outputs=[out], device=device)
+    hold = wp.array(np.array([np.nan, np.nan, np.nan, 4.0], np.float32), dtype=wp.float32, device=device)
+    ctrl = wp.array(np.array([0, 0, 1, 1, 0, 0, 0, 0], np.float32), dtype=wp.float32, device=device)  # weld, hold
+    prev = wp.zeros_like(q)
+    out, vel = wp.zeros_like(q), wp.zeros_like(q)
+    wp.launch(K.finish_substep, dim=4, inputs=[q, prev, grp, off, mem, hold, ctrl, 0.5, 100.0], outputs=[out, vel],
+              device=device)
     x = out.numpy()
     np.testing.assert_allclose(x[:3], np.tile([1 / 3, 2 / 3, 0], (3, 1)), atol=1e-6)
-    np.testing.assert_allclose(x[3], [5, 5, 5])
+    np.testing.assert_allclose(x[3], [5, 5, 4])
+    np.testing.assert_allclose(vel.numpy(), x / 0.5, atol=1e-5)
+
+
+def _kernel_count_moving(device):
+    q = wp.array(np.array([[0, 0, 0], [1, 0, 0], [np.nan, 0, 0]], np.float32), dtype=wp.vec3, device=device)
+    ref = wp.array(np.array([[0, 0, 0.002], [1, 0, 0], [0, 0, 0]], np.float32), dtype=wp.vec3, device=device)
+    counts = wp.zeros(2, dtype=wp.int32, device=device)
+    wp.launch(K.count_moving, dim=3, inputs=[q, ref, 1e-3], outputs=[counts], device=device)
+    assert counts.numpy().tolist() == [2, 1]  # the moved one and the NaN one; one NaN
+    assert np.array_equal(ref.numpy()[:2], q.numpy()[:2])
 
 
 def _sphere_drop(device, tmp_path):
@@ -120,7 +185,8 @@ def _sphere_drop(device, tmp_path):
     assert q[:, 2].min() < q[center, 2] - 0.1  # the rest drapes down around it
 
 
-for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_body_push_out, _kernel_weld, _sphere_drop):
+for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_body_push_out, _kernel_cloth_contacts,
+           _kernel_finish_substep, _kernel_count_moving, _sphere_drop):
     add_device_tests(globals(), _f, "test" + _f.__name__)
 
 
@@ -139,7 +205,7 @@ def test_two_panels_close_their_seam(tmp_path):
     gap0 = np.linalg.norm(q0[sp[:, 0]] - q0[sp[:, 1]], axis=1)
     assert gap0.min() > 0.09
     for k in range(60):
-        solver.set_seam_rest(gap0 * max(0.0, 1 - (k + 1) / 30))
+        solver.set_seam_scale(1 - (k + 1) / 30)
         solver.step(state, state, col, 1 / 60)
     q = state.particle_q.numpy()
     gap = np.linalg.norm(q[sp[:, 0]] - q[sp[:, 1]], axis=1)

@@ -26,19 +26,6 @@ def interior_edges(faces: np.ndarray) -> np.ndarray:
     return np.stack([key[idx, 0], key[idx, 1], he[idx, 2], he[idx + 1, 2]], axis=1)
 
 
-def greedy_colors(ci: np.ndarray, cj: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Color constraints (i, j) so that no two of one color share a vertex (greedy, deterministic)."""
-    used = [0] * n_vertices
-    colors = np.empty(len(ci), np.int64)
-    for k, (a, b) in enumerate(zip(ci.tolist(), cj.tolist(), strict=True)):
-        m = used[a] | used[b]
-        c = (~m & (m + 1)).bit_length() - 1  # lowest free color
-        colors[k] = c
-        used[a] |= 1 << c
-        used[b] |= 1 << c
-    return colors
-
-
 def self_collision_exclusions(faces: np.ndarray, n_vertices: int, seam_pairs: np.ndarray, rings: int = 2):
     """Per vertex, the sorted triangles within ``rings`` rings of it on the garment with seams closed.
 
@@ -150,21 +137,26 @@ class GarmentBuilder:
         seams = pm.seam_pairs.astype(np.int64)
         ci = np.concatenate([edges[:, 0], bend[:, 2], seams[:, 0]])
         cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])
-        c_rest = np.concatenate([e_rest, b_rest, np.zeros(len(seams))])
+        # seams start at their gap in the placement and close as the solver scales it to 0
+        gap = np.linalg.norm(self.positions[seams[:, 0]] - self.positions[seams[:, 1]], axis=1) if len(seams) else []
+        c_rest = np.concatenate([e_rest, b_rest, np.asarray(gap, np.float64)])
         c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
         c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
         c_type = c_type.astype(np.int8)
-        colors = greedy_colors(ci, cj, n)
-        order = np.lexsort((np.arange(len(ci)), colors))
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
-        ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
-        offsets = [0] + list(np.flatnonzero(np.diff(colors)) + 1) + [len(ci)]
-        seam_con = inv[len(edges) + len(bend):]
+        seam_con = np.arange(len(edges) + len(bend), len(ci))
+        # particle -> constraint adjacency for the Jacobi gather: 2c (first particle) or 2c + 1 (second)
+        ends = np.concatenate([ci, cj])
+        code = np.concatenate([2 * np.arange(len(ci)), 2 * np.arange(len(ci)) + 1])
+        order = np.lexsort((code, ends))
+        adj = code[order]
+        con_count = np.bincount(ends, minlength=n)
+        adj_off = np.concatenate([[0], np.cumsum(con_count)])
         groups, group_names = collision_groups(pm)
         ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
         weld, w_off, w_mem = seam_groups(seams, n)
         att = pm.attachment.astype(np.int32)
+        hold_z = np.full(n, np.nan)
+        hold_z[att] = self.positions[att, 2]
 
         def arr(x, dtype):
             return wp.array(x, dtype=dtype, device=device)
@@ -182,11 +174,15 @@ class GarmentBuilder:
             con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
             con_rest=arr(c_rest.astype(np.float32), wp.float32),
             con_compliance=arr(c_comp.astype(np.float32), wp.float32),
+            con_is_seam=arr((c_type == SEAM).astype(np.int32), wp.int32),
+            particle_con_offsets=arr(adj_off.astype(np.int32), wp.int32), particle_cons=arr(adj.astype(np.int32),
+                                                                                            wp.int32),
+            particle_hold_z=arr(hold_z.astype(np.float32), wp.float32),
             vertex_group=arr(groups, wp.int32),
             excl_offsets=arr(ex_off, wp.int32), excl_faces=arr(ex_f, wp.int32),
             attachment=arr(att, wp.int32),
             weld_group=arr(weld, wp.int32), weld_offsets=arr(w_off, wp.int32), weld_members=arr(w_mem, wp.int32),
-            con_type=c_type, con_rest_np=c_rest, seam_con=seam_con, color_offsets=[int(o) for o in offsets],
+            con_type=c_type, con_rest_np=c_rest, seam_con=seam_con, particle_con_count=con_count,
             group_names=group_names, edges=edges, edge_rest=e_rest, faces=faces, seam_pairs_np=seams,
             attachment_np=att.astype(np.int64),
         )

@@ -39,8 +39,10 @@ class SimConfig:
             for ``static_frames`` frames.
         static_frames: See above.
         weld_after_s: The seams weld (their partners move as one) this long after they have closed [s].
-        dress_friction: Body friction while dressing (the garment slides into place; the material's friction
-            applies from the pose phase on).
+        dress_friction: Body friction while the seams close (the panels slide into place; the material's friction
+            applies once they have welded).
+        settle_damping: Velocity damping rate while dressing and settling [1/s] (these phases look for the
+            static state, not the motion; the pose phase uses the material's damping).
         self_collision: Cloth-cloth repulsion.
     """
 
@@ -58,6 +60,7 @@ class SimConfig:
     self_collision: bool = True
     weld_after_s: float = 0.2
     dress_friction: float = 0.0
+    settle_damping: float = 8.0
 
 
 @dataclass(eq=False)
@@ -175,12 +178,11 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     dt = 1.0 / cfg.fps
     report = DrapeReport()
     seam = model.seam_pairs_np
-    gap0 = np.linalg.norm(positions[seam[:, 0]] - positions[seam[:, 1]], axis=1) if len(seam) else np.zeros(0)
-    heights = positions[model.attachment_np, 2] if len(model.attachment_np) else None
 
     def run_phase(name: str, max_frames: int, min_frames: int, before_frame) -> None:
         t0 = time.perf_counter()
-        prev = state.particle_q.numpy()
+        solver.motion(state, cfg.static_tol)  # reference positions for the first frame
+        allowed = int(0.01 * model.particle_count)  # "static": the 99th percentile of displacement below static_tol
         calm = 0
         done_static = False
         bar = _progress(max_frames, f"{pattern.name}: {name}", progress)
@@ -188,13 +190,11 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         for k in range(max_frames):
             before_frame(k)
             solver.step(state, state, collider, dt)
-            cur = state.particle_q.numpy()
-            disp = np.linalg.norm(cur - prev, axis=1)
-            prev = cur
+            moving, bad = solver.motion(state, cfg.static_tol)
             bar.update(1)
-            if not np.all(np.isfinite(disp)):
+            if bad:
                 break
-            calm = calm + 1 if np.percentile(disp, 99) < cfg.static_tol else 0
+            calm = calm + 1 if moving <= allowed else 0
             if k + 1 >= min_frames and calm >= cfg.static_frames:
                 done_static = True
                 break
@@ -210,20 +210,20 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         closing = len(seam) and t < cfg.seam_close_s + cfg.weld_after_s
         solver.set_gravity(0.0 if closing else 1.0)
         if len(seam):
-            solver.set_seam_rest(gap0 * max(0.0, 1.0 - t / cfg.seam_close_s))
-            if not closing:
-                solver.weld_seams(True)
-        solver.hold_attachments(heights if t < cfg.hold_s else None)
+            solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
+            solver.weld_seams(not closing)
+        solver.hold_attachments(t < cfg.hold_s)
+        solver.set_friction(cfg.dress_friction if closing else model.material.friction)
         collider.hold_still()
 
-    solver.friction = cfg.dress_friction
+    solver.set_damping(cfg.settle_damping)
     # never stop dressing before the seams have closed and welded
     dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(seam) else 0.0)
     dress_max = max(cfg.dress_max_s, dress_min)
     run_phase("dress", int(round(dress_max * cfg.fps)), int(round(dress_min * cfg.fps)), dress_frame)
-    solver.hold_attachments(None)
-    solver.friction = model.material.friction
-    solver.rebuild_cloth_bvh()  # the dressed shape is far from the flat placement the BVH was built on
+    solver.hold_attachments(False)
+    solver.set_friction(model.material.friction)
+    solver.rebuild_cloth_bvh(state)  # the dressed shape is far from the flat placement the BVH was built on
     # 2. pose: per-joint slerp from rest to the target over pose_s
     target_rot = body.joint_rotations(pose)
     rest_rot = body.joint_rotations(None)
@@ -238,11 +238,13 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         collider.move_to(verts, cfg.substeps)
 
     if n_pose:
+        solver.set_damping(model.material.damping)
         run_phase("pose", n_pose, n_pose, pose_frame)
     # 3. settle
+    solver.set_damping(cfg.settle_damping)
     collider.hold_still()
     if n_pose:
-        solver.rebuild_cloth_bvh()
+        solver.rebuild_cloth_bvh(state)
     run_phase("settle", int(round(cfg.settle_max_s * cfg.fps)), 1, lambda k: None)
     q = state.particle_q.numpy().astype(np.float64)
     body_v = collider.points.numpy().astype(np.float64)

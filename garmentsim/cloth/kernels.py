@@ -1,12 +1,29 @@
-"""Warp kernels of the cloth simulator (XPBD with graph-colored Gauss-Seidel, body and cloth collisions).
+"""Warp kernels of the cloth simulator: small-step XPBD with Jacobi constraint sweeps, and contacts found once
+per frame and resolved every substep.
 
-Every kernel runs one thread per element, writes only its own element (no atomics), and is therefore deterministic on
-every device.
+Every kernel runs one thread per element and writes only its own element, so results are deterministic on every
+device (the one atomic, in :func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and
+:func:`find_cloth_contacts` query the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` x
+(:func:`solve_distance_constraints` + :func:`apply_constraint_corrections`), :func:`resolve_contacts`,
+:func:`finish_substep`.
+
+Run-time switches live in a small ``ctrl`` array (see the ``CTRL_*`` indices) so that one captured CUDA graph serves
+every phase of a simulation.
 """
 
 from __future__ import annotations
 
 import warp as wp
+
+CTRL_GRAVITY = wp.constant(0)  #: gravity scale (0 while the seams close)
+CTRL_SEAM = wp.constant(1)  #: seam rest-length scale (1 -> 0 while the seams close)
+CTRL_WELD = wp.constant(2)  #: 1: seam groups move as one
+CTRL_HOLD = wp.constant(3)  #: 1: attachment vertices are held at their height
+CTRL_FRICTION = wp.constant(4)  #: body friction coefficient
+CTRL_DAMPING = wp.constant(5)  #: velocity damping rate [1/s]
+CTRL_SIZE = 8
+MAX_CANDIDATES = wp.constant(8)  #: most cloth-contact candidates a particle keeps
+
 
 
 @wp.kernel
@@ -15,7 +32,7 @@ def integrate_particles(
     qd: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     gravity: wp.vec3,
-    damping: float,
+    ctrl: wp.array(dtype=wp.float32),
     dt: float,
     q_prev: wp.array(dtype=wp.vec3),
     q_pred: wp.array(dtype=wp.vec3),
@@ -24,8 +41,9 @@ def integrate_particles(
 
     Args:
         q: (V,) positions [m]. qd: (V,) velocities [m/s]. inv_mass: (V,) [1/kg]; 0 pins a particle.
-        gravity: [m/s^2]. damping: velocity damping rate [1/s]. dt: substep [s].
-        q_prev: (V,) out, positions at the substep start. q_pred: (V,) out, predicted positions.
+        gravity: [m/s^2], scaled by ``ctrl[CTRL_GRAVITY]``. ctrl: (CTRL_SIZE,) run-time switches (gravity scale,
+            damping rate ``ctrl[CTRL_DAMPING]`` [1/s]). dt: substep [s].
+        q_prev: (V,) out, positions at the substep start. q_pred: (V,) out, predicted positions (may alias ``q``).
     """
     i = wp.tid()
     x = q[i]
@@ -33,7 +51,7 @@ def integrate_particles(
     if inv_mass[i] == 0.0:
         q_pred[i] = x
         return
-    v = (qd[i] + gravity * dt) * wp.max(0.0, 1.0 - damping * dt)
+    v = (qd[i] + gravity * (ctrl[CTRL_GRAVITY] * dt)) * wp.max(0.0, 1.0 - ctrl[CTRL_DAMPING] * dt)
     q_pred[i] = x + v * dt
 
 
@@ -45,34 +63,84 @@ def solve_distance_constraints(
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
-    lam: wp.array(dtype=wp.float32),
-    offset: int,
+    is_seam: wp.array(dtype=wp.int32),
+    ctrl: wp.array(dtype=wp.float32),
+    first: int,
     dt: float,
+    lam: wp.array(dtype=wp.float32),
+    corr: wp.array(dtype=wp.vec3),
 ):
-    """XPBD distance constraints of one color (they share no particle), updating both particles in place.
+    """One Jacobi sweep of XPBD distance constraints ``C = |x_i - x_j| - rest``: every constraint computes its
+    multiplier step from the same positions; :func:`apply_constraint_corrections` gathers them per particle.
 
     Args:
-        q: (V,) positions [m], updated. inv_mass: (V,) [1/kg].
-        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m]. compliance: (C,) [m/N].
-        lam: (C,) accumulated Lagrange multipliers [N s^2], updated. offset: first constraint of this color.
-        dt: substep [s].
+        q: (V,) positions [m]. inv_mass: (V,) [1/kg].
+        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
+            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+        ctrl: run-time switches. first: 1 on the first sweep of a substep (multipliers start at 0). dt: substep [s].
+        lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
+        corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
-    c = wp.tid() + offset
+    c = wp.tid()
     i = con_i[c]
     j = con_j[c]
     wi = inv_mass[i]
     wj = inv_mass[j]
+    lc = float(0.0)
+    if first == 0:
+        lc = lam[c]
     d = q[i] - q[j]
     length = wp.length(d)
     if length < 1.0e-9 or wi + wj == 0.0:
+        corr[c] = wp.vec3(0.0, 0.0, 0.0)
+        lam[c] = lc
         return
-    n = d / length
+    r = rest[c]
+    if is_seam[c] != 0:
+        r = r * ctrl[CTRL_SEAM]
     alpha = compliance[c] / (dt * dt)
-    err = length - rest[c]
-    dl = (-err - alpha * lam[c]) / (wi + wj + alpha)
-    lam[c] = lam[c] + dl
-    q[i] = q[i] + wi * dl * n
-    q[j] = q[j] - wj * dl * n
+    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
+    lam[c] = lc + dl
+    corr[c] = d * (dl / length)
+
+
+@wp.kernel
+def apply_constraint_corrections(
+    q: wp.array(dtype=wp.vec3),
+    q_older: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    relax: wp.array(dtype=wp.float32),
+    adj_offsets: wp.array(dtype=wp.int32),
+    adj: wp.array(dtype=wp.int32),
+    corr: wp.array(dtype=wp.vec3),
+    omega: float,
+    q_out: wp.array(dtype=wp.vec3),
+):
+    """Gather the constraint corrections of each particle (Jacobi), in a fixed order, with Chebyshev
+    acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``.
+
+    Args:
+        q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
+            ``omega`` is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles
+            with many constraints, which Jacobi would otherwise over-correct).
+        adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
+            ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
+        omega: Chebyshev weight of this sweep (1: plain Jacobi).
+        q_out: (V,) out, corrected positions.
+    """
+    i = wp.tid()
+    s = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(adj_offsets[i], adj_offsets[i + 1]):
+        e = adj[k]
+        c = e >> 1
+        if (e & 1) == 0:
+            s = s + corr[c]
+        else:
+            s = s - corr[c]
+    x = q[i] + s * (inv_mass[i] * relax[i])
+    if omega != 1.0:
+        x = q_older[i] + (x - q_older[i]) * omega
+    q_out[i] = x
 
 
 @wp.func
@@ -126,152 +194,247 @@ def is_excluded(offsets: wp.array(dtype=wp.int32), faces: wp.array(dtype=wp.int3
 
 
 @wp.kernel
-def collide_body(
+def find_body_contacts(
     q: wp.array(dtype=wp.vec3),
-    q_prev: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     group: wp.array(dtype=wp.int32),
     meshes: wp.array(dtype=wp.uint64),
     body_disp: wp.array(dtype=wp.vec3),
-    thickness: float,
-    friction: float,
     query_dist: float,
-    q_out: wp.array(dtype=wp.vec3),
+    contact_point: wp.array(dtype=wp.vec3),
+    contact_normal: wp.array(dtype=wp.vec3),
+    contact_disp: wp.array(dtype=wp.vec3),
 ):
-    """Push particles out of the body to ``thickness`` above its surface, with Coulomb friction.
-
-    The signed distance comes from the closest point and its normal on the vertex's collision-group mesh. Friction
-    removes tangential motion relative to the body surface, up to ``friction`` times the penetration depth.
+    """Once per frame: each particle's closest point on its collision-group body mesh (the body at the end of the
+    frame) becomes a contact plane that :func:`resolve_contacts` enforces every substep.
 
     Args:
-        q: (V,) positions after the constraint solve [m]. q_prev: (V,) substep start positions [m].
-        inv_mass: (V,). group: (V,) collision group. meshes: (G,) body mesh ids per group.
-        body_disp: (Vb,) body vertex displacement during this substep [m] (zero when the body is still).
-        thickness: offset from the body surface [m]. friction: coefficient. query_dist: search radius [m].
-        q_out: (V,) out, corrected positions.
+        q: (V,) positions [m]. inv_mass: (V,). group: (V,) collision group. meshes: (G,) body mesh ids per group.
+        body_disp: (Vb,) body vertex displacement per substep during this frame [m].
+        query_dist: search radius [m].
+        contact_point: (V,) out, closest body point [m]. contact_normal: (V,) out, outward unit normal, zero where
+            there is no body within ``query_dist``. contact_disp: (V,) out, body displacement per substep at the
+            contact [m] (for friction).
     """
     i = wp.tid()
-    x = q[i]
-    q_out[i] = x
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    contact_normal[i] = zero
+    contact_point[i] = q[i]
+    contact_disp[i] = zero
     if inv_mass[i] == 0.0:
         return
+    x = q[i]
     mesh = meshes[group[i]]
     query = wp.mesh_query_point_sign_normal(mesh, x, query_dist)
     if not query.result:
         return
     cp = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
-    nrm = wp.mesh_eval_face_normal(mesh, query.face)
+    n = wp.mesh_eval_face_normal(mesh, query.face)
     delta = x - cp
     dist = wp.length(delta)
-    sd = query.sign * dist
-    if sd >= thickness:
-        return
-    n = nrm
     if dist > 1.0e-7 and query.sign > 0.0:
         n = delta / dist
-    depth = thickness - sd
-    x_new = x + n * depth
-    # friction against the body's own motion at the contact
     f = query.face
     ia = wp.mesh_get_index(mesh, f * 3 + 0)
     ib = wp.mesh_get_index(mesh, f * 3 + 1)
     ic = wp.mesh_get_index(mesh, f * 3 + 2)
     w = 1.0 - query.u - query.v
-    surf = body_disp[ia] * query.u + body_disp[ib] * query.v + body_disp[ic] * w
-    rel = (x_new - q_prev[i]) - surf
-    tang = rel - wp.dot(rel, n) * n
-    tl = wp.length(tang)
-    if tl > 1.0e-9:
-        x_new = x_new - tang * wp.min(1.0, friction * depth / tl)
-    q_out[i] = x_new
+    contact_point[i] = cp
+    contact_normal[i] = n
+    contact_disp[i] = body_disp[ia] * query.u + body_disp[ib] * query.v + body_disp[ic] * w
 
 
 @wp.kernel
-def collide_cloth(
+def find_cloth_contacts(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     cloth_mesh_id: wp.array(dtype=wp.uint64),
     tri: wp.array2d(dtype=wp.int32),
     excl_offsets: wp.array(dtype=wp.int32),
     excl_faces: wp.array(dtype=wp.int32),
-    thickness: float,
-    margin: float,
-    q_out: wp.array(dtype=wp.vec3),
+    radius: float,
+    candidates: wp.array2d(dtype=wp.int32),
 ):
-    """Vertex-triangle repulsion between cloth layers: each particle moves away from every non-neighboring
-    triangle closer than ``thickness`` by half the overlap (the triangle's particles do their own half).
+    """Once per frame: each particle's nearest non-neighboring cloth triangles within ``radius`` (the layer
+    thickness plus the motion a frame may bring), nearest first, for :func:`resolve_contacts`.
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,). cloth_mesh_id: (1,) id of the BVH of the cloth triangles.
-        tri: (F, 3) triangles. excl_offsets, excl_faces: CSR of triangles each vertex ignores (its 2-ring).
-        thickness: layer separation [m]. margin: extra query padding for a BVH refit earlier in the frame [m].
-        q_out: (V,) out, corrected positions.
+        q: (V,) positions [m]. inv_mass: (V,). cloth_mesh_id: (1,) id of the BVH of the cloth triangles (built or
+            refit on ``q``). tri: (F, 3) triangles. excl_offsets, excl_faces: CSR of the triangles each particle
+            ignores (its seam-aware ring neighborhood). radius: search radius [m].
+        candidates: (V, K) out (K <= MAX_CANDIDATES), triangle indices, -1 where there are fewer than K.
     """
     i = wp.tid()
-    x = q[i]
-    q_out[i] = x
+    kmax = wp.min(candidates.shape[1], MAX_CANDIDATES)
+    ids = wp.vector(-1, -1, -1, -1, -1, -1, -1, -1, dtype=wp.int32)
+    dists = wp.vector(length=MAX_CANDIDATES, dtype=wp.float32)
     if inv_mass[i] == 0.0:
+        for k in range(candidates.shape[1]):
+            candidates[i, k] = -1
         return
-    r = wp.vec3(thickness, thickness, thickness)
-    pad = r + wp.vec3(margin, margin, margin)
-    query = wp.mesh_query_aabb(cloth_mesh_id[0], x - pad, x + pad)
+    x = q[i]
+    r = wp.vec3(radius, radius, radius)
+    query = wp.mesh_query_aabb(cloth_mesh_id[0], x - r, x + r)
     f = int(0)
-    push = wp.vec3(0.0, 0.0, 0.0)
-    count = float(0.0)
+    found = int(0)
+    worst = float(0.0)  # distance of the farthest kept candidate
     while wp.mesh_query_aabb_next(query, f):
         ta = tri[f, 0]
         tb = tri[f, 1]
         tc = tri[f, 2]
-        if ta != i and tb != i and tc != i:
-            a = q[ta]
-            b = q[tb]
-            c = q[tc]
-            lo = wp.min(wp.min(a, b), c) - r
-            hi = wp.max(wp.max(a, b), c) + r
-            near = x[0] >= lo[0] and x[0] <= hi[0] and x[1] >= lo[1] and x[1] <= hi[1] and x[2] >= lo[2]
-            if near and x[2] <= hi[2]:
-                if not is_excluded(excl_offsets, excl_faces, i, f):
-                    cp = closest_on_triangle(x, a, b, c)
-                    d = x - cp
-                    dist = wp.length(d)
-                    if dist < thickness:
-                        n = wp.normalize(wp.cross(b - a, c - a))
-                        if dist > 1.0e-7:
-                            n = d / dist
-                        push = push + n * (0.5 * (thickness - dist))
-                        count = count + 1.0
-    if count > 0.0:
-        q_out[i] = x + push / count
+        a = q[ta]
+        b = q[tb]
+        c = q[tc]
+        lo = wp.min(wp.min(a, b), c) - r
+        hi = wp.max(wp.max(a, b), c) + r
+        inside = x[0] >= lo[0] and x[0] <= hi[0] and x[1] >= lo[1] and x[1] <= hi[1] and x[2] >= lo[2]
+        if inside and x[2] <= hi[2] and ta != i and tb != i and tc != i:
+            if not is_excluded(excl_offsets, excl_faces, i, f):
+                dist = wp.length(x - closest_on_triangle(x, a, b, c))
+                if dist < radius and (found < kmax or dist < worst):
+                    # insert f, keeping the list sorted by distance (ties: lower triangle index first)
+                    slot = wp.min(found, kmax - 1)
+                    while slot > 0 and (dists[slot - 1] > dist or (dists[slot - 1] == dist and ids[slot - 1] > f)):
+                        ids[slot] = ids[slot - 1]
+                        dists[slot] = dists[slot - 1]
+                        slot = slot - 1
+                    ids[slot] = f
+                    dists[slot] = dist
+                    if found < kmax:
+                        found = found + 1
+                    worst = dists[found - 1]
+    for k in range(MAX_CANDIDATES):
+        if k < kmax:
+            candidates[i, k] = ids[k]
 
 
 @wp.kernel
-def hold_height(
-    q: wp.array(dtype=wp.vec3),
-    idx: wp.array(dtype=wp.int32),
-    height: wp.array(dtype=wp.float32),
-):
-    """Keep attachment particles at their held height (z) while the garment settles; x and y stay free."""
-    k = wp.tid()
-    i = idx[k]
-    x = q[i]
-    q[i] = wp.vec3(x[0], x[1], height[k])
-
-
-@wp.kernel
-def update_velocities(
+def resolve_contacts(
     q: wp.array(dtype=wp.vec3),
     q_prev: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    tri: wp.array2d(dtype=wp.int32),
+    candidates: wp.array2d(dtype=wp.int32),
+    cloth_thickness: float,
+    contact_point: wp.array(dtype=wp.vec3),
+    contact_normal: wp.array(dtype=wp.vec3),
+    contact_disp: wp.array(dtype=wp.vec3),
+    body_thickness: float,
+    ctrl: wp.array(dtype=wp.float32),
+    q_out: wp.array(dtype=wp.vec3),
+):
+    """Every substep: cloth-cloth repulsion against the candidate triangles (each particle moves away from a
+    triangle closer than ``cloth_thickness`` by half the overlap, averaged), then the body contact plane: the
+    particle is pushed to ``body_thickness`` above it, with Coulomb friction against the body's own motion.
+
+    Args:
+        q: (V,) positions after the constraint sweeps [m]. q_prev: (V,) substep start [m]. inv_mass: (V,).
+        tri: (F, 3). candidates: (V, K) from :func:`find_cloth_contacts`. cloth_thickness: layer separation [m].
+        contact_point, contact_normal, contact_disp: (V,) from :func:`find_body_contacts`.
+        body_thickness: offset from the body surface [m]. ctrl: run-time switches (friction).
+        q_out: (V,) out, corrected positions.
+    """
+    i = wp.tid()
+    x = q[i]
+    if inv_mass[i] == 0.0:
+        q_out[i] = x
+        return
+    push = wp.vec3(0.0, 0.0, 0.0)
+    count = float(0.0)
+    for k in range(candidates.shape[1]):
+        f = candidates[i, k]
+        if f < 0:
+            break
+        a = q[tri[f, 0]]
+        b = q[tri[f, 1]]
+        c = q[tri[f, 2]]
+        d = x - closest_on_triangle(x, a, b, c)
+        dist = wp.length(d)
+        if dist < cloth_thickness:
+            n = wp.normalize(wp.cross(b - a, c - a))
+            if dist > 1.0e-7:
+                n = d / dist
+            push = push + n * (0.5 * (cloth_thickness - dist))
+            count = count + 1.0
+    if count > 0.0:
+        x = x + push / count
+    n = contact_normal[i]
+    if wp.dot(n, n) > 0.0:
+        sd = wp.dot(x - contact_point[i], n)
+        if sd < body_thickness:
+            depth = body_thickness - sd
+            x = x + n * depth
+            rel = (x - q_prev[i]) - contact_disp[i]
+            tang = rel - wp.dot(rel, n) * n
+            tl = wp.length(tang)
+            if tl > 1.0e-9:
+                x = x - tang * wp.min(1.0, ctrl[CTRL_FRICTION] * depth / tl)
+    q_out[i] = x
+
+
+@wp.kernel
+def finish_substep(
+    q: wp.array(dtype=wp.vec3),
+    q_prev: wp.array(dtype=wp.vec3),
+    weld_group: wp.array(dtype=wp.int32),
+    weld_offsets: wp.array(dtype=wp.int32),
+    weld_members: wp.array(dtype=wp.int32),
+    hold_z: wp.array(dtype=wp.float32),
+    ctrl: wp.array(dtype=wp.float32),
     dt: float,
     max_speed: float,
-    qd: wp.array(dtype=wp.vec3),
+    q_out: wp.array(dtype=wp.vec3),
+    qd_out: wp.array(dtype=wp.vec3),
 ):
-    """``v = (x - x_prev) / dt``, clamped to ``max_speed`` [m/s]."""
+    """End of a substep: welded seam groups move to their mean position, held attachment particles keep their
+    height, and velocities become ``(x - x_prev) / dt`` (clamped to ``max_speed``).
+
+    Args:
+        q: (V,) positions [m]. q_prev: (V,) substep start [m].
+        weld_group: (V,) seam group or -1. weld_offsets: (G+1,) CSR offsets. weld_members: (M,) particles.
+        hold_z: (V,) held height [m] of attachment particles, NaN for the others. ctrl: run-time switches.
+        dt: substep [s]. max_speed: [m/s].
+        q_out: (V,) out, positions [m]. qd_out: (V,) out, velocities [m/s].
+    """
     i = wp.tid()
-    v = (q[i] - q_prev[i]) / dt
-    s = wp.length(v)
-    if s > max_speed:
-        v = v * (max_speed / s)
-    qd[i] = v
+    x = q[i]
+    g = weld_group[i]
+    if g >= 0 and ctrl[CTRL_WELD] > 0.0:
+        s = wp.vec3(0.0, 0.0, 0.0)
+        a = weld_offsets[g]
+        b = weld_offsets[g + 1]
+        for k in range(a, b):
+            s = s + q[weld_members[k]]
+        x = s / float(b - a)
+    hz = hold_z[i]
+    if ctrl[CTRL_HOLD] > 0.0 and not wp.isnan(hz):
+        x = wp.vec3(x[0], x[1], hz)
+    q_out[i] = x
+    v = (x - q_prev[i]) / dt
+    sp = wp.length(v)
+    if sp > max_speed:
+        v = v * (max_speed / sp)
+    qd_out[i] = v
+
+
+@wp.kernel
+def count_moving(
+    q: wp.array(dtype=wp.vec3),
+    q_ref: wp.array(dtype=wp.vec3),
+    tol: float,
+    counts: wp.array(dtype=wp.int32),
+):
+    """Per-frame motion statistics without a host copy: ``counts[0]`` += particles that moved more than ``tol``
+    [m] since ``q_ref``, ``counts[1]`` += particles with a non-finite position; then ``q_ref = q``.
+    (Integer atomics: the totals are exact and deterministic.)"""
+    i = wp.tid()
+    x = q[i]
+    if not (wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(x[2])):
+        wp.atomic_add(counts, 1, 1)
+        wp.atomic_add(counts, 0, 1)
+    elif wp.length(x - q_ref[i]) > tol:
+        wp.atomic_add(counts, 0, 1)
+    q_ref[i] = x
 
 
 @wp.kernel
@@ -359,29 +522,3 @@ def count_segment_hits(
             return
 
 
-@wp.kernel
-def weld_seams(
-    q: wp.array(dtype=wp.vec3),
-    weld_group: wp.array(dtype=wp.int32),
-    group_offsets: wp.array(dtype=wp.int32),
-    group_members: wp.array(dtype=wp.int32),
-    q_out: wp.array(dtype=wp.vec3),
-):
-    """Closed seams: every particle of a seam group (partners joined by stitches, corners included) moves to the
-    group's mean position; other particles are copied.
-
-    Args:
-        q: (V,) positions [m]. weld_group: (V,) group index or -1. group_offsets: (G+1,) CSR offsets.
-        group_members: (M,) particle indices. q_out: (V,) out.
-    """
-    i = wp.tid()
-    g = weld_group[i]
-    if g < 0:
-        q_out[i] = q[i]
-        return
-    s = wp.vec3(0.0, 0.0, 0.0)
-    a = group_offsets[g]
-    b = group_offsets[g + 1]
-    for k in range(a, b):
-        s = s + q[group_members[k]]
-    q_out[i] = s / float(b - a)

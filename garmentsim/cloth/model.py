@@ -16,8 +16,9 @@ STRETCH, BEND, SEAM = 0, 1, 2
 class ClothModel:
     """A finalized garment (built by :class:`GarmentBuilder`). Arrays live on :attr:`device`.
 
-    Constraints of every kind are XPBD distance constraints ``C = |x_i - x_j| - rest``, sorted by graph color so that
-    the constraints of one color share no vertex and are solved in parallel (Gauss-Seidel between colors).
+    Constraints of every kind (stretch edges, bending springs across interior edges, seams) are XPBD distance
+    constraints ``C = |x_i - x_j| - rest``, stored in that order and solved by Jacobi sweeps: each constraint
+    computes its correction in parallel, then each particle gathers its own (:attr:`particle_cons`).
     """
 
     device: object
@@ -46,6 +47,15 @@ class ClothModel:
     con_rest: wp.array = None
     #: (C,) float32 XPBD compliance [m/N].
     con_compliance: wp.array = None
+    #: (C,) int32 1 for seam constraints (their rest length, the initial gap, is scaled while the seams close).
+    con_is_seam: wp.array = None
+    #: (V+1,) int32 CSR offsets into :attr:`particle_cons`.
+    particle_con_offsets: wp.array = None
+    #: (2C,) int32 each particle's constraints, in order: ``2 c`` if it is constraint c's first particle, else
+    #: ``2 c + 1``.
+    particle_cons: wp.array = None
+    #: (V,) float32 height [m] at which attachment particles are held while dressing; NaN for the others.
+    particle_hold_z: wp.array = None
     #: (V,) int32 collision group (index into :attr:`group_names`): which body parts a vertex may touch.
     vertex_group: wp.array = None
     #: (V+1,) int32 offsets into :attr:`excl_faces`.
@@ -63,7 +73,7 @@ class ClothModel:
     con_type: np.ndarray = None  #: (C,) int8 STRETCH / BEND / SEAM
     con_rest_np: np.ndarray = None  #: (C,) float64 rest lengths as built [m]
     seam_con: np.ndarray = None  #: (S,) int64 constraint index of each seam pair
-    color_offsets: list = field(default_factory=list)  #: constraint index where each color starts (+ the end)
+    particle_con_count: np.ndarray = None  #: (V,) int64 constraints per particle
     group_names: list = field(default_factory=list)  #: each group's excluded body parts, e.g. ('leg.R',)
     edges: np.ndarray = None  #: (E, 2) int64 mesh edges
     edge_rest: np.ndarray = None  #: (E,) float64 rest lengths [m]

@@ -1,6 +1,6 @@
-"""The cloth solver: small-step XPBD with graph-colored Gauss-Seidel, body collision with friction, and cloth-cloth
-repulsion. ``solver.step(state_in, state_out, body, dt)`` advances one frame in ``substeps`` substeps; on a CUDA
-device the substep loop is captured in a CUDA graph and replayed."""
+"""The cloth solver: small-step XPBD with Jacobi sweeps, body contacts with friction, and cloth-cloth repulsion.
+``solver.step(state_in, state_out, body, dt)`` advances one frame in ``substeps`` substeps; on a CUDA device the
+frame is captured in a CUDA graph and replayed."""
 
 from __future__ import annotations
 
@@ -63,145 +63,200 @@ class BodyCollider:
 
 
 class ClothSolver:
-    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`.
+    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`, built for few kernel launches.
+
+    Per frame (:meth:`step`): the nearest cloth triangles of each particle are found once, and the closest body point
+    every ``body_contact_every`` substeps; each of the ``substeps`` substeps runs integrate, ``iterations`` Jacobi
+    sweeps with Chebyshev acceleration (two launches each), one contact resolve and one finishing launch (weld, hold,
+    velocities): 3 + 2 x iterations launches. On CUDA the whole frame is one captured graph; the run-time switches
+    (gravity, seam scale, weld, hold, friction, damping) live in a device array, so one graph serves every phase.
 
     Args:
         model: The garment.
         substeps: Substeps per :meth:`step`.
-        iterations: Constraint sweeps per substep.
+        iterations: Jacobi constraint sweeps per substep.
+        relaxation: Jacobi relaxation; a particle's gathered correction is scaled by
+            ``relaxation / sqrt(constraints at the particle)``.
+        chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the sweeps (0: off).
         gravity: (3,) [m/s^2].
         self_collision: Enable cloth-cloth repulsion.
-        self_collision_every: Run it every k-th substep.
+        contact_margin: Cloth motion within one frame that the once-per-frame contact search covers [m].
+        max_candidates: Nearest cloth triangles kept per particle.
+        body_contact_every: Substeps between body-contact searches. Once per frame is not enough: in concave
+            places (the armpit) the closest body point jumps between frames and the cloth settles into a 2-frame
+            cycle; twice per frame it comes to rest.
         max_speed: Velocity clamp [m/s] (safety against blow-ups).
-        use_graph: Capture the substep loop in a CUDA graph on CUDA devices.
+        use_graph: Capture each frame in a CUDA graph on CUDA devices.
     """
 
-    def __init__(self, model: ClothModel, *, substeps: int = 20, iterations: int = 1, gravity=(0.0, 0.0, -9.81),
-                 self_collision: bool = True, self_collision_every: int = 4, max_speed: float = 5.0,
-                 use_graph: bool = True):
+    def __init__(self, model: ClothModel, *, substeps: int = 20, iterations: int = 4, relaxation: float = 1.5,
+                 chebyshev_rho: float = 0.9, gravity=(0.0, 0.0, -9.81), self_collision: bool = True,
+                 contact_margin: float = 0.006, max_candidates: int = 4, body_contact_every: int = 10,
+                 max_speed: float = 5.0, use_graph: bool = True):
         self.model = model
         self.substeps = int(substeps)
         self.iterations = int(iterations)
-        self.gravity_full = wp.vec3(*gravity)
-        self.gravity = self.gravity_full
+        self.gravity = wp.vec3(*gravity)
         self.self_collision = bool(self_collision)
-        self.self_collision_every = max(int(self_collision_every), 1)
         self.max_speed = float(max_speed)
-        self.body_query_dist = 0.02  # m: contacts are searched this far from each particle
-        self.friction = model.material.friction
-        self.bvh_margin = 0.01  # m: cloth motion within one frame that the once-per-frame BVH refit tolerates
+        self.body_query_dist = 0.03  # m: body contacts are searched this far from each particle, once per frame
+        self.contact_margin = float(contact_margin)
+        self.body_contact_every = max(int(body_contact_every), 1)
         dev = model.device
         self.device = dev
         n = model.particle_count
         self.x = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.y = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.z = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.w = wp.zeros(n, dtype=wp.vec3, device=dev)
+        # Chebyshev weights per sweep (Wang 2015): 1, 2 / (2 - rho^2), 4 / (4 - rho^2 omega), ...
+        rho = float(chebyshev_rho)
+        self._omega = [1.0]
+        for it in range(1, self.iterations):
+            self._omega.append(0.0 if rho <= 0 else 2.0 / (2.0 - rho**2) if it == 1 else
+                               4.0 / (4.0 - rho**2 * self._omega[-1]))
+        self._omega = [1.0 if o == 0.0 else o for o in self._omega]
         self.q_prev = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.q_ref = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.qd = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.lam = wp.zeros(model.con_i.shape[0], dtype=wp.float32, device=dev)
+        n_con = model.con_i.shape[0]
+        self.lam = wp.zeros(n_con, dtype=wp.float32, device=dev)
+        self.corr = wp.zeros(n_con, dtype=wp.vec3, device=dev)
+        count = np.maximum(model.particle_con_count, 1).astype(np.float64)
+        self.relax = wp.array((relaxation / np.sqrt(count)).astype(np.float32), dtype=wp.float32, device=dev)
+        self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.contact_disp = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.candidates = wp.full((n, max(int(max_candidates), 1)), -1, dtype=wp.int32, device=dev)
+        self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
+        self._ctrl_np = np.zeros(K.CTRL_SIZE, np.float32)
+        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING]] = (
+            1.0, 1.0, model.material.friction, model.material.damping)
+        self.ctrl = wp.array(self._ctrl_np, dtype=wp.float32, device=dev)
+        self._ctrl_dirty = False
         self._cloth_indices = wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev)
         self._graphs: dict = {}
-        self.cloth_mesh = None
-        self.cloth_mesh_id = None
-        self.rebuild_cloth_bvh()
-        self.hold = False
-        self.weld = False
-        self.hold_heights = wp.zeros(max(model.attachment.shape[0], 1), dtype=wp.float32, device=dev)
+        wp.copy(self.x, model.particle_q0)  # a BVH built on zeros would stay degenerate through every refit
+        self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices)
+        self.cloth_mesh_id = wp.array([self.cloth_mesh.id], dtype=wp.uint64, device=dev)
         self.use_graph = use_graph and dev.is_cuda
 
     # ------------------------------------------------------------------ controls
-    def rebuild_cloth_bvh(self) -> None:
-        """Build the cloth BVH anew on the current positions. On CUDA this replaces the refit (Warp's CUDA refit
-        costs ~20 ms for a 10K-vertex garment, an LBVH build far less); kernels read the mesh id from a device array,
-        so captured graphs stay valid."""
+    def rebuild_cloth_bvh(self, state: ClothState | None = None) -> None:
+        """Build the cloth BVH anew (on ``state``'s positions, else the solver's): after the garment has changed
+        shape a lot (dressed, posed), a refit of the old tree would query slowly. Kernels read the mesh id from a
+        device array, so captured graphs stay valid."""
+        if state is not None:
+            wp.copy(self.x, state.particle_q)
         self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices,
                                   bvh_constructor="lbvh" if self.device.is_cuda else None)
-        if self.cloth_mesh_id is None:
-            self.cloth_mesh_id = wp.array([self.cloth_mesh.id], dtype=wp.uint64, device=self.device)
-        else:
-            self.cloth_mesh_id.assign(np.array([self.cloth_mesh.id], dtype=np.uint64))
+        self.cloth_mesh_id.assign(np.array([self.cloth_mesh.id], dtype=np.uint64))
 
-    def set_seam_rest(self, rest: np.ndarray) -> None:
-        """Set the seam constraints' rest lengths (S,) [m] (shrinking them closes the seams gradually)."""
-        m = self.model
-        full = m.con_rest.numpy()
-        full[m.seam_con] = rest
-        m.con_rest.assign(full)
+    def _set(self, index: int, value: float) -> None:
+        value = np.float32(value)
+        if self._ctrl_np[index] != value:
+            self._ctrl_np[index] = value
+            self._ctrl_dirty = True
+
+    def set_seam_scale(self, scale: float) -> None:
+        """Scale the seam constraints' rest lengths (their initial gaps): 1 -> 0 closes the seams gradually."""
+        self._set(K.CTRL_SEAM, max(float(scale), 0.0))
 
     def set_gravity(self, scale: float) -> None:
         """Scale gravity (0 while the seams close, so panels do not fall through the limbs they wrap)."""
-        self.gravity = self.gravity_full * float(scale)
+        self._set(K.CTRL_GRAVITY, scale)
+
+    def set_friction(self, mu: float) -> None:
+        """Body friction coefficient (the material's by default)."""
+        self._set(K.CTRL_FRICTION, mu)
+
+    def set_damping(self, rate: float) -> None:
+        """Velocity damping rate [1/s] (the material's by default)."""
+        self._set(K.CTRL_DAMPING, rate)
+
+    @property
+    def friction(self) -> float:
+        return float(self._ctrl_np[K.CTRL_FRICTION])
 
     def weld_seams(self, on: bool = True) -> None:
         """Once the seams have closed, weld them: seam groups move as one (their gap stays exactly 0)."""
-        self.weld = bool(on) and self.model.weld_members.shape[0] > 0
+        self._set(K.CTRL_WELD, 1.0 if on and self.model.weld_members.shape[0] > 0 else 0.0)
 
-    def hold_attachments(self, heights: np.ndarray | None) -> None:
-        """Hold the attachment vertices at ``heights`` (A,) [m] (z), or release them with None."""
-        if heights is None or self.model.attachment.shape[0] == 0:
-            self.hold = False
-            return
-        self.hold_heights.assign(np.asarray(heights, np.float32))
-        self.hold = True
+    def hold_attachments(self, on: bool = True) -> None:
+        """Hold the attachment particles (neckline, waistband) at their initial height (z), or release them."""
+        self._set(K.CTRL_HOLD, 1.0 if on else 0.0)
 
     # ------------------------------------------------------------------ stepping
     def step(self, state_in: ClothState, state_out: ClothState, body: BodyCollider, dt: float) -> None:
-        """Advance one frame of ``dt`` seconds from ``state_in`` into ``state_out`` (they may be the same)."""
+        """Advance one frame of ``dt`` seconds from ``state_in`` into ``state_out`` (they may be the same).
+
+        ``body`` is where the body is at the end of the frame (:meth:`BodyCollider.move_to`)."""
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
-        if self.self_collision:  # once per frame, outside the graph; queries pad their box by bvh_margin
-            if self.device.is_cuda:
-                self.rebuild_cloth_bvh()
-            else:
-                self.cloth_mesh.refit()
-        key = (self.hold, self.weld, self.friction, tuple(self.gravity), float(dt), id(body))
+        if self._ctrl_dirty:
+            self.ctrl.assign(self._ctrl_np)
+            self._ctrl_dirty = False
+        if self.self_collision:  # the cloth BVH on the frame's start positions, outside the graph
+            self.cloth_mesh.refit()
         if self.use_graph:
+            key = (float(dt), id(body))
             graph = self._graphs.get(key)
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as cap:
-                    self._substeps(body, dt)
+                    self._frame(body, dt)
                 graph = self._graphs[key] = cap.graph
             wp.capture_launch(graph)
         else:
-            self._substeps(body, dt)
+            self._frame(body, dt)
         wp.copy(state_out.particle_q, self.x)
         wp.copy(state_out.particle_qd, self.qd)
 
-    def _substeps(self, body: BodyCollider, dt: float) -> None:
+    def motion(self, state: ClothState, tol: float) -> tuple[int, int]:
+        """Particles that moved more than ``tol`` [m] since the previous call, and non-finite particles (a short
+        device-side count; the positions are not copied to the host)."""
+        self.counts.zero_()
+        wp.launch(K.count_moving, dim=self.model.particle_count, inputs=[state.particle_q, self.q_ref, float(tol)],
+                  outputs=[self.counts], device=self.device)
+        c = self.counts.numpy()
+        return int(c[0]), int(c[1])
+
+    def _frame(self, body: BodyCollider, dt: float) -> None:
         m = self.model
         mat = m.material
         h = dt / self.substeps
         n = m.particle_count
         dev = self.device
-        offs = m.color_offsets
+        if self.self_collision:
+            wp.launch(K.find_cloth_contacts, dim=n,
+                      inputs=[self.x, m.particle_inv_mass, self.cloth_mesh_id, m.tri_indices, m.excl_offsets,
+                              m.excl_faces, mat.thickness + self.contact_margin], outputs=[self.candidates],
+                      device=dev)
+        else:
+            self.candidates.fill_(-1)
+        n_con = m.con_i.shape[0]
         for s in range(self.substeps):
+            if s % self.body_contact_every == 0:
+                wp.launch(K.find_body_contacts, dim=n,
+                          inputs=[self.x, m.particle_inv_mass, m.vertex_group, body.mesh_ids, body.disp,
+                                  self.body_query_dist],
+                          outputs=[self.contact_point, self.contact_normal, self.contact_disp], device=dev)
             wp.launch(K.integrate_particles, dim=n,
-                      inputs=[self.x, self.qd, m.particle_inv_mass, self.gravity, mat.damping, h],
+                      inputs=[self.x, self.qd, m.particle_inv_mass, self.gravity, self.ctrl, h],
                       outputs=[self.q_prev, self.x], device=dev)
-            self.lam.zero_()
-            for _ in range(self.iterations):
-                for c in range(len(offs) - 1):
-                    wp.launch(K.solve_distance_constraints, dim=offs[c + 1] - offs[c],
-                              inputs=[self.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                      self.lam, offs[c], h], device=dev)
-            if self.weld:
-                wp.launch(K.weld_seams, dim=n, inputs=[self.x, m.weld_group, m.weld_offsets, m.weld_members],
-                          outputs=[self.y], device=dev)
-                wp.copy(self.x, self.y)
-            if self.hold:
-                wp.launch(K.hold_height, dim=m.attachment.shape[0], inputs=[self.x, m.attachment, self.hold_heights],
+            older, cur, nxt = self.w, self.x, self.y
+            for it in range(self.iterations):
+                wp.launch(K.solve_distance_constraints, dim=n_con,
+                          inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                  m.con_is_seam, self.ctrl, 1 if it == 0 else 0, h], outputs=[self.lam, self.corr],
                           device=dev)
-            if self.self_collision and s % self.self_collision_every == 0:
-                wp.launch(K.collide_cloth, dim=n,
-                          inputs=[self.x, m.particle_inv_mass, self.cloth_mesh_id, m.tri_indices, m.excl_offsets,
-                                  m.excl_faces, mat.thickness, self.bvh_margin], outputs=[self.y], device=dev)
-            else:
-                wp.copy(self.y, self.x)
-            wp.launch(K.collide_body, dim=n,
-                      inputs=[self.y, self.q_prev, m.particle_inv_mass, m.vertex_group, body.mesh_ids, body.disp,
-                              mat.thickness, self.friction, self.body_query_dist], outputs=[self.x], device=dev)
-            if self.weld:
-                wp.launch(K.weld_seams, dim=n, inputs=[self.x, m.weld_group, m.weld_offsets, m.weld_members],
-                          outputs=[self.y], device=dev)
-                wp.copy(self.x, self.y)
-            wp.launch(K.update_velocities, dim=n, inputs=[self.x, self.q_prev, h, self.max_speed],
-                      outputs=[self.qd], device=dev)
+                wp.launch(K.apply_constraint_corrections, dim=n,
+                          inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
+                                  m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
+                older, cur, nxt = cur, nxt, older
+            wp.launch(K.resolve_contacts, dim=n,
+                      inputs=[cur, self.q_prev, m.particle_inv_mass, m.tri_indices, self.candidates, mat.thickness,
+                              self.contact_point, self.contact_normal, self.contact_disp, mat.thickness, self.ctrl],
+                      outputs=[self.z], device=dev)
+            wp.launch(K.finish_substep, dim=n,
+                      inputs=[self.z, self.q_prev, m.weld_group, m.weld_offsets, m.weld_members, m.particle_hold_z,
+                              self.ctrl, h, self.max_speed], outputs=[self.x, self.qd], device=dev)
