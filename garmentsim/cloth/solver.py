@@ -75,8 +75,8 @@ class ClothSolver:
         model: The garment.
         substeps: Substeps per :meth:`step`.
         iterations: Jacobi constraint sweeps per substep.
-        relaxation: Jacobi relaxation; a particle's gathered correction is scaled by
-            ``relaxation / sqrt(constraints at the particle)``.
+        relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / G_i``, where
+            ``G_i`` is the share of its constraints' corrections it takes (see :meth:`_update_relaxation`).
         chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the sweeps (0: off).
         gravity: (3,) [m/s^2].
         self_collision: Enable cloth-cloth repulsion.
@@ -122,8 +122,9 @@ class ClothSolver:
         n_con = model.con_i.shape[0]
         self.lam = wp.zeros(n_con, dtype=wp.float32, device=dev)
         self.corr = wp.zeros(n_con, dtype=wp.vec3, device=dev)
-        count = np.maximum(model.particle_con_count, 1).astype(np.float64)
-        self.relax = wp.array((relaxation / np.sqrt(count)).astype(np.float32), dtype=wp.float32, device=dev)
+        self.relaxation = float(relaxation)
+        self.relax = wp.zeros(n, dtype=wp.float32, device=dev)
+        self._relax_h = None
         self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_disp = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -193,6 +194,7 @@ class ClothSolver:
         ``body`` is where the body is at the end of the frame (:meth:`BodyCollider.move_to`)."""
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
+        self._update_relaxation(dt / self.substeps)
         if self._ctrl_dirty:
             self.ctrl.assign(self._ctrl_np)
             self._ctrl_dirty = False
@@ -219,6 +221,25 @@ class ClothSolver:
                   outputs=[self.counts], device=self.device)
         c = self.counts.numpy()
         return int(c[0]), int(c[1])
+
+    def _update_relaxation(self, h: float) -> None:
+        """Per-particle Jacobi relaxation ``relaxation / G_i`` with ``G_i = sum_c w_i / (w_i + w_j + alpha_c)``, the
+        share of its constraints' corrections a particle takes. Where neighbors move against each other (the
+        checkerboard mode), plain Jacobi moves a particle by about ``G_i`` times its error: up to ~5x for a stiff
+        fabric, which diverges. Scaling by ``1 / G_i`` bounds that gain by ``relaxation`` (stable below 2), whatever
+        the stiffness, mass ratio or number of constraints at the particle."""
+        if self._relax_h == h:
+            return
+        m = self.model
+        w = m.particle_inv_mass.numpy().astype(np.float64)
+        ci, cj = m.con_i.numpy(), m.con_j.numpy()
+        alpha = m.con_compliance.numpy().astype(np.float64) / (h * h)
+        denom = w[ci] + w[cj] + alpha
+        share = np.zeros(len(w))
+        np.add.at(share, ci, np.where(denom > 0, w[ci] / np.maximum(denom, 1e-30), 0.0))
+        np.add.at(share, cj, np.where(denom > 0, w[cj] / np.maximum(denom, 1e-30), 0.0))
+        self.relax.assign((self.relaxation / np.maximum(share, 1.0)).astype(np.float32))
+        self._relax_h = h
 
     def _frame(self, body: BodyCollider, dt: float) -> None:
         m = self.model
