@@ -289,3 +289,30 @@ def test_drape_save_load_and_cli(body, tmp_path, capsys):
     assert "silk" in capsys.readouterr().err
     with pytest.raises(SimulationError):
         Drape.load(tmp_path / "missing.npz")
+
+
+def test_jacobi_solver_dresses_coarse_tshirt(body):
+    # the GPU default, run here on the CPU: same gates
+    cfg = SimConfig(dress_min_s=0.8, dress_max_s=1.2, pose_s=1.0, settle_max_s=0.5, method="jacobi")
+    d = simulate("tshirt", body, None, resolution=COARSE, config=cfg)
+    assert d.report.passed, d.report.summary()
+    assert d.vertices[:, 2].max() > 0.40
+
+
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+def test_graph_replay_matches_plain_launches(body, method):
+    pm = patterns.mesh_pattern(patterns.load("tshirt"), 0.05)
+    model = GarmentBuilder(pm, body).finalize("cpu")
+    col = BodyCollider(body, model.group_names, "cpu")
+    out = []
+    for graph in (True, False):
+        s = ClothSolver(model, method=method, use_graph=graph)
+        s.set_gravity(0.5)
+        st = model.state()
+        for k in range(4):
+            s.set_seam_scale(1 - 0.2 * k)  # switches change between frames: the graph reads them from the device
+            s.step(st, st, col, 1 / 60)
+        out.append(st.particle_q.numpy().copy())
+    assert np.array_equal(out[0], out[1])
+    with pytest.raises(SimulationError):
+        ClothSolver(model, method="newton")

@@ -26,6 +26,19 @@ def interior_edges(faces: np.ndarray) -> np.ndarray:
     return np.stack([key[idx, 0], key[idx, 1], he[idx, 2], he[idx + 1, 2]], axis=1)
 
 
+def greedy_colors(ci: np.ndarray, cj: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Color constraints (i, j) so that no two of one color share a vertex (greedy, deterministic)."""
+    used = [0] * n_vertices
+    colors = np.empty(len(ci), np.int64)
+    for k, (a, b) in enumerate(zip(ci.tolist(), cj.tolist(), strict=True)):
+        m = used[a] | used[b]
+        c = (~m & (m + 1)).bit_length() - 1  # lowest free color
+        colors[k] = c
+        used[a] |= 1 << c
+        used[b] |= 1 << c
+    return colors
+
+
 def self_collision_exclusions(faces: np.ndarray, n_vertices: int, seam_pairs: np.ndarray, rings: int = 2):
     """Per vertex, the sorted triangles within ``rings`` rings of it on the garment with seams closed.
 
@@ -143,7 +156,14 @@ class GarmentBuilder:
         c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
         c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
         c_type = c_type.astype(np.int8)
-        seam_con = np.arange(len(edges) + len(bend), len(ci))
+        # sorted by graph color: the constraints of one color share no particle (Gauss-Seidel solves a color at once)
+        colors = greedy_colors(ci, cj, n)
+        order = np.lexsort((np.arange(len(ci)), colors))
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
+        color_offsets = [0] + [int(o) for o in np.flatnonzero(np.diff(colors)) + 1] + [len(ci)]
+        seam_con = inv[len(edges) + len(bend):]
         # particle -> constraint adjacency for the Jacobi gather: 2c (first particle) or 2c + 1 (second)
         ends = np.concatenate([ci, cj])
         code = np.concatenate([2 * np.arange(len(ci)), 2 * np.arange(len(ci)) + 1])
@@ -183,6 +203,7 @@ class GarmentBuilder:
             attachment=arr(att, wp.int32),
             weld_group=arr(weld, wp.int32), weld_offsets=arr(w_off, wp.int32), weld_members=arr(w_mem, wp.int32),
             con_type=c_type, con_rest_np=c_rest, seam_con=seam_con, particle_con_count=con_count,
+            color_offsets=color_offsets,
             group_names=group_names, edges=edges, edge_rest=e_rest, faces=faces, seam_pairs_np=seams,
             attachment_np=att.astype(np.int64),
         )

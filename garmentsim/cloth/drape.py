@@ -14,7 +14,7 @@ import warp as wp
 from ..body import Body, Pose
 from ..body.pose import as_pose
 from ..errors import SimulationError
-from .builder import GarmentBuilder
+from .builder import SEAM_COMPLIANCE, GarmentBuilder
 from .materials import Material
 from .report import GATES, DrapeReport, measure_drape
 from .solver import BodyCollider, ClothSolver
@@ -29,7 +29,9 @@ class SimConfig:
     Attributes:
         fps: Frames per second; one frame = one solver step [1/s].
         substeps: Solver substeps per frame.
-        iterations: Constraint sweeps per substep.
+        iterations: Constraint sweeps per substep (None: the solver's default for its method).
+        method: Constraint solver, ``"auto"`` (Gauss-Seidel on the CPU, Jacobi on CUDA), ``"gauss-seidel"`` or
+            ``"jacobi"`` (see :class:`ClothSolver`).
         seam_close_s: Time over which seam rest lengths shrink from their initial gap to 0 [s]; gravity is off
             until they have closed and welded, so panels cannot fall through the limbs they wrap.
         hold_s: Attachment edges are held at their height this long [s].
@@ -39,6 +41,7 @@ class SimConfig:
             for ``static_frames`` frames.
         static_frames: See above.
         weld_after_s: The seams weld (their partners move as one) this long after they have closed [s].
+        seam_close_compliance: Compliance of the seam constraints while they close [m/N] (then nearly rigid).
         dress_friction: Body friction while the seams close (the panels slide into place; the material's friction
             applies once they have welded).
         settle_damping: Velocity damping rate while dressing and settling [1/s] (these phases look for the
@@ -48,7 +51,8 @@ class SimConfig:
 
     fps: float = 60.0
     substeps: int = 20
-    iterations: int = 4
+    iterations: int | None = None
+    method: str = "auto"
     seam_close_s: float = 0.6
     hold_s: float = 1.0
     dress_min_s: float = 1.0
@@ -60,6 +64,7 @@ class SimConfig:
     self_collision: bool = True
     weld_after_s: float = 0.2
     dress_friction: float = 0.0
+    seam_close_compliance: float = 1.0e-6
     settle_damping: float = 8.0
 
 
@@ -172,7 +177,8 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     dev = wp.get_device(device)
     builder = GarmentBuilder(pm, body, material=material, positions=positions)
     model = builder.finalize(dev)
-    solver = ClothSolver(model, substeps=cfg.substeps, iterations=cfg.iterations, self_collision=cfg.self_collision)
+    solver = ClothSolver(model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
+                         self_collision=cfg.self_collision)
     collider = BodyCollider(body, model.group_names, dev, vertices=body.rest_vertices)
     state = model.state()
     dt = 1.0 / cfg.fps
@@ -211,6 +217,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         solver.set_gravity(0.0 if closing else 1.0)
         if len(seam):
             solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
+            solver.set_seam_compliance(cfg.seam_close_compliance if closing else SEAM_COMPLIANCE)
             solver.weld_seams(not closing)
         solver.hold_attachments(t < cfg.hold_s)
         solver.set_friction(cfg.dress_friction if closing else model.material.friction)

@@ -1,11 +1,11 @@
-"""Warp kernels of the cloth simulator: small-step XPBD with Jacobi constraint sweeps, and contacts found once
-per frame and resolved every substep.
+"""Warp kernels of the cloth simulator: small-step XPBD (Gauss-Seidel over graph colors, or Jacobi sweeps with
+Chebyshev acceleration), with contacts found once or twice per frame and resolved every substep.
 
 Every kernel runs one thread per element and writes only its own element, so results are deterministic on every
 device (the one atomic, in :func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and
-:func:`find_cloth_contacts` query the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` x
-(:func:`solve_distance_constraints` + :func:`apply_constraint_corrections`), :func:`resolve_contacts`,
-:func:`finish_substep`.
+:func:`find_cloth_contacts` query the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` sweeps
+(:func:`solve_distance_constraints_colored` once per color, or :func:`solve_distance_constraints` +
+:func:`apply_constraint_corrections`), :func:`resolve_contacts`, :func:`finish_substep`.
 
 Run-time switches live in a small ``ctrl`` array (see the ``CTRL_*`` indices) so that one captured CUDA graph serves
 every phase of a simulation.
@@ -21,6 +21,7 @@ CTRL_WELD = wp.constant(2)  #: 1: seam groups move as one
 CTRL_HOLD = wp.constant(3)  #: 1: attachment vertices are held at their height
 CTRL_FRICTION = wp.constant(4)  #: body friction coefficient
 CTRL_DAMPING = wp.constant(5)  #: velocity damping rate [1/s]
+CTRL_SEAM_COMPLIANCE = wp.constant(6)  #: seam constraint compliance [m/N] (soft while the seams close)
 CTRL_SIZE = 8
 MAX_CANDIDATES = wp.constant(8)  #: most cloth-contact candidates a particle keeps
 
@@ -76,7 +77,8 @@ def solve_distance_constraints(
     Args:
         q: (V,) positions [m]. inv_mass: (V,) [1/kg].
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N] (seams: ``ctrl[CTRL_SEAM_COMPLIANCE]``). is_seam: (C,) 1 for
+            seam constraints.
         ctrl: run-time switches. first: 1 on the first sweep of a substep (multipliers start at 0). dt: substep [s].
         lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
@@ -96,12 +98,55 @@ def solve_distance_constraints(
         lam[c] = lc
         return
     r = rest[c]
+    alpha = compliance[c] / (dt * dt)
     if is_seam[c] != 0:
         r = r * ctrl[CTRL_SEAM]
-    alpha = compliance[c] / (dt * dt)
+        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
     lam[c] = lc + dl
     corr[c] = d * (dl / length)
+
+
+@wp.kernel
+def solve_distance_constraints_colored(
+    q: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    con_i: wp.array(dtype=wp.int32),
+    con_j: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.float32),
+    compliance: wp.array(dtype=wp.float32),
+    is_seam: wp.array(dtype=wp.int32),
+    ctrl: wp.array(dtype=wp.float32),
+    offset: int,
+    first: int,
+    dt: float,
+    lam: wp.array(dtype=wp.float32),
+):
+    """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle), updating both particles
+    in place. Arguments as :func:`solve_distance_constraints`; ``offset`` is the color's first constraint."""
+    c = wp.tid() + offset
+    i = con_i[c]
+    j = con_j[c]
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    lc = float(0.0)
+    if first == 0:
+        lc = lam[c]
+    d = q[i] - q[j]
+    length = wp.length(d)
+    if length < 1.0e-9 or wi + wj == 0.0:
+        lam[c] = lc
+        return
+    r = rest[c]
+    alpha = compliance[c] / (dt * dt)
+    if is_seam[c] != 0:
+        r = r * ctrl[CTRL_SEAM]
+        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
+    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
+    lam[c] = lc + dl
+    n = d * (dl / length)
+    q[i] = q[i] + wi * n
+    q[j] = q[j] - wj * n
 
 
 @wp.kernel

@@ -17,8 +17,9 @@ class ClothModel:
     """A finalized garment (built by :class:`GarmentBuilder`). Arrays live on :attr:`device`.
 
     Constraints of every kind (stretch edges, bending springs across interior edges, seams) are XPBD distance
-    constraints ``C = |x_i - x_j| - rest``, stored in that order and solved by Jacobi sweeps: each constraint
-    computes its correction in parallel, then each particle gathers its own (:attr:`particle_cons`).
+    constraints ``C = |x_i - x_j| - rest``, sorted by graph color (:attr:`color_offsets`): the constraints of one color
+    share no particle. The Gauss-Seidel solver sweeps color by color; the Jacobi solver computes all constraints at
+    once and lets each particle gather its own corrections (:attr:`particle_cons`).
     """
 
     device: object
@@ -74,6 +75,7 @@ class ClothModel:
     con_rest_np: np.ndarray = None  #: (C,) float64 rest lengths as built [m]
     seam_con: np.ndarray = None  #: (S,) int64 constraint index of each seam pair
     particle_con_count: np.ndarray = None  #: (V,) int64 constraints per particle
+    color_offsets: list = field(default_factory=list)  #: constraint index where each color starts (+ the end)
     group_names: list = field(default_factory=list)  #: each group's excluded body parts, e.g. ('leg.R',)
     edges: np.ndarray = None  #: (E, 2) int64 mesh edges
     edge_rest: np.ndarray = None  #: (E,) float64 rest lengths [m]

@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..errors import SimulationError
 from . import kernels as K
+from .builder import SEAM_COMPLIANCE
 from .model import ClothModel, ClothState
 
 
@@ -62,22 +64,34 @@ class BodyCollider:
         self.disp.zero_()
 
 
-class ClothSolver:
-    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`, built for few kernel launches.
+METHODS = ("gauss-seidel", "jacobi")
 
-    Per frame (:meth:`step`): the nearest cloth triangles of each particle are found once, and the closest body point
-    every ``body_contact_every`` substeps; each of the ``substeps`` substeps runs integrate, ``iterations`` Jacobi
-    sweeps with Chebyshev acceleration (two launches each), one contact resolve and one finishing launch (weld, hold,
-    velocities): 3 + 2 x iterations launches. On CUDA the whole frame is one captured graph; the run-time switches
-    (gravity, seam scale, weld, hold, friction, damping) live in a device array, so one graph serves every phase.
+
+class ClothSolver:
+    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`.
+
+    Two constraint solvers share everything else:
+
+    - ``"gauss-seidel"``: one launch per graph color (~18), each solving a color in place. It converges about twice
+      as fast per sweep and is the cheaper sweep on the CPU, where a launch costs little.
+    - ``"jacobi"``: two launches per sweep whatever the coloring (all constraints, then a per-particle gather), with
+      Chebyshev acceleration. On a GPU, where each launch costs microseconds even inside a CUDA graph, it is the fast
+      one; it runs twice the sweeps for the same quality.
+
+    ``method="auto"`` picks Gauss-Seidel on the CPU and Jacobi on CUDA. Per frame (:meth:`step`): the nearest cloth
+    triangles of each particle are found once, the closest body point every ``body_contact_every`` substeps; each
+    substep runs integrate, the sweeps, one contact resolve and one finishing launch (weld, hold, velocities). On
+    CUDA the whole frame is one captured graph; the run-time switches (gravity, seam scale and compliance, weld,
+    hold, friction, damping) live in a device array, so one graph serves every phase.
 
     Args:
         model: The garment.
+        method: ``"auto"``, ``"gauss-seidel"`` or ``"jacobi"``.
         substeps: Substeps per :meth:`step`.
-        iterations: Jacobi constraint sweeps per substep.
+        iterations: Constraint sweeps per substep (default: 4 Gauss-Seidel, 8 Jacobi).
         relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / G_i``, where
             ``G_i`` is the share of its constraints' corrections it takes (see :meth:`_update_relaxation`).
-        chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the sweeps (0: off).
+        chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the Jacobi sweeps (0: off).
         gravity: (3,) [m/s^2].
         self_collision: Enable cloth-cloth repulsion.
         contact_margin: Cloth motion within one frame that the once-per-frame contact search covers [m].
@@ -89,20 +103,26 @@ class ClothSolver:
         use_graph: Capture each frame in a CUDA graph on CUDA devices.
     """
 
-    def __init__(self, model: ClothModel, *, substeps: int = 20, iterations: int = 4, relaxation: float = 1.5,
+    def __init__(self, model: ClothModel, *, method: str = "auto", substeps: int = 20, iterations: int | None = None,
+                 relaxation: float = 1.5,
                  chebyshev_rho: float = 0.9, gravity=(0.0, 0.0, -9.81), self_collision: bool = True,
                  contact_margin: float = 0.006, max_candidates: int = 4, body_contact_every: int = 10,
                  max_speed: float = 5.0, use_graph: bool = True):
         self.model = model
+        dev = model.device
+        if method == "auto":
+            method = "jacobi" if dev.is_cuda else "gauss-seidel"
+        if method not in METHODS:
+            raise SimulationError(f"unknown solver method '{method}' (choose from auto, {', '.join(METHODS)})")
+        self.method = method
         self.substeps = int(substeps)
-        self.iterations = int(iterations)
+        self.iterations = int(iterations if iterations is not None else 8 if method == "jacobi" else 4)
         self.gravity = wp.vec3(*gravity)
         self.self_collision = bool(self_collision)
         self.max_speed = float(max_speed)
         self.body_query_dist = 0.03  # m: body contacts are searched this far from each particle, once per frame
         self.contact_margin = float(contact_margin)
         self.body_contact_every = max(int(body_contact_every), 1)
-        dev = model.device
         self.device = dev
         n = model.particle_count
         self.x = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -131,8 +151,8 @@ class ClothSolver:
         self.candidates = wp.full((n, max(int(max_candidates), 1)), -1, dtype=wp.int32, device=dev)
         self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
         self._ctrl_np = np.zeros(K.CTRL_SIZE, np.float32)
-        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING]] = (
-            1.0, 1.0, model.material.friction, model.material.damping)
+        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING, K.CTRL_SEAM_COMPLIANCE]] = (
+            1.0, 1.0, model.material.friction, model.material.damping, SEAM_COMPLIANCE)
         self.ctrl = wp.array(self._ctrl_np, dtype=wp.float32, device=dev)
         self._ctrl_dirty = False
         self._cloth_indices = wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev)
@@ -140,7 +160,7 @@ class ClothSolver:
         wp.copy(self.x, model.particle_q0)  # a BVH built on zeros would stay degenerate through every refit
         self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices)
         self.cloth_mesh_id = wp.array([self.cloth_mesh.id], dtype=wp.uint64, device=dev)
-        self.use_graph = use_graph and dev.is_cuda
+        self.use_graph = use_graph
 
     # ------------------------------------------------------------------ controls
     def rebuild_cloth_bvh(self, state: ClothState | None = None) -> None:
@@ -162,6 +182,11 @@ class ClothSolver:
     def set_seam_scale(self, scale: float) -> None:
         """Scale the seam constraints' rest lengths (their initial gaps): 1 -> 0 closes the seams gradually."""
         self._set(K.CTRL_SEAM, max(float(scale), 0.0))
+
+    def set_seam_compliance(self, compliance: float) -> None:
+        """Compliance of the seam constraints [m/N]: soft while they close, so that the seam edges do not race ahead
+        of the panels they pull (Jacobi sweeps carry a pull across a fine panel slowly)."""
+        self._set(K.CTRL_SEAM_COMPLIANCE, compliance)
 
     def set_gravity(self, scale: float) -> None:
         """Scale gravity (0 while the seams close, so panels do not fall through the limbs they wrap)."""
@@ -194,7 +219,8 @@ class ClothSolver:
         ``body`` is where the body is at the end of the frame (:meth:`BodyCollider.move_to`)."""
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
-        self._update_relaxation(dt / self.substeps)
+        if self.method == "jacobi":
+            self._update_relaxation(dt / self.substeps)
         if self._ctrl_dirty:
             self.ctrl.assign(self._ctrl_np)
             self._ctrl_dirty = False
@@ -264,16 +290,26 @@ class ClothSolver:
             wp.launch(K.integrate_particles, dim=n,
                       inputs=[self.x, self.qd, m.particle_inv_mass, self.gravity, self.ctrl, h],
                       outputs=[self.q_prev, self.x], device=dev)
-            older, cur, nxt = self.w, self.x, self.y
-            for it in range(self.iterations):
-                wp.launch(K.solve_distance_constraints, dim=n_con,
-                          inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                  m.con_is_seam, self.ctrl, 1 if it == 0 else 0, h], outputs=[self.lam, self.corr],
-                          device=dev)
-                wp.launch(K.apply_constraint_corrections, dim=n,
-                          inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
-                                  m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
-                older, cur, nxt = cur, nxt, older
+            if self.method == "gauss-seidel":
+                offs = m.color_offsets
+                for it in range(self.iterations):
+                    for c in range(len(offs) - 1):
+                        wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
+                                  inputs=[self.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest,
+                                          m.con_compliance, m.con_is_seam, self.ctrl, offs[c], 1 if it == 0 else 0,
+                                          h], outputs=[self.lam], device=dev)
+                cur = self.x
+            else:
+                older, cur, nxt = self.w, self.x, self.y
+                for it in range(self.iterations):
+                    wp.launch(K.solve_distance_constraints, dim=n_con,
+                              inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                      m.con_is_seam, self.ctrl, 1 if it == 0 else 0, h],
+                              outputs=[self.lam, self.corr], device=dev)
+                    wp.launch(K.apply_constraint_corrections, dim=n,
+                              inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
+                                      m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
+                    older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, m.tri_indices, self.candidates, mat.thickness,
                               self.contact_point, self.contact_normal, self.contact_disp, mat.thickness, self.ctrl],
