@@ -39,6 +39,7 @@ def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     sim_s = sum(r.wall_time_s[k] for k in ("dress", "pose", "settle") if k in r.wall_time_s)
     frames = sum(r.frames.values())
     return {"garment": garment, "size": size, "vertices": len(d.vertices), "device": device_name(device),
+            "method": "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel",
             "sample_s": wall, "sim_s": sim_s, "frames": r.frames, "ms_per_frame": 1e3 * sim_s / frames,
             "ms_per_substep": 1e3 * sim_s / (frames * SimConfig().substeps), "report": r.to_dict(), "drape": d}
 
@@ -65,8 +66,10 @@ def main():
             drape = r.pop("drape")
             rows.append(r)
             fails = ", ".join(r["report"]["failed"]) or "pass"
-            print(f"| ours | {args.garment} {size} | {r['vertices']} | {r['device']} | {r['sample_s']:.2f} s | "
-                  f"{r['ms_per_substep']:.2f} ms | {fails} | {day} | {commit} |", flush=True)
+            print(f"| ours ({r['method']}) | {args.garment} {size} | {r['vertices']} | {r['device']} | "
+                  f"{r['sample_s']:.2f} s (simulation {r['sim_s']:.2f} s, {sum(r['frames'].values())} frames "
+                  f"{r['frames']}) | {r['ms_per_substep']:.3f} ms | {fails} (stretch p95 "
+                  f"{100 * r['report']['stretch_p95']:.2f} %) | {day} | {commit} |", flush=True)
         if args.peer == "newton":
             from peer_compare import compare_with_newton
 

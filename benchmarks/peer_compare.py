@@ -30,7 +30,7 @@ def run_ours(drape, q0, *, device, frames, substeps, dt):
     body = Body.default()
     pm = drape.pattern_mesh
     model = GarmentBuilder(pm, body, positions=q0).finalize(device)
-    solver = ClothSolver(model, substeps=substeps, iterations=4)
+    solver = ClothSolver(model, substeps=substeps)
     solver.weld_seams(True)
     col = BodyCollider(body, model.group_names, device, vertices=drape.body_vertices)
     state = model.state()
@@ -44,7 +44,8 @@ def run_ours(drape, q0, *, device, frames, substeps, dt):
         wp.synchronize_device(device)
         times.append(time.perf_counter() - t)
     q = state.particle_q.numpy().astype(np.float64)
-    return q, float(np.median(times)) * 1e3, measure_drape(q, model, col.full), model, col
+    label = f"ours (XPBD {solver.method}, {solver.iterations} sweeps)"
+    return q, float(np.median(times)) * 1e3, measure_drape(q, model, col.full), model, col, label
 
 
 def compare_with_newton(drape, *, device="cpu", frames=30, substeps=20, dt=1 / 60, lift=0.03) -> list[dict]:
@@ -63,8 +64,9 @@ def compare_with_newton(drape, *, device="cpu", frames=30, substeps=20, dt=1 / 6
     keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     dev = wp.get_device(device)
     name = dev.name if dev.is_cuda else "CPU"
-    q, ms, rep, model, col = run_ours(drape, welded[vmap], device=device, frames=frames, substeps=substeps, dt=dt)
-    rows = [{"solver": "ours (XPBD, 4 it)", "vertices": int(nw), "device": name, "ms_per_frame": ms,
+    q, ms, rep, model, col, label = run_ours(drape, welded[vmap], device=device, frames=frames, substeps=substeps,
+                                             dt=dt)
+    rows = [{"solver": label, "vertices": int(nw), "device": name, "ms_per_frame": ms,
              "ms_per_substep": ms / substeps, "summary": rep.summary(), "report": rep.to_dict()}]
     for solver in ("vbd", "style3d"):
         try:
