@@ -51,7 +51,7 @@ def main():
     s.set_gravity(0.0)
     for _ in range(3):
         s.step(st, st, col, 1 / 60)
-    timed("frame, default options" + (" (CUDA graph)" if s.use_graph else ""), lambda: s.step(st, st, col, 1 / 60))
+    timed(f"frame, default options ({s.method}, {s.iterations} sweeps, graph)", lambda: s.step(st, st, col, 1 / 60))
     if s.use_graph:
         s2 = ClothSolver(m, use_graph=False)
         timed("frame without graph", lambda: s2.step(st, st, col, 1 / 60), reps=3)
@@ -97,7 +97,9 @@ def main():
     cand = s.candidates.numpy()
     print(f"vertices {n}, triangles {m.tri_count}, constraints {n_con}, substeps {s.substeps}, iterations "
           f"{s.iterations}; cloth contact candidates per particle: mean {(cand >= 0).sum(1).mean():.2f}")
-    print("launches per frame:", 1 + 2 + s.substeps * (3 + 2 * s.iterations) + s.substeps // s.body_contact_every)
+    sweep = 2 if s.method == "jacobi" else len(m.color_offsets) - 1
+    print(f"launches per frame ({s.method}):",
+          1 + s.substeps * (3 + sweep * s.iterations) + s.substeps // s.body_contact_every)
     np.set_printoptions(precision=3)
 
 
