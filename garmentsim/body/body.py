@@ -250,18 +250,21 @@ class Body:
         return rots
 
     def bone_transforms(self, rotations: np.ndarray) -> np.ndarray:
-        """(J, 4, 4) skinning transforms from (J, 3, 3) world-aligned bone rotations (forward kinematics)."""
+        """(..., J, 4, 4) skinning transforms from (..., J, 3, 3) world-aligned bone rotations (forward kinematics;
+        leading dimensions, e.g. the frames of a transition, are batched)."""
+        rotations = np.asarray(rotations, np.float64)
+        lead = rotations.shape[:-3]
         J = len(self.joint_names)
-        local = np.tile(np.eye(4), (J, 1, 1))
-        local[:, :3, :3] = rotations
-        local[:, :3, 3] = self.joint_positions - np.einsum("jab,jb->ja", rotations, self.joint_positions)
+        local = np.broadcast_to(np.eye(4), lead + (J, 4, 4)).copy()
+        local[..., :3, :3] = rotations
+        local[..., :3, 3] = self.joint_positions - np.einsum("...jab,jb->...ja", rotations, self.joint_positions)
         world = np.empty_like(local)
         for level in self._levels:  # one batched product per depth of the skeleton
             p = self.parents[level]
             if p[0] < 0:
-                world[level] = local[level]
+                world[..., level, :, :] = local[..., level, :, :]
             else:
-                world[level] = world[p] @ local[level]
+                world[..., level, :, :] = world[..., p, :, :] @ local[..., level, :, :]
         return world @ self.bind
 
     def transforms(self, pose: Pose | str | dict | None) -> np.ndarray:

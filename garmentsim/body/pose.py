@@ -200,12 +200,12 @@ def axis_angle_matrix(axis: np.ndarray, deg: float) -> np.ndarray:
     return Rotation.from_rotvec(np.asarray(axis, float) * np.deg2rad(deg)).as_matrix()
 
 
-def slerp_rotations(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
-    """Per-joint quaternion slerp between two stacks of rotations (J, 3, 3); exact at t = 0 and t = 1."""
-    if t <= 0.0:
-        return np.array(r0, copy=True)
-    if t >= 1.0:
-        return np.array(r1, copy=True)
+def slerp_rotations(r0: np.ndarray, r1: np.ndarray, t) -> np.ndarray:
+    """Per-joint quaternion slerp between two stacks of rotations (J, 3, 3); exact at t = 0 and t = 1.
+
+    ``t`` is a number (returns (J, 3, 3)) or an array of T fractions (returns (T, J, 3, 3), one stack per fraction).
+    """
+    ts = np.atleast_1d(np.asarray(t, np.float64))
     q0 = Rotation.from_matrix(r0).as_quat()
     q1 = Rotation.from_matrix(r1).as_quat()
     dot = np.sum(q0 * q1, axis=1)
@@ -213,14 +213,18 @@ def slerp_rotations(r0: np.ndarray, r1: np.ndarray, t: float) -> np.ndarray:
     dot = np.clip(np.abs(dot), -1.0, 1.0)
     theta = np.arccos(dot)
     small = theta < 1e-8
-    s = np.sin(theta)
-    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / np.where(small, 1.0, s))
-    w1 = np.where(small, t, np.sin(t * theta) / np.where(small, 1.0, s))
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    out = Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)).as_matrix()
+    s = np.where(small, 1.0, np.sin(theta))
+    tt = np.clip(ts, 0.0, 1.0)[:, None]
+    w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / s)
+    w1 = np.where(small, tt, np.sin(tt * theta) / s)
+    q = w0[..., None] * q0 + w1[..., None] * q1
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    out = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(len(ts), len(q0), 3, 3)
     same = np.all(np.abs(r0 - r1) < 1e-12, axis=(1, 2))
-    out[same] = r0[same]
-    return out
+    out[:, same] = r0[same]
+    out[ts <= 0.0] = r0
+    out[ts >= 1.0] = r1
+    return out if np.ndim(t) else out[0]
 
 
 def sample_angles(rng: np.random.Generator, *, spread: float = 0.5) -> Pose:

@@ -237,11 +237,15 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and pose.joints else 0
     skinner = body.skinner(dev) if n_pose else None
 
-    def pose_frame(k):
+    if n_pose:  # every frame's rotations and bone transforms in one batched call
         from ..body.pose import slerp_rotations
 
-        rots = slerp_rotations(rest_rot, target_rot, _smoothstep((k + 1) / n_pose))
-        verts = skinner.skin(body.bone_transforms(rots), rotations=rots)
+        fractions = [_smoothstep((k + 1) / n_pose) for k in range(n_pose)]
+        pose_rots = slerp_rotations(rest_rot, target_rot, np.asarray(fractions))
+        pose_transforms = body.bone_transforms(pose_rots)
+
+    def pose_frame(k):
+        verts = skinner.skin(pose_transforms[k], rotations=pose_rots[k])
         collider.move_to(verts, cfg.substeps)
 
     if n_pose:
