@@ -24,10 +24,12 @@ def main():
     ap.add_argument("--spread", type=float, default=0.5)
     ap.add_argument("--resolution", type=float, default=0.02)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--method", default="auto", help="solver method (auto, gauss-seidel, jacobi)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     wp.config.log_level = wp.LOG_ERROR
     from garmentsim import Body, sample_pose, simulate
+    from garmentsim.cloth import SimConfig
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -40,8 +42,10 @@ def main():
             continue
         pose = sample_pose(np.random.default_rng(seed), spread=args.spread, body=body)
         t = time.perf_counter()
-        d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed)
+        d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
+                     config=SimConfig(method=args.method))
         rec = {"seed": seed, "garment": args.garment, "resolution": args.resolution, "device": args.device,
+               "method": args.method,
                "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
                "report": d.report.to_dict()}
         with open(out, "a") as fh:
