@@ -316,3 +316,5 @@ def test_graph_replay_matches_plain_launches(body, method):
     assert np.array_equal(out[0], out[1])
     with pytest.raises(SimulationError):
         ClothSolver(model, method="newton")
+    with pytest.raises(SimulationError):
+        ClothSolver(model, iterations=0)

@@ -19,6 +19,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--material", default=None, help="cotton_jersey or denim (default by garment)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--method", default="auto", choices=["auto", "gauss-seidel", "jacobi"],
+                   help="constraint solver (default auto: Gauss-Seidel on the CPU, Jacobi on CUDA)")
+    p.add_argument("--iterations", type=int, default=None, help="constraint sweeps per substep (default by method)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     add_body_arguments(p)
     p.set_defaults(func=_simulate)
@@ -61,12 +64,15 @@ def _simulate(args) -> None:
 
     from ..body.cli import body_from_args
     from ..viz import save_image
-    from .drape import simulate
+    from .drape import SimConfig, simulate
 
+    if args.iterations is not None and args.iterations < 1:
+        raise SimulationError(f"--iterations must be at least 1, got {args.iterations}")
     out = check_output(args.out, args.force)
     prev = check_output(args.preview, args.force) if args.preview else None
     drape = simulate(args.garment, body_from_args(args), args.pose, resolution=args.resolution,
-                     material=args.material, device=_device(args.device), seed=args.seed, progress=True)
+                     material=args.material, device=_device(args.device), seed=args.seed, progress=True,
+                     config=SimConfig(method=args.method, iterations=args.iterations))
     drape.save(out, force=True)
     if prev:
         save_image(drape_image(drape), prev)
@@ -74,7 +80,7 @@ def _simulate(args) -> None:
     frames = ", ".join(f"{k} {v}" for k, v in r.frames.items())
     secs = sum(v for k, v in r.wall_time_s.items())
     print(f"wrote {out}{' and ' + str(prev) if prev else ''}: {len(drape.vertices)} vertices, frames {frames}, "
-          f"{secs:.1f} s on {drape.meta['device']}")
+          f"{secs:.1f} s on {drape.meta['device']} ({drape.meta.get('solver', '')})")
     print(r.summary())
 
 

@@ -266,6 +266,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     from .. import __version__
 
     meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), device=str(dev), seed=int(seed),
+                solver=f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps",
                 resolution=float(resolution), material=model.material.to_dict(), body=body.name,
                 code_version=__version__)
     return Drape(vertices=q, faces=pm.faces.copy(), uv=pm.uv.copy(), vertex_panel=pm.vertex_panel.copy(),

@@ -117,6 +117,9 @@ class ClothSolver:
         self.method = method
         self.substeps = int(substeps)
         self.iterations = int(iterations if iterations is not None else 8 if method == "jacobi" else 4)
+        if self.substeps < 1 or self.iterations < 1:
+            raise SimulationError(f"substeps and iterations must be at least 1 (got {self.substeps}, "
+                                  f"{self.iterations})")
         self.gravity = wp.vec3(*gravity)
         self.self_collision = bool(self_collision)
         self.max_speed = float(max_speed)
