@@ -21,6 +21,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--garment", default="tshirt")
     ap.add_argument("--n", type=int, default=50)
+    ap.add_argument("--start", type=int, default=0, help="first seed (to split a sweep over processes)")
     ap.add_argument("--spread", type=float, default=0.5)
     ap.add_argument("--resolution", type=float, default=0.02)
     ap.add_argument("--device", default="cpu")
@@ -37,7 +38,7 @@ def main():
     if out.exists():
         done = {json.loads(line)["seed"] for line in out.read_text().splitlines() if line.strip()}
     body = Body.default()
-    for seed in range(args.n):
+    for seed in range(args.start, args.n):
         if seed in done:
             continue
         pose = sample_pose(np.random.default_rng(seed), spread=args.spread, body=body)
