@@ -56,6 +56,45 @@ def integrate_particles(
     q_pred[i] = x + v * dt
 
 
+@wp.func
+def constraint_step(
+    q: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    con_i: wp.array(dtype=wp.int32),
+    con_j: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.float32),
+    compliance: wp.array(dtype=wp.float32),
+    is_seam: wp.array(dtype=wp.int32),
+    ctrl: wp.array(dtype=wp.float32),
+    c: int,
+    first: int,
+    dt: float,
+    lam: wp.array(dtype=wp.float32),
+) -> wp.vec3:
+    """XPBD step of distance constraint ``c`` from the current positions: updates ``lam[c]`` and returns
+    ``dlambda * n`` (particle i moves by ``w_i`` times it, particle j by ``-w_j`` times it) [m kg]."""
+    i = con_i[c]
+    j = con_j[c]
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    lc = float(0.0)
+    if first == 0:
+        lc = lam[c]
+    d = q[i] - q[j]
+    length = wp.length(d)
+    if length < 1.0e-9 or wi + wj == 0.0:
+        lam[c] = lc
+        return wp.vec3(0.0, 0.0, 0.0)
+    r = rest[c]
+    alpha = compliance[c] / (dt * dt)
+    if is_seam[c] != 0:
+        r = r * ctrl[CTRL_SEAM]
+        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
+    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
+    lam[c] = lc + dl
+    return d * (dl / length)
+
+
 @wp.kernel
 def solve_distance_constraints(
     q: wp.array(dtype=wp.vec3),
@@ -84,27 +123,7 @@ def solve_distance_constraints(
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
     c = wp.tid()
-    i = con_i[c]
-    j = con_j[c]
-    wi = inv_mass[i]
-    wj = inv_mass[j]
-    lc = float(0.0)
-    if first == 0:
-        lc = lam[c]
-    d = q[i] - q[j]
-    length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0:
-        corr[c] = wp.vec3(0.0, 0.0, 0.0)
-        lam[c] = lc
-        return
-    r = rest[c]
-    alpha = compliance[c] / (dt * dt)
-    if is_seam[c] != 0:
-        r = r * ctrl[CTRL_SEAM]
-        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
-    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
-    lam[c] = lc + dl
-    corr[c] = d * (dl / length)
+    corr[c] = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, ctrl, c, first, dt, lam)
 
 
 @wp.kernel
@@ -125,28 +144,11 @@ def solve_distance_constraints_colored(
     """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle), updating both particles
     in place. Arguments as :func:`solve_distance_constraints`; ``offset`` is the color's first constraint."""
     c = wp.tid() + offset
+    n = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, ctrl, c, first, dt, lam)
     i = con_i[c]
     j = con_j[c]
-    wi = inv_mass[i]
-    wj = inv_mass[j]
-    lc = float(0.0)
-    if first == 0:
-        lc = lam[c]
-    d = q[i] - q[j]
-    length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0:
-        lam[c] = lc
-        return
-    r = rest[c]
-    alpha = compliance[c] / (dt * dt)
-    if is_seam[c] != 0:
-        r = r * ctrl[CTRL_SEAM]
-        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
-    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
-    lam[c] = lc + dl
-    n = d * (dl / length)
-    q[i] = q[i] + wi * n
-    q[j] = q[j] - wj * n
+    q[i] = q[i] + inv_mass[i] * n
+    q[j] = q[j] - inv_mass[j] * n
 
 
 @wp.kernel
