@@ -14,7 +14,7 @@ import warp as wp
 from ..body import Body, Pose
 from ..body.pose import as_pose
 from ..errors import SimulationError
-from .builder import SEAM_COMPLIANCE, GarmentBuilder
+from .builder import GarmentBuilder
 from .materials import Material
 from .report import GATES, DrapeReport, measure_drape
 from .solver import BodyCollider, ClothSolver
@@ -41,7 +41,6 @@ class SimConfig:
             for ``static_frames`` frames.
         static_frames: See above.
         weld_after_s: The seams weld (their partners move as one) this long after they have closed [s].
-        seam_close_compliance: Compliance of the seam constraints while they close [m/N] (then nearly rigid).
         dress_friction: Body friction while the seams close (the panels slide into place; the material's friction
             applies once they have welded).
         settle_damping: Velocity damping rate while dressing and settling [1/s] (these phases look for the
@@ -64,7 +63,6 @@ class SimConfig:
     self_collision: bool = True
     weld_after_s: float = 0.2
     dress_friction: float = 0.0
-    seam_close_compliance: float = 1.0e-6
     settle_damping: float = 8.0
 
 
@@ -217,7 +215,6 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         solver.set_gravity(0.0 if closing else 1.0)
         if len(seam):
             solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
-            solver.set_seam_compliance(cfg.seam_close_compliance if closing else SEAM_COMPLIANCE)
             solver.weld_seams(not closing)
         solver.hold_attachments(t < cfg.hold_s)
         solver.set_friction(cfg.dress_friction if closing else model.material.friction)

@@ -21,7 +21,6 @@ CTRL_WELD = wp.constant(2)  #: 1: seam groups move as one
 CTRL_HOLD = wp.constant(3)  #: 1: attachment vertices are held at their height
 CTRL_FRICTION = wp.constant(4)  #: body friction coefficient
 CTRL_DAMPING = wp.constant(5)  #: velocity damping rate [1/s]
-CTRL_SEAM_COMPLIANCE = wp.constant(6)  #: seam constraint compliance [m/N] (soft while the seams close)
 CTRL_SIZE = 8
 MAX_CANDIDATES = wp.constant(8)  #: most cloth-contact candidates a particle keeps
 
@@ -89,7 +88,6 @@ def constraint_step(
     alpha = compliance[c] / (dt * dt)
     if is_seam[c] != 0:
         r = r * ctrl[CTRL_SEAM]
-        alpha = ctrl[CTRL_SEAM_COMPLIANCE] / (dt * dt)
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
     lam[c] = lc + dl
     return d * (dl / length)
@@ -116,8 +114,7 @@ def solve_distance_constraints(
     Args:
         q: (V,) positions [m]. inv_mass: (V,) [1/kg].
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N] (seams: ``ctrl[CTRL_SEAM_COMPLIANCE]``). is_seam: (C,) 1 for
-            seam constraints.
+            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
         ctrl: run-time switches. first: 1 on the first sweep of a substep (multipliers start at 0). dt: substep [s].
         lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].

@@ -1,6 +1,6 @@
-"""The cloth solver: small-step XPBD with Jacobi sweeps, body contacts with friction, and cloth-cloth repulsion.
-``solver.step(state_in, state_out, body, dt)`` advances one frame in ``substeps`` substeps; on a CUDA device the
-frame is captured in a CUDA graph and replayed."""
+"""The cloth solver: small-step XPBD (Gauss-Seidel or Jacobi sweeps), body contacts with friction, and cloth-cloth
+repulsion. ``solver.step(state_in, state_out, body, dt)`` advances one frame in ``substeps`` substeps; each frame is
+captured in a graph (CUDA or Warp CPU) and replayed."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import warp as wp
 
 from ..errors import SimulationError
 from . import kernels as K
-from .builder import SEAM_COMPLIANCE
 from .model import ClothModel, ClothState
 
 
@@ -80,9 +79,9 @@ class ClothSolver:
 
     ``method="auto"`` picks Gauss-Seidel on the CPU and Jacobi on CUDA. Per frame (:meth:`step`): the nearest cloth
     triangles of each particle are found once, the closest body point every ``body_contact_every`` substeps; each
-    substep runs integrate, the sweeps, one contact resolve and one finishing launch (weld, hold, velocities). On
-    CUDA the whole frame is one captured graph; the run-time switches (gravity, seam scale and compliance, weld,
-    hold, friction, damping) live in a device array, so one graph serves every phase.
+    substep runs integrate, the sweeps, one contact resolve and one finishing launch (weld, hold, velocities). The
+    whole frame is one captured graph (CUDA, or Warp's CPU graphs); the run-time switches (gravity, seam scale,
+    weld, hold, friction, damping) live in a device array, so one graph serves every phase.
 
     Args:
         model: The garment.
@@ -95,12 +94,12 @@ class ClothSolver:
         gravity: (3,) [m/s^2].
         self_collision: Enable cloth-cloth repulsion.
         contact_margin: Cloth motion within one frame that the once-per-frame contact search covers [m].
-        max_candidates: Nearest cloth triangles kept per particle.
+        max_candidates: Nearest cloth triangles kept per particle (at most ``kernels.MAX_CANDIDATES``).
         body_contact_every: Substeps between body-contact searches. Once per frame is not enough: in concave
             places (the armpit) the closest body point jumps between frames and the cloth settles into a 2-frame
             cycle; twice per frame it comes to rest.
         max_speed: Velocity clamp [m/s] (safety against blow-ups).
-        use_graph: Capture each frame in a CUDA graph on CUDA devices.
+        use_graph: Capture each frame in a graph (CUDA or Warp CPU) and replay it.
     """
 
     def __init__(self, model: ClothModel, *, method: str = "auto", substeps: int = 20, iterations: int | None = None,
@@ -120,6 +119,8 @@ class ClothSolver:
         if self.substeps < 1 or self.iterations < 1:
             raise SimulationError(f"substeps and iterations must be at least 1 (got {self.substeps}, "
                                   f"{self.iterations})")
+        if not 1 <= int(max_candidates) <= K.MAX_CANDIDATES:
+            raise SimulationError(f"max_candidates must be 1..{K.MAX_CANDIDATES}, got {max_candidates}")
         self.gravity = wp.vec3(*gravity)
         self.self_collision = bool(self_collision)
         self.max_speed = float(max_speed)
@@ -132,13 +133,12 @@ class ClothSolver:
         self.y = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.z = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.w = wp.zeros(n, dtype=wp.vec3, device=dev)
-        # Chebyshev weights per sweep (Wang 2015): 1, 2 / (2 - rho^2), 4 / (4 - rho^2 omega), ...
-        rho = float(chebyshev_rho)
+        # Chebyshev weights per sweep (Wang 2015): 1, 2 / (2 - rho^2), 4 / (4 - rho^2 omega), ...; all 1 without it
+        rho2 = float(chebyshev_rho) ** 2
         self._omega = [1.0]
         for it in range(1, self.iterations):
-            self._omega.append(0.0 if rho <= 0 else 2.0 / (2.0 - rho**2) if it == 1 else
-                               4.0 / (4.0 - rho**2 * self._omega[-1]))
-        self._omega = [1.0 if o == 0.0 else o for o in self._omega]
+            prev = self._omega[-1]
+            self._omega.append(1.0 if rho2 <= 0 else 2.0 / (2.0 - rho2) if it == 1 else 4.0 / (4.0 - rho2 * prev))
         self.q_prev = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.q_ref = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.qd = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -151,11 +151,11 @@ class ClothSolver:
         self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_disp = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.candidates = wp.full((n, max(int(max_candidates), 1)), -1, dtype=wp.int32, device=dev)
+        self.candidates = wp.full((n, int(max_candidates)), -1, dtype=wp.int32, device=dev)
         self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
         self._ctrl_np = np.zeros(K.CTRL_SIZE, np.float32)
-        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING, K.CTRL_SEAM_COMPLIANCE]] = (
-            1.0, 1.0, model.material.friction, model.material.damping, SEAM_COMPLIANCE)
+        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING]] = (
+            1.0, 1.0, model.material.friction, model.material.damping)
         self.ctrl = wp.array(self._ctrl_np, dtype=wp.float32, device=dev)
         self._ctrl_dirty = False
         self._cloth_indices = wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev)
@@ -186,11 +186,6 @@ class ClothSolver:
         """Scale the seam constraints' rest lengths (their initial gaps): 1 -> 0 closes the seams gradually."""
         self._set(K.CTRL_SEAM, max(float(scale), 0.0))
 
-    def set_seam_compliance(self, compliance: float) -> None:
-        """Compliance of the seam constraints [m/N]: soft while they close, so that the seam edges do not race ahead
-        of the panels they pull (Jacobi sweeps carry a pull across a fine panel slowly)."""
-        self._set(K.CTRL_SEAM_COMPLIANCE, compliance)
-
     def set_gravity(self, scale: float) -> None:
         """Scale gravity (0 while the seams close, so panels do not fall through the limbs they wrap)."""
         self._set(K.CTRL_GRAVITY, scale)
@@ -202,10 +197,6 @@ class ClothSolver:
     def set_damping(self, rate: float) -> None:
         """Velocity damping rate [1/s] (the material's by default)."""
         self._set(K.CTRL_DAMPING, rate)
-
-    @property
-    def friction(self) -> float:
-        return float(self._ctrl_np[K.CTRL_FRICTION])
 
     def weld_seams(self, on: bool = True) -> None:
         """Once the seams have closed, weld them: seam groups move as one (their gap stays exactly 0)."""
