@@ -23,6 +23,10 @@ def build_parser() -> argparse.ArgumentParser:
     from garmentsim import cli as garmentsim_cli
 
     garmentsim_cli.add_subcommands(sub)
+    from . import cli_textures, cli_unwarp
+
+    cli_textures.add_subcommands(sub)
+    cli_unwarp.add_subcommands(sub)
     return parser
 
 

@@ -65,6 +65,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--shard", default="0/1", help="i/N: this job's share of the poses")
     g.add_argument("--resolution", type=float, default=0.02, help="garment mesh edge length [m]")
+    g.add_argument("--start", type=int, default=0, help="first pose id (default 0)")
+    g.add_argument("--splits", default=None, help="comma-separated splits to simulate (e.g. train,val); default all")
     g.set_defaults(func=_generate)
     s = ds.add_parser("show", help="grid of samples textured with a checkerboard")
     s.add_argument("path")
@@ -136,7 +138,7 @@ def _generate(args) -> None:
         raise SimulationError(f"--shard must look like i/N, got '{args.shard}'") from None
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res,
                        device=_device(args.device), seed=args.seed, shard=(i, n), resolution=args.resolution,
-                       progress=True)
+                       progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start)
     print(summary)
 
 

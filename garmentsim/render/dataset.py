@@ -120,7 +120,8 @@ def _append_jsonl(path: Path, rows: list[dict]) -> None:
 def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2, res: int = 256, device: str = "cpu",
              seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
              shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
-             sim_config=None, stop_after: int | None = None) -> GenerateSummary:
+             sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
+             start: int = 0) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -132,6 +133,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         resolution: Garment mesh edge length [m]. spread: Pose sampler spread.
         shard_size: Samples per shard file. stop_after: Stop after this many new poses (tests use it to simulate a
             kill; the partial shard buffer is dropped, as a kill would).
+        start: First pose id (ids ``start .. poses - 1``), to grow a dataset made elsewhere without overlap.
+        splits: Only simulate the poses of these splits (e.g. ``("train", "val")`` for a training set whose test
+            poses are simulated elsewhere, at another resolution); None: all.
     """
     from tqdm.auto import tqdm
 
@@ -160,7 +164,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         atomic_write_text(meta_file, json.dumps(dict(meta, code_version=__version__), indent=1) + "\n")
     index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
     done = {r["pose_id"] for r in _read_jsonl(index_file)} | {r["pose_id"] for r in _read_jsonl(fail_file)}
-    mine = [p for p in range(poses) if p % n_jobs == i_job]
+    if splits is not None and not set(splits) <= set(SPLITS):
+        raise SimulationError(f"unknown split in {list(splits)} ({', '.join(SPLITS)})")
+    mine = [p for p in range(start, poses) if p % n_jobs == i_job and (splits is None or split_of(p, seed) in splits)]
     todo = [p for p in mine if p not in done]
     existing = sorted((out / "shards").glob(f"shard_{i_job:03d}of{n_jobs:03d}_*.npz"))
     next_shard = 1 + max([int(f.stem.rsplit("_", 1)[1]) for f in existing], default=-1)

@@ -1,0 +1,189 @@
+"""Texture predictors that need no learning: UV projection + inpainting, the mean texture, the oracle projection.
+
+Every predictor has ``predict(image, mask=None, pose=None, camera=None) -> (R, R, 3) uint8 atlas``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import geometry as G
+from .errors import UnwarpError
+
+
+def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a user image and mask: ``(H, W, 3) float [0, 1], (H, W) bool``.
+
+    Accepts (H, W, 3) RGB or (H, W, 4) RGBA (alpha = garment mask when no mask is given), uint8 or float in [0, 1].
+    """
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
+    if min(img.shape[:2]) < 32:
+        raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
+    f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
+    if mask is None:
+        if img.shape[2] != 4:
+            raise UnwarpError("no garment mask: give a mask, or an RGBA image whose alpha marks the garment")
+        m = f[..., 3] >= 0.5
+    else:
+        m = np.asarray(mask)
+        if m.ndim == 3:
+            m = m[..., 0]
+        if m.shape != img.shape[:2]:
+            raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
+        m = m > (127 if m.dtype == np.uint8 else 0.5)
+    if m.sum() < 16:
+        raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
+    return np.clip(f[..., :3], 0, 1), m
+
+
+def to_uint8(x: np.ndarray) -> np.ndarray:
+    return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, shading: np.ndarray,
+                     regions: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Copy the image into the atlas and fill the rest.
+
+    Args:
+        image: (H, W, 3) float image. visible: (R, R) texels seen. px: (R, R, 2) their image coordinates.
+        shading: (H, W) shading luminance the image is divided by.
+        regions: (R, R) panel index per texel (-1 outside), the fill's regions.
+        mask: (H, W) garment mask of the image; texels landing within 1 pixel of its border are not copied (their
+            bilinear samples would mix in the background).
+
+    Returns:
+        (R, R, 3) float atlas: ``image / shading`` at visible texels, a harmonic fill per panel elsewhere.
+    """
+    from scipy.ndimage import binary_erosion
+
+    inner = binary_erosion(mask, iterations=1)
+    r = np.clip(np.round(np.nan_to_num(px[..., 1])).astype(int), 0, mask.shape[0] - 1)
+    c = np.clip(np.round(np.nan_to_num(px[..., 0])).astype(int), 0, mask.shape[1] - 1)
+    visible = visible & inner[r, c]
+    col = G.sample_image(image, px) / np.maximum(G.sample_image(shading[..., None], px), 0.05)
+    col = np.clip(col, 0, 1)
+    return np.clip(G.harmonic_fill(col, visible & (regions >= 0), regions), 0, 1)
+
+
+def _luminance(rgb: np.ndarray) -> np.ndarray:
+    return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+
+
+class MeanTexture:
+    """The floor: the image's mean garment color on every texel."""
+
+    name = "mean"
+
+    def __init__(self, garment: str = "tshirt", res: int = 256):
+        import patterns
+
+        self.garment, self.res = garment, res
+        self.atlas = patterns.Atlas(patterns.load(garment))
+        self._mask = self.atlas.mask(res)
+
+    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
+        img, m = check_image(image, mask)
+        out = np.full((self.res, self.res, 3), 0.5, np.float32)
+        out[self._mask] = img[m].mean(0)
+        return to_uint8(out)
+
+
+class ProjectionBaseline:
+    """UV projection + inpainting (Pix2Surf-like), using the pipeline's own drape of the known pose.
+
+    Simulates the garment in the given pose with the pipeline's defaults, renders its correspondence from the given
+    camera, copies every garment pixel of the image (divided by the simulated shading) onto the atlas texel it shows,
+    and fills the texels it cannot see by a harmonic fill per sewing-pattern panel.
+
+    Args:
+        garment: Garment name. res: Atlas resolution of the prediction.
+        resolution: Mesh edge of the method's own drape [m] (the pipeline default).
+        device: Warp device for the simulation. cache_dir: Where own drapes are kept between runs (keyed by garment,
+            pose and camera; the reference drape is never among its inputs).
+    """
+
+    name = "projection"
+
+    def __init__(self, garment: str = "tshirt", res: int = 256, *, resolution: float | None = None,
+                 device: str = "cpu", cache_dir: str | None = None):
+        import patterns
+        from garmentsim.cloth.drape import DEFAULT_RESOLUTION
+
+        self.garment, self.res, self.device = garment, res, device
+        self.resolution = DEFAULT_RESOLUTION if resolution is None else resolution
+        self.atlas = patterns.Atlas(patterns.load(garment))
+        self.regions = self.atlas.panel_id_image(res)
+        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self._mem: dict[str, dict] = {}
+        self._body = None
+
+    def _key(self, pose, camera) -> str:
+        s = json.dumps([self.garment, self.res, self.resolution, pose.to_dict(), camera.to_dict()], sort_keys=True)
+        return hashlib.sha256(s.encode()).hexdigest()[:20]
+
+    def own_view(self, pose, camera) -> dict:
+        """The method's own drape of ``pose`` seen from ``camera``: texel visibility, image coordinates, shading."""
+        key = self._key(pose, camera)
+        if key in self._mem:
+            return self._mem[key]
+        f = self.cache_dir / f"{key}.npz" if self.cache_dir else None
+        if f is not None and f.is_file():
+            with np.load(f) as z:
+                view = {k: z[k] for k in z.files}
+        else:
+            from garmentsim import Body, simulate
+            from garmentsim.render import Scene, render_correspondence
+
+            if self._body is None:
+                self._body = Body.default()
+            drape = simulate(self.garment, self._body, pose, resolution=self.resolution, device=self.device)
+            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=2, ao_rays=4)
+            face, bary = G.texel_surface(drape.uv, drape.faces, self.res)
+            pts = G.texel_points(drape.vertices, drape.faces, face, bary)
+            vis, px = G.texel_visibility(pts, G.texel_uv_grid(self.res), camera, corr.uv, corr.coverage,
+                                         self.atlas.side)
+            view = dict(visible=vis, px=px.astype(np.float32), shading=_luminance(corr.shading).astype(np.float32),
+                        coverage=corr.coverage.astype(np.float32))
+            if f is not None:
+                from patterns.io_utils import atomic_write
+
+                atomic_write(f, lambda tmp: np.savez_compressed(tmp, **view))
+        self._mem[key] = view
+        return view
+
+    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
+        img, m = check_image(image, mask)
+        if pose is None or camera is None:
+            raise UnwarpError("the projection baseline needs the pose and the camera of the image")
+        if (camera.height, camera.width) != img.shape[:2]:
+            raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
+                              f"{img.shape[1]}x{img.shape[0]}")
+        v = self.own_view(pose, camera)
+        px = v["px"].astype(np.float64)
+        return to_uint8(project_to_atlas(img, v["visible"], px, v["shading"], self.regions, m))
+
+
+class OracleProjection:
+    """An upper bound for visible texels, never a competitor: projection through the reference drape's true
+    correspondence (the true folds, camera and shading). Built by the evaluator for one test case."""
+
+    name = "oracle"
+
+    def __init__(self, reference, atlas, res: int = 256):
+        self.res = res
+        self.regions = atlas.panel_id_image(res)
+        face, bary = G.texel_surface(reference.uv, reference.faces, res)
+        pts = G.texel_points(reference.vertices, reference.faces, face, bary)
+        self.visible, self.px = G.texel_visibility(pts, G.texel_uv_grid(res), reference.camera, reference.corr.uv,
+                                                   reference.corr.coverage, atlas.side)
+        self.shading = _luminance(reference.corr.shading)
+
+    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
+        img, m = check_image(image, mask)
+        return to_uint8(project_to_atlas(img, self.visible, self.px, self.shading, self.regions, m))

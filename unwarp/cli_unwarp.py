@@ -1,0 +1,179 @@
+"""``deepiron testset build``, ``deepiron eval``, ``deepiron train`` and ``deepiron unwarp``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UnwarpError
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser("testset", help="test sets of the evaluation protocol (reference drapes with a reality gap)")
+    ts = t.add_subparsers(dest="testset_cmd", required=True)
+    b = ts.add_parser("build", help="simulate the reference drapes and test views of the test poses (resumable)")
+    b.add_argument("--garment", default="tshirt")
+    b.add_argument("--poses", type=int, default=24)
+    b.add_argument("--res", type=int, default=256)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--out", required=True)
+    b.set_defaults(func=_build)
+
+    e = sub.add_parser("eval", help="score texture predictors on a test set (JSON, markdown table, figure grid)")
+    e.add_argument("--garment", default="tshirt")
+    e.add_argument("--testset", required=True, help="folder made by `deepiron testset build`")
+    e.add_argument("--method", default="mean,projection,oracle",
+                   help="comma list of mean, projection, oracle, unwarper, unet, or NAME=CHECKPOINT.pt")
+    e.add_argument("--n", type=int, default=None, help="pairs per row (default: all, textures-per-pose x poses)")
+    e.add_argument("--textures-per-pose", type=int, default=21)
+    e.add_argument("--textures", default=None, help="photo folder: adds the photo-print row (its test photos)")
+    e.add_argument("--res", type=int, default=256, help="atlas resolution of the scores")
+    e.add_argument("--out", required=True)
+    e.add_argument("--figure-n", type=int, default=6)
+    e.add_argument("--device", default="cpu")
+    e.add_argument("--force", action="store_true")
+    e.set_defaults(func=_eval)
+
+    tr = sub.add_parser("train", help="train the Texture Unwarper in stages (or an ablation); resumable")
+    from .train import add_arguments
+
+    add_arguments(tr)
+    tr.set_defaults(func=_train)
+
+    u = sub.add_parser("unwarp", help="one image of a person wearing the garment -> the garment's atlas texture")
+    u.add_argument("image")
+    u.add_argument("--garment", default="tshirt")
+    u.add_argument("--mask", default=None, help="garment mask image (default: the image's alpha)")
+    u.add_argument("--pose", default=None, help="pose JSON (projection method)")
+    u.add_argument("--camera", default=None, help="camera JSON (projection method)")
+    u.add_argument("--method", default="unwarper", help="unwarper | unet | projection | mean")
+    u.add_argument("--weights", default=None, help="a checkpoint instead of the shipped weights")
+    u.add_argument("--device", default="cpu")
+    u.add_argument("--out", required=True)
+    u.add_argument("--force", action="store_true")
+    u.set_defaults(func=_unwarp)
+
+
+def _build(a) -> None:
+    from .protocol import build_testset
+
+    out = build_testset(a.garment, a.out, n_poses=a.poses, seed=a.seed, res=a.res)
+    from .protocol import read_cases
+
+    print(f"{out}: {len(read_cases(out))} test poses")
+
+
+def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):
+    from .baselines import MeanTexture, ProjectionBaseline
+    from .predict import LearnedPredictor, shipped_weights
+
+    out = []
+    for item in [s.strip() for s in spec.split(",") if s.strip()]:
+        name, _, path = item.partition("=")
+        if path:
+            p = LearnedPredictor(path, device=device, name=name)
+            if p.garment != garment:
+                raise UnwarpError(f"file {path}: weights of garment '{p.garment}', evaluating '{garment}'")
+            out.append(p)
+        elif name == "mean":
+            out.append(MeanTexture(garment, res))
+        elif name == "projection":
+            out.append(ProjectionBaseline(garment, res, cache_dir=cache_dir))
+        elif name == "oracle":
+            out.append("oracle")
+        elif name in ("unwarper", "unet"):
+            out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name))
+        else:
+            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, unwarper, unet, NAME=FILE.pt)")
+    return out
+
+
+def _eval(a) -> None:
+    from patterns.io_utils import check_output
+
+    from .eval import Evaluator, figure, markdown_table, save_results
+    from .textures import PhotoBank
+
+    out = Path(a.out)
+    for f in (out / f"{a.garment}_results.json", out / f"{a.garment}_results.md", out / f"{a.garment}_figure.png"):
+        check_output(f, a.force)
+    photos = PhotoBank(a.textures) if a.textures else None
+    ev = Evaluator(a.testset, res=a.res, textures_per_pose=a.textures_per_pose, photos=photos)
+    if ev.garment != a.garment:
+        raise UnwarpError(f"test set {a.testset} is for garment '{ev.garment}', not '{a.garment}'")
+    methods = make_methods(a.method, a.garment, a.res, Path(a.testset) / "method_cache", a.device)
+    results, kept = {}, {}
+    for m in methods:
+        name = m if isinstance(m, str) else m.name
+        summary, _, k = ev.run(m, limit=a.n, keep=a.figure_n)
+        results[name] = summary
+        kept[name] = k
+        for row, s in summary.items():
+            print(f"{name:>12} {row:>16}: SSIM all {s['ssim_all']:.3f} vis {s['ssim_visible']:.3f} occ "
+                  f"{s['ssim_occluded']:.3f} | novel-pose SSIM {s['ssim_novel']:.3f} ({s['n']} pairs)")
+    command = "deepiron " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    files = save_results(results, out, a.garment, command, force=a.force)
+    rows = list(next(iter(kept.values())))
+    figs = []
+    for row in rows:
+        fk = {m: kept[m][row] for m in kept}
+        tag = row.replace(" ", "-")
+        figs.append(figure(ev, fk, out / (f"{a.garment}_figure.png" if row == rows[0] else
+                                          f"{a.garment}_figure_{tag}.png"), force=a.force))
+    print(markdown_table(results, a.garment))
+    print(f"wrote {files['json']}, {files['markdown']}, " + ", ".join(map(str, figs)))
+
+
+def _train(a) -> None:
+    from .train import run_from_args
+
+    run_from_args(a)
+
+
+def _read_image(path, what: str) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    p = Path(path)
+    if not p.is_file():
+        raise UnwarpError(f"file {p}: no such {what}")
+    try:
+        im = Image.open(p)
+        im.load()
+    except (UnidentifiedImageError, OSError) as e:
+        raise UnwarpError(f"file {p}: unreadable {what} ({e})") from None
+    if what == "mask":
+        return np.asarray(im.convert("L"))
+    return np.asarray(im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB"))
+
+
+def _unwarp(a) -> None:
+    from PIL import Image
+
+    from patterns.io_utils import atomic_write, check_output
+
+    from .predict import load
+
+    out = check_output(a.out, a.force)
+    img = _read_image(a.image, "image")
+    mask = _read_image(a.mask, "mask") if a.mask else None
+    pose = cam = None
+    if a.pose:
+        from garmentsim.body.pose import as_pose
+
+        pose = as_pose(a.pose)
+    if a.camera:
+        from garmentsim.camera import Camera
+
+        try:
+            cam = Camera.from_dict(json.loads(Path(a.camera).read_text()))
+        except (OSError, ValueError, KeyError) as e:
+            raise UnwarpError(f"file {a.camera}: not a camera JSON ({e})") from None
+    pred = load(a.garment, a.method, device=a.device, weights=a.weights)
+    atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
+    atomic_write(out, lambda tmp: Image.fromarray(atlas).save(tmp))
+    print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({a.method})")

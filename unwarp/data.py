@@ -1,0 +1,376 @@
+"""Training pairs synthesized on the fly: (image, atlas texture) from stored correspondences and generated textures.
+
+A correspondence (atlas UV, garment coverage, shading, the body behind the garment) is rendered once per simulated
+pose and view (``deepiron dataset generate``); any texture is pasted on in a ``grid_sample``, so every view serves as
+many textures as training wants:
+
+    image = coverage * shading * T(uv) + (1 - coverage) * (body_only * skin * body_shading + (1 - body_only) * bg)
+
+then light tint, exposure, noise, slight blur and JPEG-like blocking. Images are framed by the garment's bounding
+box (:func:`garment_box`, a square with a fixed margin, resized to the model resolution); any user image cropped the
+same way (:func:`crop_to_garment`) matches what the models saw.
+
+Everything runs batched on the device (CPU or CUDA) in torch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .errors import UnwarpError
+
+CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
+
+
+# ------------------------------------------------------------------------------------------------ framing
+def garment_box(mask: torch.Tensor, margin: float = CROP_MARGIN) -> torch.Tensor:
+    """Square crop boxes around each garment mask.
+
+    Args:
+        mask: (N, H, W) bool or float garment masks.
+
+    Returns:
+        (N, 3) float ``(center_x, center_y, side)`` in pixels (x = column, y = row; pixel centers at +0.5).
+    """
+    m = mask > 0.5 if mask.dtype != torch.bool else mask
+    n, h, w = m.shape
+    if not bool(m.flatten(1).any(1).all()):
+        bad = int(torch.nonzero(~m.flatten(1).any(1))[0])
+        raise UnwarpError(f"garment mask {bad} of the batch is empty: nothing to unwarp")
+    rows = m.any(2)
+    cols = m.any(1)
+    ar = torch.arange(h, device=m.device)
+    ac = torch.arange(w, device=m.device)
+    big = 1 << 30
+    r0 = torch.where(rows, ar, big).min(1).values
+    r1 = torch.where(rows, ar, -1).max(1).values + 1
+    c0 = torch.where(cols, ac, big).min(1).values
+    c1 = torch.where(cols, ac, -1).max(1).values + 1
+    side = torch.maximum(r1 - r0, c1 - c0).float() * margin
+    return torch.stack([(c0 + c1).float() / 2, (r0 + r1).float() / 2, side], 1)
+
+
+def crop_grid(box: torch.Tensor, size: tuple[int, int], out_res: int) -> torch.Tensor:
+    """``grid_sample`` grid (N, S, S, 2) that resamples an (H, W) image inside ``box`` (see :func:`garment_box`)."""
+    h, w = size
+    n = box.shape[0]
+    t = (torch.arange(out_res, device=box.device, dtype=torch.float32) + 0.5) / out_res - 0.5  # -0.5 .. 0.5
+    x = box[:, 0:1] + t[None] * box[:, 2:3]  # (N, S) pixel coordinates (pixel centers at +0.5)
+    y = box[:, 1:2] + t[None] * box[:, 2:3]
+    gx = 2 * x / w - 1
+    gy = 2 * y / h - 1
+    return torch.stack([gx[:, None, :].expand(n, out_res, out_res), gy[:, :, None].expand(n, out_res, out_res)], -1)
+
+
+def crop_to_garment(image: torch.Tensor, mask: torch.Tensor, res: int, *, margin: float = CROP_MARGIN,
+                    box: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Frame images by their garment: (N, C, H, W) images and (N, H, W) masks -> (N, C, S, S), (N, 1, S, S).
+
+    Downscaling averages (area-like, by blurring before sampling) so thin stripes do not alias.
+    """
+    box = garment_box(mask, margin) if box is None else box
+    h, w = image.shape[-2:]
+    scale = float((box[:, 2] / res).max())
+    x = torch.cat([image, mask[:, None].float()], 1)
+    if scale > 1.5:  # prefilter: average pooling to about the output scale
+        k = int(scale)
+        x = F.avg_pool2d(x, k, stride=1, padding=k // 2, count_include_pad=False)[..., :h, :w]
+    g = crop_grid(box, (h, w), res)
+    out = F.grid_sample(x, g, mode="bilinear", padding_mode="border", align_corners=False)
+    return out[:, :-1], out[:, -1:]
+
+
+# ------------------------------------------------------------------------------------------------ views
+@dataclass
+class ViewBank:
+    """Correspondences of many views as tensors (one device), ready for compositing.
+
+    Attributes:
+        uv: (N, H, W, 2) float16 atlas UV (-1 where no garment).
+        coverage: (N, H, W) uint8 garment coverage x 255.
+        shading: (N, H, W, 3) float16 garment shading.
+        body_only: (N, H, W) uint8 body coverage without the garment x 255.
+        body_shading: (N, H, W, 3) float16.
+        pose_ids: (N,) int64. garment: Garment name.
+    """
+
+    uv: torch.Tensor
+    coverage: torch.Tensor
+    shading: torch.Tensor
+    body_only: torch.Tensor
+    body_shading: torch.Tensor
+    pose_ids: torch.Tensor
+    garment: str
+
+    def __len__(self) -> int:
+        return int(self.uv.shape[0])
+
+    @property
+    def res(self) -> int:
+        return int(self.uv.shape[1])
+
+    def to(self, device) -> ViewBank:
+        return ViewBank(*(getattr(self, k).to(device) for k in ("uv", "coverage", "shading", "body_only",
+                                                                 "body_shading", "pose_ids")), self.garment)
+
+    @classmethod
+    def from_datasets(cls, paths, splits=("train",), *, max_views: int | None = None) -> ViewBank:
+        """Load the views of the given splits from one or more dataset folders (``deepiron dataset generate``); a
+        pose found in several folders is taken from the first."""
+        arrays = {k: [] for k in ("uv", "coverage", "shading", "body_only_coverage", "body_shading")}
+        pids, seen, garment = [], set(), None
+        paths = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
+        for p in paths:
+            p = Path(p)
+            if not (p / "index.jsonl").is_file() or not (p / "meta.json").is_file():
+                raise UnwarpError(f"folder {p}: not a deepiron dataset (no index.jsonl / meta.json)")
+            meta = json.loads((p / "meta.json").read_text())
+            if garment is None:
+                garment = meta["garment"]
+            elif meta["garment"] != garment:
+                raise UnwarpError(f"folder {p}: holds garment '{meta['garment']}', the others '{garment}'")
+            rows = []
+            for line in (p / "index.jsonl").read_text().splitlines():
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+            rows = [r for r in rows if r["split"] in splits and r["pose_id"] not in seen]
+            by_shard: dict[str, list[dict]] = {}
+            for r in rows:
+                by_shard.setdefault(r["shard"], []).append(r)
+            mine = set()
+            for shard, rs in sorted(by_shard.items()):
+                with np.load(p / "shards" / shard) as z:
+                    sel = np.array([r["row"] for r in rs])
+                    for k in arrays:
+                        arrays[k].append(z[k][sel])
+                pids += [r["pose_id"] for r in rs]
+                mine |= {r["pose_id"] for r in rs}
+            seen |= mine
+        if not pids:
+            raise UnwarpError(f"no views of split(s) {', '.join(splits)} in {', '.join(map(str, paths))}")
+        cat = {k: np.concatenate(v) for k, v in arrays.items()}
+        if max_views is not None:
+            cat = {k: v[:max_views] for k, v in cat.items()}
+            pids = pids[:max_views]
+        return cls(uv=torch.from_numpy(cat["uv"]), coverage=torch.from_numpy(cat["coverage"]),
+                   shading=torch.from_numpy(cat["shading"]), body_only=torch.from_numpy(cat["body_only_coverage"]),
+                   body_shading=torch.from_numpy(cat["body_shading"]), pose_ids=torch.tensor(pids), garment=garment)
+
+    @classmethod
+    def from_correspondences(cls, corrs, garment: str, pose_ids=None) -> ViewBank:
+        """A bank from :class:`garmentsim.render.Correspondence` objects (e.g. test views)."""
+        from garmentsim.render.dataset import pack_sample
+
+        packed = [pack_sample(c) for c in corrs]
+        st = {k: torch.from_numpy(np.stack([p[k] for p in packed])) for k in packed[0]}
+        pids = torch.tensor(list(range(len(corrs))) if pose_ids is None else list(pose_ids))
+        return cls(uv=st["uv"], coverage=st["coverage"], shading=st["shading"], body_only=st["body_only_coverage"],
+                   body_shading=st["body_shading"], pose_ids=pids, garment=garment)
+
+
+# ------------------------------------------------------------------------------------------------ compositing
+SKIN_TONES = torch.tensor([[0.96, 0.80, 0.69], [0.92, 0.72, 0.58], [0.80, 0.60, 0.45], [0.65, 0.46, 0.33],
+                           [0.48, 0.33, 0.24], [0.36, 0.24, 0.17]])
+
+
+def uv_grid(uv: torch.Tensor) -> torch.Tensor:
+    """Atlas UV (N, H, W, 2) (v up) -> ``grid_sample`` coordinates (x right, y down, in [-1, 1])."""
+    return torch.stack([2 * uv[..., 0] - 1, 1 - 2 * uv[..., 1]], -1)
+
+
+def composite(views: ViewBank, idx: torch.Tensor, textures: torch.Tensor, skin: torch.Tensor,
+              background: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Paste atlas textures onto views.
+
+    Args:
+        views: The bank. idx: (N,) view indices.
+        textures: (N, 3, R, R) atlas textures in [0, 1].
+        skin: (N, 3) body colors. background: (N, 3, H, W) backgrounds.
+
+    Returns:
+        ``(image (N, 3, H, W) in [0, 1], garment coverage (N, H, W))`` at the views' resolution.
+    """
+    dt = textures.dtype
+    uv = views.uv[idx].to(dt)
+    cov = views.coverage[idx].to(dt) / 255
+    sh = views.shading[idx].to(dt).permute(0, 3, 1, 2)
+    bo = views.body_only[idx].to(dt)[:, None] / 255
+    bsh = views.body_shading[idx].to(dt).permute(0, 3, 1, 2)
+    tex = F.grid_sample(textures, uv_grid(uv), mode="bilinear", padding_mode="border", align_corners=False)
+    garment = tex * sh
+    behind = bo * skin[:, :, None, None] * bsh + (1 - bo) * background
+    c = cov[:, None]
+    return (c * garment + (1 - c) * behind).clamp(0, 1), cov
+
+
+def random_backgrounds(n: int, h: int, w: int, gen: torch.Generator, device) -> torch.Tensor:
+    """(N, 3, H, W) backgrounds: a flat color, a vertical gradient or smooth noise (a third each)."""
+    dev = torch.device(device)
+    c0 = torch.rand(n, 3, 1, 1, generator=gen, device=dev)
+    c1 = torch.rand(n, 3, 1, 1, generator=gen, device=dev)
+    kind = torch.randint(0, 3, (n, 1, 1, 1), generator=gen, device=dev)
+    ramp = torch.linspace(0, 1, h, device=dev)[None, None, :, None]
+    grad = c0 + (c1 - c0) * ramp
+    noise = F.interpolate(torch.rand(n, 1, 6, 6, generator=gen, device=dev), size=(h, w), mode="bicubic",
+                          align_corners=False).clamp(0, 1)
+    blob = c0 + (c1 - c0) * noise
+    bg = torch.where(kind == 0, c0.expand(n, 3, h, w), torch.where(kind == 1, grad.expand(n, 3, h, w), blob))
+    return bg
+
+
+# ------------------------------------------------------------------------------------------------ augmentation
+def _dct_matrix(device, dtype) -> torch.Tensor:
+    k = torch.arange(8, device=device, dtype=torch.float64)
+    m = torch.cos(np.pi * (2 * k[None] + 1) * k[:, None] / 16) * np.sqrt(2 / 8)
+    m[0] /= np.sqrt(2)
+    return m.to(dtype)
+
+
+_JPEG_Q = torch.tensor([[16, 11, 10, 16, 24, 40, 51, 61], [12, 12, 14, 19, 26, 58, 60, 55],
+                        [14, 13, 16, 24, 40, 57, 69, 56], [14, 17, 22, 29, 51, 87, 80, 62],
+                        [18, 22, 37, 56, 68, 109, 103, 77], [24, 35, 55, 64, 81, 104, 113, 92],
+                        [49, 64, 78, 87, 103, 121, 120, 101], [72, 92, 95, 98, 112, 100, 103, 99]], dtype=torch.float32)
+
+
+def jpeg_like(x: torch.Tensor, quality: torch.Tensor) -> torch.Tensor:
+    """JPEG's lossy step on (N, 3, H, W) images in [0, 1] (H, W multiples of 8): YCbCr, 8x8 DCT, quantization with
+    the standard luminance table scaled by ``quality`` (N,) in [1, 100], and back. Chroma is not subsampled."""
+    n, _, h, w = x.shape
+    m = _dct_matrix(x.device, x.dtype)
+    ycc = torch.stack([0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2],
+                       -0.168736 * x[:, 0] - 0.331264 * x[:, 1] + 0.5 * x[:, 2],
+                       0.5 * x[:, 0] - 0.418688 * x[:, 1] - 0.081312 * x[:, 2]], 1) * 255
+    b = ycc.reshape(n, 3, h // 8, 8, w // 8, 8).permute(0, 1, 2, 4, 3, 5)
+    coef = m @ b @ m.T
+    q = quality.clamp(1, 100).to(x.dtype)
+    s = torch.where(q < 50, 5000 / q, 200 - 2 * q) / 100
+    table = (_JPEG_Q.to(x.device, x.dtype)[None] * s[:, None, None]).clamp(min=1)[:, None, None, None]
+    coef = torch.round(coef / table) * table
+    b = m.T @ coef @ m
+    ycc = b.permute(0, 1, 2, 4, 3, 5).reshape(n, 3, h, w) / 255
+    y, cb, cr = ycc[:, 0], ycc[:, 1], ycc[:, 2]
+    return torch.stack([y + 1.402 * cr, y - 0.344136 * cb - 0.714136 * cr, y + 1.772 * cb], 1).clamp(0, 1)
+
+
+def augment(x: torch.Tensor, gen: torch.Generator, strength: float = 1.0) -> torch.Tensor:
+    """Camera-like corruption of (N, 3, H, W) images: tint, exposure, slight blur, noise, JPEG blocking."""
+    n, dev = x.shape[0], x.device
+    r = lambda *s: torch.rand(*s, generator=gen, device=dev, dtype=x.dtype)  # noqa: E731
+    tint = 1 + strength * 0.08 * (2 * r(n, 3, 1, 1) - 1)
+    expo = torch.exp(strength * 0.25 * (2 * r(n, 1, 1, 1) - 1))
+    x = (x * tint * expo).clamp(0, 1)
+    blur = (r(n, 1, 1, 1) < 0.3 * strength).to(x.dtype)
+    k = torch.tensor([0.25, 0.5, 0.25], device=dev, dtype=x.dtype)
+    kk = (k[:, None] * k[None]).expand(3, 1, 3, 3)
+    xb = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kk, groups=3)
+    x = blur * xb + (1 - blur) * x
+    sigma = strength * 0.02 * r(n, 1, 1, 1)
+    x = (x + sigma * torch.randn(x.shape, generator=gen, device=dev, dtype=x.dtype)).clamp(0, 1)
+    if x.shape[-1] % 8 == 0 and x.shape[-2] % 8 == 0:
+        use = r(n) < 0.5 * strength
+        if bool(use.any()):
+            q = 35 + 60 * r(n)
+            x = torch.where(use[:, None, None, None], jpeg_like(x, q), x)
+    return x
+
+
+# ------------------------------------------------------------------------------------------------ pairs
+@dataclass
+class PairBatch:
+    """One batch of training pairs.
+
+    Attributes:
+        image: (N, 3, S, S) input images in [0, 1], framed by the garment.
+        mask: (N, 1, S, S) garment mask of the image (soft at the border).
+        texture: (N, 3, R, R) the atlas textures (the targets).
+        atlas_mask: (1, 1, R, R) fabric texels of the atlas.
+        view_idx: (N,) view indices into the bank. box: (N, 3) garment crop boxes in view pixels.
+    """
+
+    image: torch.Tensor
+    mask: torch.Tensor
+    texture: torch.Tensor
+    atlas_mask: torch.Tensor
+    view_idx: torch.Tensor
+    box: torch.Tensor
+
+
+class PairSynthesizer:
+    """Batched (image, texture) pairs from a :class:`ViewBank` and a texture sampler, on one device.
+
+    Args:
+        views: Correspondences (moved to ``device``).
+        textures: A :class:`unwarp.textures.TextureSampler` (its atlas resolution is the target's).
+        image_res: Model input size S.
+        device: torch device. augment: Augmentation strength (0: none).
+        dtype: Compositing precision (float16 on CUDA is faster; textures are converted).
+    """
+
+    def __init__(self, views: ViewBank, textures, *, image_res: int = 128, device="cpu", augment: float = 1.0,
+                 dtype=torch.float32):
+        self.device = torch.device(device)
+        self.views = views.to(self.device)
+        self.textures = textures
+        self.image_res = image_res
+        self.augment = augment
+        self.dtype = dtype
+        self.atlas_mask = textures.mask.to(self.device)[None, None].float()
+
+    def make(self, view_idx: torch.Tensor, texture_seeds, seed: int) -> PairBatch:
+        """Pairs for the given views and texture seeds; ``seed`` drives skin, background and augmentation."""
+        gen = torch.Generator(device=self.device).manual_seed(int(seed))
+        view_idx = view_idx.to(self.device)
+        n = len(view_idx)
+        tex = self.textures.sample(list(map(int, texture_seeds))).to(self.device)
+        h = w = self.views.res
+        skin_i = torch.randint(0, len(SKIN_TONES), (n,), generator=gen, device=self.device)
+        skin = SKIN_TONES.to(self.device)[skin_i] * (0.9 + 0.2 * torch.rand(n, 1, generator=gen, device=self.device))
+        bg = random_backgrounds(n, h, w, gen, self.device)
+        img, cov = composite(self.views, view_idx, tex.to(self.dtype), skin.to(self.dtype), bg.to(self.dtype))
+        box = garment_box(cov >= 0.5)
+        img, mask = crop_to_garment(img, cov, self.image_res, box=box)
+        if self.augment > 0:
+            img = augment(img, gen, self.augment)
+        return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box)
+
+    def batch(self, n: int, step: int, *, seed: int = 0, texture_split: str = "train") -> PairBatch:
+        """The ``step``-th random batch of ``n`` pairs of a seeded stream (views and texture seeds drawn from
+        ``step``, so a resumed run sees the same batches)."""
+        from .textures import SEED_RANGES
+
+        g = np.random.default_rng([seed, step])
+        lo, hi = SEED_RANGES[texture_split]
+        idx = torch.from_numpy(g.integers(0, len(self.views), n))
+        tseeds = g.integers(lo, hi, n)
+        return self.make(idx, tseeds, int(g.integers(0, 2**62)))
+
+
+class PairStream(torch.utils.data.IterableDataset):
+    """An endless, seeded stream of :class:`PairBatch` es for ``DataLoader(stream, batch_size=None)``.
+
+    Each worker (and each DDP rank, via ``rank``/``world``) draws its own batches: batch ``k`` of worker ``i`` of
+    ``m`` is step ``k * m + i`` of the synthesizer's stream.
+    """
+
+    def __init__(self, synth: PairSynthesizer, batch_size: int, *, seed: int = 0, start_step: int = 0, rank: int = 0,
+                 world: int = 1):
+        self.synth, self.batch_size, self.seed = synth, batch_size, seed
+        self.start_step, self.rank, self.world = start_step, rank, world
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        wid, nw = (0, 1) if info is None else (info.id, info.num_workers)
+        stride = nw * self.world
+        k = self.start_step * stride + self.rank * nw + wid
+        while True:
+            yield self.synth.batch(self.batch_size, k, seed=self.seed)
+            k += stride

@@ -1,0 +1,99 @@
+"""Learned predictors from checkpoints or shipped weights: ``predict(image, mask=None, pose=None, camera=None)``.
+
+The image is framed by its garment mask exactly as the training pairs were (:func:`unwarp.data.crop_to_garment`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .baselines import check_image, to_uint8
+from .errors import UnwarpError
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+METHODS = ("unwarper", "unet", "hybrid", "projection", "mean")
+
+
+class LearnedPredictor:
+    """A Texture Unwarper or direct U-Net checkpoint as a predictor.
+
+    Args:
+        path: Checkpoint (training) or shipped fp16 weights. device: torch device. name: Label in tables.
+    """
+
+    def __init__(self, path, *, device: str = "cpu", name: str | None = None):
+        from .models import DirectUNet, TextureUnwarper, UnwarperConfig
+        from .train import load_checkpoint
+
+        ck = load_checkpoint(path)
+        self.meta = {k: v for k, v in ck.items() if k not in ("model", "optimizer", "scheduler", "history")}
+        self.garment = ck["garment"]
+        self.kind = ck["kind"]
+        cfg = UnwarperConfig.from_dict(ck["model_config"])
+        self.model = (DirectUNet if self.kind == "DirectUNet" else TextureUnwarper)(cfg)
+        state = {k: v.float() for k, v in ck["model"].items()}
+        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        needed = [k for k in missing if not k.startswith(("image_ae.decoder.", "texture_ae.encoder."))]
+        if needed or unexpected:
+            raise UnwarpError(f"file {path}: weights do not match their config (missing {needed[:2]}, unexpected "
+                              f"{unexpected[:2]})")
+        self.device = torch.device(device)
+        self.model.to(self.device).eval()
+        self.image_res = cfg.image.res
+        self.atlas_res = cfg.texture.res
+        self.name = name or ("unet" if self.kind == "DirectUNet" else "unwarper")
+
+    def model_input(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) images and (N, H, W) masks -> (N, 4, S, S) framed model input."""
+        from .data import crop_to_garment
+
+        img, m = crop_to_garment(images, masks.float(), self.image_res)
+        return torch.cat([img, m], 1)
+
+    @torch.no_grad()
+    def predict_batch(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) float images in [0, 1], (N, H, W) masks -> (N, 3, R, R) atlases in [0, 1]."""
+        x = self.model_input(images.to(self.device), masks.to(self.device))
+        return self.model(x).float()
+
+    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
+        img, m = check_image(image, mask)
+        t = torch.from_numpy(img).permute(2, 0, 1)[None]
+        out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
+        return to_uint8(out)
+
+
+def shipped_weights(garment: str, method: str = "unwarper") -> Path:
+    """Path of the shipped weights of a garment and method (``unwarp/weights/<garment>_<method>.pt``)."""
+    p = WEIGHTS_DIR / f"{garment}_{method}.pt"
+    if not p.is_file():
+        have = sorted(f.stem for f in WEIGHTS_DIR.glob("*.pt")) if WEIGHTS_DIR.is_dir() else []
+        raise UnwarpError(f"file {p}: no shipped weights for garment '{garment}', method '{method}' "
+                          f"(shipped: {', '.join(have) or 'none'})")
+    return p
+
+
+def load(garment: str = "tshirt", method: str = "unwarper", *, device: str = "cpu", weights=None):
+    """A predictor: ``unwarp.load("tshirt").predict(image, mask=mask)`` -> (R, R, 3) uint8 atlas.
+
+    Args:
+        garment: ``"tshirt"`` or ``"pants"``.
+        method: ``unwarper`` (the Texture Unwarper), ``unet`` (direct U-Net), ``projection`` or ``mean``.
+        weights: A checkpoint to use instead of the shipped weights.
+    """
+    if method not in METHODS:
+        raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
+    if method == "projection":
+        from .baselines import ProjectionBaseline
+
+        return ProjectionBaseline(garment)
+    if method == "mean":
+        from .baselines import MeanTexture
+
+        return MeanTexture(garment)
+    if method == "hybrid":
+        raise UnwarpError("the pose-aware hybrid is not trained yet (see docs/results.md); use 'unwarper'")
+    return LearnedPredictor(weights or shipped_weights(garment, method), device=device, name=method)

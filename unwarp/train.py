@@ -1,0 +1,416 @@
+"""Staged training of the Texture Unwarper (and its ablations), one readable loop.
+
+Stages (``--stage all`` runs the first four in order, skipping finished ones):
+
+1. ``texture``: the texture autoencoder (E_t, D_t) on generated atlas textures;
+2. ``image``: the image autoencoder (E_i, D_i) on synthesized input images;
+3. ``mapper``: E_i and D_t frozen, the latent mapper M with a latent loss (E_t of the true texture) plus the decoded
+   texture loss;
+4. ``finetune``: everything end to end (the ablation decides whether it helps);
+
+and, for the ablation table, ``e2e`` (the Texture Unwarper trained end to end from scratch, same budget) and
+``unet`` (the direct U-Net baseline, same budget).
+
+Losses: L1 + (1 - SSIM) + an edge (image-gradient) term, masked to the atlas. Batches are a pure function of
+``(seed, step)``, so a run killed at any point resumes from its last checkpoint to the same weights as a run that was
+never interrupted. Checkpoints describe themselves (config, stage, step, metrics, code version, garment, atlas
+resolution) and are written atomically.
+
+    python -m unwarp.train --garment tshirt --data data/tshirt_gpu --stage all --config cpu --out runs/tshirt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from .errors import UnwarpError
+from .metrics import ssim_map
+from .models import DirectUNet, TextureUnwarper, UnwarperConfig, unwarper_config
+
+STAGES = ("texture", "image", "mapper", "finetune")
+ABLATIONS = ("e2e", "unet")
+
+
+@dataclass
+class TrainConfig:
+    """A training recipe.
+
+    Attributes:
+        image_res, atlas_res: Model input and output sizes. widths, latent_ch, flat_dim, mapper_*: the models
+            (:func:`unwarp.models.unwarper_config`).
+        batch: Pairs per step. lr: AdamW learning rate (cosine decay to 10 % per stage).
+        steps: Steps per stage (``texture``, ``image``, ``mapper``, ``finetune``; ``e2e`` and ``unet`` get the sum
+            of the first four, the same budget as the whole staged recipe).
+        latent_weight: Weight of the latent loss of stage 3. ckpt_every_s: Checkpoint interval [s].
+    """
+
+    image_res: int = 128
+    atlas_res: int = 128
+    widths: tuple[int, ...] = (16, 32, 64, 128)
+    latent_ch: int = 32
+    flat_dim: int = 0
+    mapper_width: int = 256
+    mapper_depth: int = 4
+    batch: int = 16
+    lr: float = 2e-3
+    steps: dict = field(default_factory=lambda: {"texture": 1500, "image": 1000, "mapper": 1500, "finetune": 500})
+    latent_weight: float = 1.0
+    ckpt_every_s: float = 60.0
+    seed: int = 0
+
+    def model_config(self) -> UnwarperConfig:
+        return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
+                               flat_dim=self.flat_dim, mapper_width=self.mapper_width, mapper_depth=self.mapper_depth)
+
+    def stage_steps(self, stage: str) -> int:
+        return sum(self.steps[s] for s in STAGES) if stage in ABLATIONS else self.steps[stage]
+
+
+CONFIGS = {
+    # a minute on the CPU: the tests use it
+    "smoke": TrainConfig(image_res=64, atlas_res=64, widths=(8, 16, 32), latent_ch=8, mapper_width=32,
+                         mapper_depth=1, batch=4, steps={"texture": 6, "image": 6, "mapper": 6, "finetune": 4},
+                         ckpt_every_s=0.0),
+    # the 2-core CPU (128^2 images and atlas, narrow)
+    "cpu": TrainConfig(),
+    # one H100: wider, a 256^2 atlas, bigger batches (inference weights stay under 10 MB in fp16)
+    "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, mapper_width=192,
+                       mapper_depth=4, batch=32, lr=1e-3,
+                       steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}),
+    # the flat-latent ablation of "gpu": one 512-vector per image and per texture instead of spatial maps
+    "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, flat_dim=512,
+                            mapper_width=192, mapper_depth=4, batch=32, lr=1e-3,
+                            steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}),
+    # the flat-latent ablation of "cpu"
+    "cpu-flat": TrainConfig(flat_dim=512),
+}
+
+
+def config_by_name(name: str, **over) -> TrainConfig:
+    if name not in CONFIGS:
+        raise UnwarpError(f"unknown training config '{name}' (configs: {', '.join(CONFIGS)})")
+    d = asdict(CONFIGS[name])
+    d.update({k: v for k, v in over.items() if v is not None})
+    d["widths"] = tuple(d["widths"])
+    return TrainConfig(**d)
+
+
+def code_version() -> str:
+    """The git commit of the code (``+`` when the tree has changes), or ``$DEEPIRON_COMMIT`` off a checkout."""
+    if os.environ.get("DEEPIRON_COMMIT"):
+        return os.environ["DEEPIRON_COMMIT"]
+    try:
+        here = Path(__file__).parent
+        c = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                           timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return (c + ("+" if dirty else "")) if c else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+# ------------------------------------------------------------------------------------------------ losses
+def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """L1 + (1 - SSIM) + 0.5 * gradient L1, each averaged over ``mask`` (N or 1, 1, H, W)."""
+    m = mask.expand(pred.shape[0], 1, *pred.shape[-2:])
+    den = m.sum().clamp(min=1)
+    l1 = ((pred - true).abs().mean(1, keepdim=True) * m).sum() / den
+    pm = torch.where(m > 0.5, pred, torch.full_like(pred, 0.5))
+    tm = torch.where(m > 0.5, true, torch.full_like(true, 0.5))
+    ss = (ssim_map(pm, tm)[:, None] * m).sum() / den
+
+    def grads(x):
+        return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
+
+    (px, py), (tx, ty) = grads(pred), grads(true)
+    mx, my = m[..., :, 1:] * m[..., :, :-1], m[..., 1:, :] * m[..., :-1, :]
+    g = (((px - tx).abs().mean(1, keepdim=True) * mx).sum() / mx.sum().clamp(min=1)
+         + ((py - ty).abs().mean(1, keepdim=True) * my).sum() / my.sum().clamp(min=1))
+    loss = l1 + (1 - ss) + 0.5 * g
+    return loss, {"l1": float(l1.detach()), "ssim": float(ss.detach()), "grad": float(g.detach())}
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def save_checkpoint(path: Path, payload: dict) -> None:
+    from patterns.io_utils import atomic_write
+
+    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Load a checkpoint; a missing, truncated or foreign file raises :class:`UnwarpError` naming it."""
+    p = Path(path)
+    if not p.is_file():
+        raise UnwarpError(f"file {p}: no such checkpoint")
+    try:
+        ck = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as e:  # noqa: BLE001 (torch raises many types for a corrupt file)
+        raise UnwarpError(f"file {p}: corrupt or unreadable checkpoint ({type(e).__name__})") from None
+    if not isinstance(ck, dict) or "model" not in ck or "config" not in ck or "kind" not in ck:
+        raise UnwarpError(f"file {p}: not a deepiron checkpoint")
+    return ck
+
+
+# ------------------------------------------------------------------------------------------------ training
+class Trainer:
+    """Runs stages of one garment's training into ``out`` (resumable).
+
+    Args:
+        cfg: The recipe. garment: Garment name. data: Dataset folder(s) of correspondences (train split).
+        out: Run folder. device: torch device.
+    """
+
+    def __init__(self, cfg: TrainConfig, garment: str, data, out, *, device="cpu", progress: bool = True,
+                 views=None):
+        import patterns
+
+        from .data import PairSynthesizer, ViewBank
+        from .textures import TextureSampler
+
+        self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.progress = progress
+        self.atlas = patterns.Atlas(patterns.load(garment))
+        views = ViewBank.from_datasets(data, ("train",)) if views is None else views
+        if views.garment != self.atlas.pattern.name:
+            raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
+        self.textures = TextureSampler(self.atlas, cfg.atlas_res, device=self.device)
+        self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device)
+        self.n_views = len(views)
+        self.mcfg = cfg.model_config()
+
+    # --------------------------------------------------------------- state
+    def ckpt_path(self, stage: str) -> Path:
+        return self.out / f"{stage}.pt"
+
+    def done(self, stage: str) -> bool:
+        p = self.ckpt_path(stage)
+        if not p.is_file():
+            return False
+        ck = load_checkpoint(p)
+        return ck["step"] >= ck["total_steps"]
+
+    def _model_for(self, stage: str) -> torch.nn.Module:
+        torch.manual_seed(self.cfg.seed + STAGES.index(stage) if stage in STAGES else self.cfg.seed + 17)
+        if stage == "unet":
+            return DirectUNet(self.mcfg)
+        m = TextureUnwarper(self.mcfg)
+        # staged stages start from the previous stage's weights
+        prev = {"image": "texture", "mapper": "image", "finetune": "mapper"}.get(stage)
+        if prev is not None:
+            ck = load_checkpoint(self.ckpt_path(prev))
+            if ck["step"] < ck["total_steps"]:
+                raise UnwarpError(f"stage '{stage}' needs stage '{prev}' finished first ({self.ckpt_path(prev)})")
+            m.load_state_dict({k: v.float() for k, v in ck["model"].items()})
+        return m
+
+    def _trainable(self, model, stage):
+        if stage == "texture":
+            return list(model.texture_ae.parameters())
+        if stage == "image":
+            return list(model.image_ae.parameters())
+        if stage == "mapper":
+            return list(model.mapper.parameters())
+        return list(model.parameters())
+
+    # --------------------------------------------------------------- one step
+    def _loss(self, model, stage: str, step: int):
+        b = self.synth.batch(self.cfg.batch, step, seed=self.cfg.seed * 1000 + _stage_salt(stage))
+        am = b.atlas_mask
+        x = torch.cat([b.image, b.mask], 1)
+        if stage == "texture":
+            pred = model.texture_ae(b.texture)
+            return texture_loss(pred, b.texture, am)
+        if stage == "image":
+            pred = model.image_ae(x)
+            w = (0.1 + 0.9 * b.mask)
+            return texture_loss(pred, b.image, w)
+        if stage == "mapper":
+            with torch.no_grad():
+                zi = model.image_ae.encoder(x)
+                zt = model.texture_ae.encoder(b.texture)
+            zm = model.mapper(zi)
+            lat = F.mse_loss(zm, zt)
+            pred = model.texture_ae.decoder(zm)
+            loss, logs = texture_loss(pred, b.texture, am)
+            logs["latent"] = float(lat.detach())
+            return loss + self.cfg.latent_weight * lat, logs
+        pred = model(x)  # finetune, e2e, unet
+        return texture_loss(pred, b.texture, am)
+
+    # --------------------------------------------------------------- a stage
+    def run_stage(self, stage: str, *, max_seconds: float | None = None) -> dict:
+        """Train (or resume) one stage; returns its final metrics. Stops early after ``max_seconds`` (a chunk of
+        work on a machine that can be taken back), checkpointing first."""
+        from tqdm.auto import tqdm
+
+        total = self.cfg.stage_steps(stage)
+        path = self.ckpt_path(stage)
+        model = self._model_for(stage).to(self.device)
+        if stage in ("image", "mapper"):
+            for p in model.parameters():
+                p.requires_grad_(False)
+        params = self._trainable(model, stage)
+        for p in params:
+            p.requires_grad_(True)
+        opt = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=1e-4)
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: 0.1 + 0.9 * 0.5 * (1 + torch.cos(torch.tensor(min(s / max(total, 1), 1.0) * 3.14159))))
+        step, metrics, history = 0, {}, []
+        if path.is_file():
+            ck = load_checkpoint(path, self.device)
+            if ck["config"] != asdict(self.cfg) or ck["garment"] != self.garment:
+                raise UnwarpError(f"file {path}: a checkpoint of another config or garment; use another --out")
+            model.load_state_dict({k: v.float() for k, v in ck["model"].items()})
+            if ck.get("optimizer") is not None:
+                opt.load_state_dict(ck["optimizer"])
+                sched.load_state_dict(ck["scheduler"])
+            step, metrics, history = ck["step"], ck["metrics"], ck.get("history", [])
+        model.train()
+        t_start = last = time.perf_counter()
+        bar = tqdm(total=total, initial=step, desc=f"{self.garment} {stage}", disable=None if self.progress else True,
+                   unit="step")
+        run = {}
+        while step < total:
+            loss, logs = self._loss(model, stage, step)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            for k, v in dict(logs, loss=float(loss.detach())).items():
+                run[k] = v if k not in run else 0.95 * run[k] + 0.05 * v
+            bar.update(1)
+            bar.set_postfix({k: f"{v:.3f}" for k, v in run.items()})
+            if step % 50 == 0 or step == total:
+                history.append(dict(step=step, **{k: round(v, 5) for k, v in run.items()}))
+            now = time.perf_counter()
+            timed_out = max_seconds is not None and now - t_start > max_seconds
+            if step == total or now - last >= self.cfg.ckpt_every_s or timed_out:
+                metrics = dict(run)
+                self._save(path, stage, model, opt, sched, step, total, metrics, history)
+                last = now
+            if timed_out:
+                break
+        bar.close()
+        if step >= total and not path.is_file():
+            self._save(path, stage, model, opt, sched, step, total, metrics, history)
+        with open(self.out / "log.jsonl", "a") as fh:
+            fh.write(json.dumps(dict(stage=stage, step=step, total=total, metrics=metrics,
+                                     seconds=time.perf_counter() - t_start)) + "\n")
+        return metrics
+
+    def _save(self, path, stage, model, opt, sched, step, total, metrics, history):
+        payload = dict(kind="TextureUnwarper" if stage != "unet" else "DirectUNet", stage=stage, step=step,
+                       total_steps=total, config=asdict(self.cfg), model_config=self.mcfg.to_dict(),
+                       garment=self.garment, atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res,
+                       metrics=metrics, history=history, code_version=code_version(), n_views=self.n_views,
+                       device=str(self.device), model=model.state_dict(),
+                       optimizer=opt.state_dict() if step < total else None,
+                       scheduler=sched.state_dict() if step < total else None)
+        save_checkpoint(path, payload)
+
+    def run(self, stages, *, max_seconds: float | None = None) -> dict:
+        """Run stages in order, skipping finished ones; stops after ``max_seconds`` in all."""
+        t0 = time.perf_counter()
+        out = {}
+        for s in stages:
+            if self.done(s):
+                continue
+            left = None if max_seconds is None else max_seconds - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                break
+            out[s] = self.run_stage(s, max_seconds=left)
+            if not self.done(s):
+                break
+        return out
+
+
+def _stage_salt(stage: str) -> int:
+    return (STAGES + ABLATIONS).index(stage) + 1
+
+
+def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:
+    """Ship a finished checkpoint: fp16 weights of the modules inference needs, with the config and metrics."""
+    from patterns.io_utils import check_output
+
+    ck = load_checkpoint(ckpt_path)
+    out_path = check_output(out_path, force)
+    state = ck["model"]
+    if ck["kind"] == "TextureUnwarper":  # inference needs E_i, M and D_t only
+        keep = ("image_ae.encoder.", "mapper.", "texture_ae.decoder.")
+        state = {k: v for k, v in state.items() if k.startswith(keep)}
+    payload = {k: v for k, v in ck.items() if k not in ("optimizer", "scheduler", "model")}
+    payload["model"] = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+    save_checkpoint(out_path, payload)
+    return out_path
+
+
+def parse_stages(s: str) -> list[str]:
+    if s == "all":
+        return list(STAGES)
+    out = [x.strip() for x in s.split(",")]
+    for x in out:
+        if x not in STAGES + ABLATIONS:
+            raise UnwarpError(f"unknown stage '{x}' (stages: all, {', '.join(STAGES + ABLATIONS)})")
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--garment", default="tshirt")
+    p.add_argument("--data", nargs="+", required=True, help="correspondence dataset folder(s) (train split)")
+    p.add_argument("--stage", default="all", help="all | texture,image,mapper,finetune | e2e | unet (comma list)")
+    p.add_argument("--config", default="cpu", help=f"training recipe ({', '.join(CONFIGS)})")
+    p.add_argument("--smoke", action="store_true", help="the 'smoke' recipe (a minute on the CPU)")
+    p.add_argument("--out", required=True, help="run folder (resumes what is there)")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop (checkpointed) after this long")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+
+
+def run_from_args(a) -> None:
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed)
+    tr = Trainer(cfg, a.garment, a.data, a.out, device=a.device)
+    print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device {a.device}")
+    tr.run(parse_stages(a.stage), max_seconds=None if a.max_minutes is None else 60 * a.max_minutes)
+    for s in parse_stages(a.stage):
+        p = tr.ckpt_path(s)
+        if p.is_file():
+            ck = load_checkpoint(p)
+            print(f"{s}: step {ck['step']}/{ck['total_steps']} " +
+                  " ".join(f"{k} {v:.4f}" for k, v in ck["metrics"].items()))
+
+
+def main(argv=None) -> int:
+    import sys
+
+    from patterns.errors import DeepironError
+
+    p = argparse.ArgumentParser(prog="python -m unwarp.train", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    a = p.parse_args(argv)
+    try:
+        run_from_args(a)
+    except DeepironError as e:
+        print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
