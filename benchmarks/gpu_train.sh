@@ -11,10 +11,10 @@ run() {  # name garment data config stages
     --max-minutes "$mins" --device cuda >> "runs/$1.log" 2>&1
 }
 mkdir -p runs
-run tshirt_staged tshirt data/tshirt_gpu gpu all &
-run tshirt_e2e tshirt data/tshirt_gpu gpu e2e &
-run tshirt_unet tshirt data/tshirt_gpu gpu unet &
-run tshirt_flat tshirt data/tshirt_gpu gpu-flat all &
+run tshirt_staged tshirt data/tg gpu all &
+run tshirt_e2e tshirt data/tg gpu e2e &
+run tshirt_unet tshirt data/tg gpu unet &
+run tshirt_flat tshirt data/tg gpu-flat all &
 run pants_staged pants data/pants_gpu gpu all &
 run pants_unet pants data/pants_gpu gpu unet &
 wait

@@ -52,7 +52,7 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
 
     Args:
         image: (H, W, 3) float image. visible: (R, R) texels seen. px: (R, R, 2) their image coordinates.
-        shading: (H, W) shading luminance the image is divided by.
+        shading: (H, W, 3) RGB shading the image is divided by.
         regions: (R, R) panel index per texel (-1 outside), the fill's regions.
         mask: (H, W) garment mask of the image; texels landing within 1 pixel of its border are not copied (their
             bilinear samples would mix in the background).
@@ -66,13 +66,9 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
     r = np.clip(np.round(np.nan_to_num(px[..., 1])).astype(int), 0, mask.shape[0] - 1)
     c = np.clip(np.round(np.nan_to_num(px[..., 0])).astype(int), 0, mask.shape[1] - 1)
     visible = visible & inner[r, c]
-    col = G.sample_image(image, px) / np.maximum(G.sample_image(shading[..., None], px), 0.05)
+    col = G.sample_image(image, px) / np.maximum(G.sample_image(shading, px), 0.05)
     col = np.clip(col, 0, 1)
     return np.clip(G.harmonic_fill(col, visible & (regions >= 0), regions), 0, 1)
-
-
-def _luminance(rgb: np.ndarray) -> np.ndarray:
-    return rgb @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
 class MeanTexture:
@@ -148,7 +144,7 @@ class ProjectionBaseline:
             pts = G.texel_points(drape.vertices, drape.faces, face, bary)
             vis, px = G.texel_visibility(pts, G.texel_uv_grid(self.res), camera, corr.uv, corr.coverage,
                                          self.atlas.side)
-            view = dict(visible=vis, px=px.astype(np.float32), shading=_luminance(corr.shading).astype(np.float32),
+            view = dict(visible=vis, px=px.astype(np.float32), shading=corr.shading.astype(np.float32),
                         coverage=corr.coverage.astype(np.float32))
             if f is not None:
                 from patterns.io_utils import atomic_write
@@ -182,7 +178,7 @@ class OracleProjection:
         pts = G.texel_points(reference.vertices, reference.faces, face, bary)
         self.visible, self.px = G.texel_visibility(pts, G.texel_uv_grid(res), reference.camera, reference.corr.uv,
                                                    reference.corr.coverage, atlas.side)
-        self.shading = _luminance(reference.corr.shading)
+        self.shading = reference.corr.shading
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         img, m = check_image(image, mask)

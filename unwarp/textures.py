@@ -190,6 +190,18 @@ class _Grid:
             cache[pid] = sat
         return cache[pid]
 
+    def row_extent(self, pid: int) -> np.ndarray:
+        """(R, 2) first and last column of panel ``pid`` in each row (-1, -1 where the row misses it; cached)."""
+        cache = self.__dict__.setdefault("_extents", {})
+        if pid not in cache:
+            on = self.ids_np == pid
+            any_ = on.any(1)
+            ext = np.full((self.res, 2), -1, np.int64)
+            ext[any_, 0] = on[any_].argmax(1)
+            ext[any_, 1] = self.res - 1 - on[any_, ::-1].argmax(1)
+            cache[pid] = ext
+        return cache[pid]
+
     def _find(self, present, low, word):
         body = [i for i in present if word in low[i] and "sleeve" not in low[i]]
         anywhere = [i for i in present if word in low[i]]
@@ -399,7 +411,7 @@ def _twill(p: _Painter, rng, base=None):
         pal = _PALETTES[str(rng.choice(["earth", "mono", "navy_white_red", "denim"]))]
         dark = _pick(rng, 1, pal)[0]
         light = np.clip(dark * rng.uniform(1.25, 1.7) + 0.04, 0, 1)
-    period = _loguniform(rng, 0.002, 0.012)
+    period = _loguniform(rng, 0.002, 0.01)
     slope = math.tan(math.radians(float(rng.choice([45.0, 63.0])))) * (1 if rng.random() < 0.5 else -1)
     g = p.g
     if kind == "herringbone":
@@ -944,20 +956,24 @@ class TextureSampler:
         ph, pw = r1 - r0 + 1, c1 - c0 + 1
         aspect = im.size[1] / im.size[0]
         w = rng.uniform(0.18 if im.info.get("kind") == "text" else 0.10, 0.35) / g.pix  # text: legible sizes
-        w = min(w, 0.8 * pw, 0.6 * ph / aspect)
+        w = min(w, 0.7 * pw, 0.6 * ph / aspect)
         integral = g.integral(pid)
         margin = int(round(0.012 / g.pix))
         best = None
-        for attempt in range(24):  # random positions (shrinking every 8 tries) until the print lies on the panel
-            if attempt and attempt % 8 == 0:
+        extent = g.row_extent(pid)
+        for attempt in range(36):  # random positions (shrinking every 12 tries) until the print lies on the panel
+            if attempt and attempt % 12 == 0:
                 w *= 0.8
             w_px, h_px = max(2, int(round(w))), max(2, int(round(w * aspect)))
             top_lo, top_hi = r0 + int(0.2 * ph), r1 + 1 - int(0.05 * ph) - h_px  # below the neckline, above the hem
             lo = min(top_lo, max(top_hi, r0))
             top = lo + int(round((max(top_lo, top_hi) - lo) * rng.random() ** 1.5))  # chest / hip rather than hem
             free = pw - w_px
-            left = c0 + (free // 2 + int(round(rng.normal(0, 0.08) * free)) if rng.random() < 0.65
-                         else int(rng.integers(0, max(free, 0) + 1)))
+            lo_c, hi_c = extent[min(top + h_px // 2, r1)]  # the panel's width at the print's height
+            if rng.random() < 0.65 and lo_c >= 0:  # centered across the panel
+                left = (lo_c + hi_c + 1 - w_px) // 2 + int(round(rng.normal(0, 0.08) * max(hi_c + 1 - lo_c - w_px, 0)))
+            else:
+                left = c0 + int(rng.integers(0, max(free, 0) + 1))
             top = int(np.clip(top, r0, max(r0, r1 + 1 - h_px)))
             left = int(np.clip(left, c0, max(c0, c1 + 1 - w_px)))
             t0, l0 = max(top - margin, 0), max(left - margin, 0)  # the print and a margin around it on the panel

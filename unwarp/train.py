@@ -62,7 +62,7 @@ class TrainConfig:
     mapper_depth: int = 4
     batch: int = 16
     lr: float = 2e-3
-    steps: dict = field(default_factory=lambda: {"texture": 1500, "image": 1000, "mapper": 1500, "finetune": 500})
+    steps: dict = field(default_factory=lambda: {"texture": 600, "image": 300, "mapper": 900, "finetune": 200})
     latent_weight: float = 1.0
     ckpt_every_s: float = 60.0
     seed: int = 0

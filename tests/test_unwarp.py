@@ -1,0 +1,239 @@
+"""Texture unwarping: pairs, protocol, baselines, eval, models, training (CPU, coarse meshes, small images)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import patterns
+from unwarp.errors import UnwarpError
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    from garmentsim.render.dataset import generate
+
+    out = tmp_path_factory.mktemp("ds") / "tshirt"
+    # pose ids 0..5: the split hash puts ids 0-4 in train/val; coarse mesh, small views
+    generate("tshirt", out, poses=4, views=1, res=64, resolution=0.05, supersample=1, ao_rays=0)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_testset(tmp_path_factory):
+    from unwarp.protocol import build_testset
+
+    out = tmp_path_factory.mktemp("ts") / "tshirt"
+    build_testset("tshirt", out, n_poses=2, res=64, reference_resolution=0.04, progress=False)
+    return out
+
+
+def test_constant_texture_pair_is_color_times_shading(tiny_dataset):
+    from unwarp.data import ViewBank, composite
+
+    bank = ViewBank.from_datasets(tiny_dataset, ("train", "val"))
+    n = 2
+    color = torch.tensor([0.8, 0.4, 0.2])
+    tex = color.view(1, 3, 1, 1).expand(n, 3, 32, 32).contiguous()
+    bg = torch.zeros(n, 3, bank.res, bank.res)
+    img, cov = composite(bank, torch.arange(n), tex, torch.zeros(n, 3), bg)
+    full = cov == 1
+    sh = bank.shading[:n].float().permute(0, 3, 1, 2)
+    expect = (color.view(1, 3, 1, 1) * sh).clamp(0, 1)
+    assert full.sum() > 50
+    err = (img - expect).abs().permute(0, 2, 3, 1)[full]
+    assert float(err.max()) < 1e-5
+
+
+def test_pairs_are_seeded_and_framed(tiny_dataset):
+    from unwarp.data import PairSynthesizer, ViewBank, garment_box
+    from unwarp.textures import TextureSampler
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    syn = PairSynthesizer(ViewBank.from_datasets(tiny_dataset, ("train", "val")), TextureSampler(atlas, 32),
+                          image_res=32)
+    a, b = syn.batch(3, 5), syn.batch(3, 5)
+    assert torch.equal(a.image, b.image) and torch.equal(a.texture, b.texture)
+    assert not torch.equal(a.image, syn.batch(3, 6).image)
+    assert a.image.shape == (3, 3, 32, 32) and a.mask.shape == (3, 1, 32, 32)
+    # framed by the garment: the crop's mask touches (almost) the margin on its long side
+    box = garment_box(a.mask[:, 0] > 0.5, margin=1.0)
+    assert float((box[:, 2] / 32).min()) > 0.75
+    with pytest.raises(UnwarpError, match="empty"):
+        garment_box(torch.zeros(1, 8, 8, dtype=torch.bool))
+
+
+def test_projection_recovers_visible_texels_without_gap():
+    """No reality gap (the image rendered from the very drape the method simulates, same camera and lights)."""
+    import garmentsim
+    from garmentsim.camera import frame_torso
+    from garmentsim.render import Scene, render_correspondence, render_textured
+    from unwarp.baselines import ProjectionBaseline
+    from unwarp.metrics import image_metrics
+
+    res = 64
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    c = (np.arange(res) + 0.5) / res
+    u, v = np.meshgrid(c, 1 - c)
+    tex = np.stack([0.3 + 0.5 * u, 0.3 + 0.4 * v, 0.6 - 0.3 * u], -1).astype(np.float32)  # smooth
+    proj = ProjectionBaseline("tshirt", res, resolution=0.05)
+    body = garmentsim.Body.default()
+    pose = garmentsim.named_pose("a-pose")
+    drape = garmentsim.simulate("tshirt", body, pose, resolution=0.05)
+    cam = frame_torso(body, drape.body_vertices, width=96, height=96)
+    corr = render_correspondence(Scene.from_drapes([drape]), cam, supersample=2, ao_rays=4)
+    image = render_textured(corr, tex)
+    pred = proj.predict(image, mask=corr.coverage >= 0.5, pose=pose, camera=cam)
+    vis = proj.own_view(pose, cam)["visible"] & atlas.mask(res)
+    # texels at the silhouette are dropped (mask erosion); score the ones the method kept
+    from scipy.ndimage import binary_erosion
+
+    inner = torch.from_numpy(binary_erosion(vis, iterations=2))[None]
+    m = image_metrics(torch.from_numpy(pred).permute(2, 0, 1)[None].float() / 255,
+                      torch.from_numpy(tex).permute(2, 0, 1)[None], {"vis": inner})
+    assert inner.sum() > 300
+    assert float(m["psnr_vis"]) >= 35.0
+
+
+def test_protocol_never_hands_the_reference_drape(tiny_testset):
+    from unwarp.eval import Evaluator
+    from unwarp.protocol import TestSet
+
+    ts = TestSet(tiny_testset)
+    seen = []
+
+    class Spy:
+        name = "spy"
+
+        def predict(self, image, mask=None, pose=None, camera=None):
+            seen.append((image, mask, pose, camera))
+            return np.zeros((32, 32, 3), np.uint8)
+
+    ev = Evaluator(ts, res=32, textures_per_pose=2, rows=("procedural",))
+    ev.run(Spy(), limit=3, progress=False)
+    assert len(seen) == 3
+    for (image, mask, pose, camera), i in zip(seen, [0, 0, 1], strict=True):
+        ref = ts.reference(i)
+        assert isinstance(image, np.ndarray) and image.dtype == np.uint8 and mask.dtype == bool
+        assert pose.to_dict() != ref.row["pose"] and pose.name.endswith("~known")
+        assert camera.to_dict() != ref.row["camera"]
+        # the known pose is the true one plus a few degrees, not another pose
+        diffs = [np.subtract(pose.joints[j], ref.row["pose"]["joints"][j]) for j in pose.joints]
+        assert 0.3 < np.abs(np.concatenate(diffs)).mean() < 6.0
+    # the reference drape is rendered at another (finer) mesh and another material than the method's defaults
+    assert ts.meta["reference_resolution"] != 0.02
+    assert ts.cases[0]["material"]["name"].endswith("~perturbed")
+
+
+def test_eval_cli_writes_every_file(tiny_testset, tmp_path):
+    from PIL import Image
+
+    photos = tmp_path / "photos" / "sub"
+    photos.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        Image.fromarray(rng.integers(0, 255, (40, 50, 3), dtype=np.uint8)).save(photos / f"p{k}.png")
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "unwarp.cli", "eval", "--garment", "tshirt", "--testset", str(tiny_testset),
+           "--method", "mean,oracle", "--textures-per-pose", "2", "--res", "32", "--textures",
+           str(tmp_path / "photos"), "--out", str(out), "--figure-n", "2"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    data = json.loads((out / "tshirt_results.json").read_text())
+    assert set(data["results"]) == {"mean", "oracle"}
+    assert set(data["results"]["mean"]) == {"procedural", "held-out family", "photo"}
+    for k in ("ssim_all", "ssim_visible", "ssim_occluded", "psnr_all", "ssim_novel", "psnr_novel"):
+        assert np.isfinite(data["results"]["oracle"]["procedural"][k])
+    # the oracle sees the true folds: it beats the mean texture on visible texels
+    assert data["results"]["oracle"]["procedural"]["ssim_visible"] > data["results"]["mean"]["procedural"][
+        "ssim_visible"]
+    assert "| oracle |" in (out / "tshirt_results.md").read_text()
+    assert (out / "tshirt_figure.png").is_file() and (out / "tshirt_figure_photo.png").is_file()
+    # no overwrite without --force, one line, exit 2
+    r2 = subprocess.run(cmd, capture_output=True, text=True)
+    assert r2.returncode == 2 and "exists" in r2.stderr and len(r2.stderr.strip().splitlines()) == 1
+
+
+def test_bad_inputs_name_the_culprit(tmp_path):
+    from unwarp.baselines import check_image
+    from unwarp.data import ViewBank
+
+    with pytest.raises(UnwarpError, match="RGB"):
+        check_image(np.zeros((64, 64), np.uint8), np.ones((64, 64), bool))
+    with pytest.raises(UnwarpError, match="at least 32"):
+        check_image(np.zeros((16, 16, 3), np.uint8), np.ones((16, 16), bool))
+    with pytest.raises(UnwarpError, match="empty"):
+        check_image(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), bool))
+    with pytest.raises(UnwarpError, match="alpha"):
+        check_image(np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(UnwarpError, match="not a deepiron dataset"):
+        ViewBank.from_datasets(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "unwarp.cli", "unwarp", str(tmp_path / "nope.png"), "--out",
+                        str(tmp_path / "a.png")], capture_output=True, text=True)
+    assert r.returncode == 2 and "nope.png" in r.stderr
+
+
+# ------------------------------------------------------------------------------------------------ models, training
+def test_models_shapes_and_determinism():
+    from unwarp.models import DirectUNet, TextureUnwarper, unwarper_config
+
+    for flat in (0, 64):
+        cfg = unwarper_config(64, 32, widths=(8, 16), latent_ch=8, flat_dim=flat, mapper_width=16, mapper_depth=1)
+        x = torch.rand(2, 4, 64, 64)
+        outs = []
+        for _ in range(2):
+            torch.manual_seed(0)
+            m = TextureUnwarper(cfg).eval()
+            outs.append(m(x))
+        assert outs[0].shape == (2, 3, 32, 32) and torch.equal(outs[0], outs[1])
+        assert m.texture_ae(torch.rand(2, 3, 32, 32)).shape == (2, 3, 32, 32)
+        assert m.image_ae(x).shape == (2, 3, 64, 64)
+        assert DirectUNet(cfg)(x).shape == (2, 3, 32, 32)
+
+
+def test_smoke_training_lowers_loss_and_resumes_exactly(tiny_dataset, tmp_path):
+    from unwarp.data import ViewBank
+    from unwarp.train import Trainer, config_by_name, load_checkpoint
+
+    views = ViewBank.from_datasets(tiny_dataset, ("train", "val"))
+    cfg = config_by_name("smoke", steps={"texture": 30, "image": 4, "mapper": 4, "finetune": 2}, lr=3e-3)
+    full = Trainer(cfg, "tshirt", None, tmp_path / "full", views=views, progress=False)
+    full.run(["texture"])
+    ck = load_checkpoint(full.ckpt_path("texture"))
+    hist = ck["history"]
+    first = full._loss(full._model_for("texture").eval(), "texture", 0)[0]
+    assert ck["metrics"]["loss"] < float(first.detach())
+    assert ck["config"]["steps"]["texture"] == 30 and ck["stage"] == "texture" and ck["garment"] == "tshirt"
+    assert hist
+    # interrupted after ~12 steps, then resumed: the same weights as the uninterrupted run
+    part = Trainer(cfg, "tshirt", None, tmp_path / "part", views=views, progress=False)
+    part.cfg.ckpt_every_s = 0.0
+    part.run_stage("texture", max_seconds=0.0)  # one step, checkpointed, then "killed"
+    assert load_checkpoint(part.ckpt_path("texture"))["step"] == 1
+    part.run(["texture"])
+    a = load_checkpoint(full.ckpt_path("texture"))["model"]
+    b = load_checkpoint(part.ckpt_path("texture"))["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # the later stages run from the finished one
+    full.run(["image", "mapper", "finetune"])
+    assert full.done("finetune")
+
+
+def test_corrupt_checkpoint_is_refused(tmp_path):
+    from unwarp.predict import LearnedPredictor
+    from unwarp.train import load_checkpoint
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x80\x04not a checkpoint")
+    with pytest.raises(UnwarpError, match="corrupt"):
+        load_checkpoint(bad)
+    with pytest.raises(UnwarpError, match="no such"):
+        LearnedPredictor(tmp_path / "missing.pt")
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(UnwarpError, match="not a deepiron"):
+        load_checkpoint(tmp_path / "foreign.pt")
