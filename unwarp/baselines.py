@@ -60,6 +60,14 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
     Returns:
         (R, R, 3) float atlas: ``image / shading`` at visible texels, a harmonic fill per panel elsewhere.
     """
+    col, visible = projected_colors(image, visible, px, shading, mask)
+    return np.clip(G.harmonic_fill(col, visible & (regions >= 0), regions), 0, 1)
+
+
+def projected_colors(image: np.ndarray, visible: np.ndarray, px: np.ndarray, shading: np.ndarray,
+                     mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(colors (R, R, 3), visible (R, R))``: ``image / shading`` sampled at every texel's image position, and the
+    texels that are seen and land at least one pixel inside the garment mask (see :func:`project_to_atlas`)."""
     from scipy.ndimage import binary_erosion
 
     inner = binary_erosion(mask, iterations=1)
@@ -67,8 +75,8 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
     c = np.clip(np.round(np.nan_to_num(px[..., 0])).astype(int), 0, mask.shape[1] - 1)
     visible = visible & inner[r, c]
     col = G.sample_image(image, px) / np.maximum(G.sample_image(shading, px), 0.05)
-    col = np.clip(col, 0, 1)
-    return np.clip(G.harmonic_fill(col, visible & (regions >= 0), regions), 0, 1)
+    col = np.where(visible[..., None], np.clip(col, 0, 1), 0.0)
+    return col.astype(np.float32), visible
 
 
 class MeanTexture:

@@ -294,6 +294,8 @@ class PairBatch:
         texture: (N, 3, R, R) the atlas textures (the targets).
         atlas_mask: (1, 1, R, R) fabric texels of the atlas.
         view_idx: (N,) view indices into the bank. box: (N, 3) garment crop boxes in view pixels.
+        projected, visible: (N, 3, R, R) and (N, 1, R, R) the image projected onto the atlas with a simulated reality
+            gap (:func:`gapped_projection`), when asked for.
     """
 
     image: torch.Tensor
@@ -302,6 +304,8 @@ class PairBatch:
     atlas_mask: torch.Tensor
     view_idx: torch.Tensor
     box: torch.Tensor
+    projected: torch.Tensor | None = None
+    visible: torch.Tensor | None = None
 
 
 class PairSynthesizer:
@@ -325,7 +329,7 @@ class PairSynthesizer:
         self.dtype = dtype
         self.atlas_mask = textures.mask.to(self.device)[None, None].float()
 
-    def make(self, view_idx: torch.Tensor, texture_seeds, seed: int) -> PairBatch:
+    def make(self, view_idx: torch.Tensor, texture_seeds, seed: int, *, projection: bool = False) -> PairBatch:
         """Pairs for the given views and texture seeds; ``seed`` drives skin, background and augmentation."""
         gen = torch.Generator(device=self.device).manual_seed(int(seed))
         view_idx = view_idx.to(self.device)
@@ -337,12 +341,16 @@ class PairSynthesizer:
         bg = random_backgrounds(n, h, w, gen, self.device)
         img, cov = composite(self.views, view_idx, tex.to(self.dtype), skin.to(self.dtype), bg.to(self.dtype))
         box = garment_box(cov >= 0.5)
+        proj = vis = None
+        if projection:
+            proj, vis = gapped_projection(self.views, view_idx, img.float(), tex.shape[-1], gen)
         img, mask = crop_to_garment(img, cov, self.image_res, box=box)
         if self.augment > 0:
             img = augment(img, gen, self.augment)
-        return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box)
+        return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box, proj, vis)
 
-    def batch(self, n: int, step: int, *, seed: int = 0, texture_split: str = "train") -> PairBatch:
+    def batch(self, n: int, step: int, *, seed: int = 0, texture_split: str = "train",
+              projection: bool = False) -> PairBatch:
         """The ``step``-th random batch of ``n`` pairs of a seeded stream (views and texture seeds drawn from
         ``step``, so a resumed run sees the same batches)."""
         from .textures import SEED_RANGES
@@ -351,7 +359,58 @@ class PairSynthesizer:
         lo, hi = SEED_RANGES[texture_split]
         idx = torch.from_numpy(g.integers(0, len(self.views), n))
         tseeds = g.integers(lo, hi, n)
-        return self.make(idx, tseeds, int(g.integers(0, 2**62)))
+        return self.make(idx, tseeds, int(g.integers(0, 2**62)), projection=projection)
+
+
+def _smooth_noise(n: int, c: int, res: int, cells: int, gen: torch.Generator, device) -> torch.Tensor:
+    """(N, C, res, res) smooth noise in [-1, 1] from a ``cells`` x ``cells`` random grid."""
+    z = 2 * torch.rand(n, c, cells, cells, generator=gen, device=device) - 1
+    return F.interpolate(z, size=(res, res), mode="bicubic", align_corners=False).clamp(-1, 1)
+
+
+def gapped_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, res: int, gen: torch.Generator,
+                      *, gap: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the projection baseline would hand the hybrid, with a simulated reality gap, for training pairs.
+
+    The image (at the views' resolution) is divided by its true shading and splatted onto the atlas through the
+    view's true UVs; then the gap the hybrid meets at test time (its drape's folds are not the photo's, its lights
+    are the defaults) is imitated: a smooth random displacement of up to ``3 * gap`` texels, a smooth shading error
+    of up to +-15 %, and random patches of lost or wrong visibility.
+
+    Returns:
+        ``(projected (N, 3, R, R), visible (N, 1, R, R))``.
+    """
+    dev = image.device
+    n, _, h, w = image.shape
+    uv = views.uv[idx].float()
+    cov = views.coverage[idx].float() / 255
+    sh = views.shading[idx].float().permute(0, 3, 1, 2)
+    col = (image / sh.clamp(min=0.05)).clamp(0, 1)
+    ok = (cov >= 0.99) & (uv[..., 0] >= 0)
+    ci = (uv[..., 0] * res).long().clamp(0, res - 1)
+    ri = ((1 - uv[..., 1]) * res).long().clamp(0, res - 1)
+    flat = (torch.arange(n, device=dev)[:, None, None] * res * res + ri * res + ci)[ok]
+    sums = torch.zeros(n * res * res, 3, device=dev).index_add_(0, flat, col.permute(0, 2, 3, 1)[ok])
+    cnt = torch.zeros(n * res * res, device=dev).index_add_(0, flat, torch.ones(len(flat), device=dev))
+    sums = sums.view(n, res, res, 3).permute(0, 3, 1, 2)
+    cnt = cnt.view(n, 1, res, res)
+    k = torch.ones(1, 1, 3, 3, device=dev) / 9
+    bs = F.conv2d(sums, k.expand(3, 1, 3, 3), padding=1, groups=3)
+    bc = F.conv2d(cnt, k, padding=1)
+    proj = torch.where(cnt > 0, sums / cnt.clamp(min=1), bs / bc.clamp(min=1e-6))
+    vis = (bc > 0).float()
+    # the gap: displacement, shading error, lost and spurious visibility
+    amp = gap * 3.0 * 2 / res * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
+    disp = _smooth_noise(n, 2, res, 5, gen, dev).permute(0, 2, 3, 1) * amp[..., 0:1]
+    t = (torch.arange(res, device=dev, dtype=torch.float32) + 0.5) / res * 2 - 1
+    base = torch.stack(torch.meshgrid(t, t, indexing="xy"), -1)[None]
+    g = base + disp
+    proj = F.grid_sample(proj, g, mode="bilinear", padding_mode="border", align_corners=False)
+    vis = F.grid_sample(vis, g, mode="nearest", padding_mode="zeros", align_corners=False)
+    proj = (proj * (1 + gap * 0.15 * _smooth_noise(n, 3, res, 3, gen, dev))).clamp(0, 1)
+    lost = _smooth_noise(n, 1, res, 8, gen, dev) > 1 - 0.5 * gap * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
+    vis = vis * (~lost).float()
+    return proj, vis
 
 
 class PairStream(torch.utils.data.IterableDataset):

@@ -258,3 +258,51 @@ def unwarper_config(image_res: int = 128, atlas_res: int = 128, *, widths=(16, 3
     mp = MapperConfig(in_ch=latent_ch, out_ch=latent_ch, in_res=img.latent_res, out_res=tex.latent_res,
                       width=mapper_width, depth=mapper_depth, flat_in=flat_dim, flat_out=flat_dim)
     return UnwarperConfig(img, tex, mp)
+
+
+@dataclass
+class FusionConfig:
+    """The pose-aware hybrid's atlas-space U-Net: (unwarper atlas, projected atlas, visibility, atlas mask) -> atlas."""
+
+    res: int = 128
+    widths: tuple[int, ...] = (16, 32, 64)
+    blocks: int = 2
+
+
+class AtlasFusion(nn.Module):
+    """A small U-Net in atlas space; the projection's colors, where visible, pass through a learned gate so sharp
+    visible texels survive and hidden ones come from the unwarper's prior."""
+
+    def __init__(self, cfg: FusionConfig):
+        super().__init__()
+        self.cfg = cfg
+        ae = AEConfig(in_ch=8, out_ch=4, res=cfg.res, widths=tuple(cfg.widths), blocks=cfg.blocks,
+                      latent_ch=cfg.widths[-1])
+        self.encoder = Encoder(ae)
+        self.decoder = Decoder(ae, skip_widths=tuple(cfg.widths))
+        self.stem = nn.Conv2d(8, 16, 3, padding=1)
+        self.head = nn.Conv2d(16 + 4, 4, 3, padding=1)
+
+    def forward(self, unwarped, projected, visible, atlas_mask):
+        x = torch.cat([unwarped, projected * visible, visible, atlas_mask.expand_as(visible)], 1)
+        z, feats = self.encoder.features(x)
+        y = self.decoder(z, skips=feats)  # sigmoid outputs in [0, 1]
+        h = self.head(torch.cat([F.silu(self.stem(x)), y], 1))
+        color = torch.sigmoid(h[:, :3])
+        gate = torch.sigmoid(h[:, 3:4]) * visible  # trust in the projection, only where it sees
+        return gate * projected + (1 - gate) * color
+
+
+class HybridUnwarper(nn.Module):
+    """The Texture Unwarper's atlas fused with the pose-aware projection: ``fusion(D_t(M(E_i(I))), P, V)``."""
+
+    def __init__(self, cfg: UnwarperConfig, fusion: FusionConfig):
+        super().__init__()
+        self.unwarper = TextureUnwarper(cfg)
+        self.fusion = AtlasFusion(fusion)
+
+    def forward(self, x, projected, visible, atlas_mask):
+        u = self.unwarper(x)
+        if projected.shape[-1] != u.shape[-1]:
+            u = F.interpolate(u, size=projected.shape[-2:], mode="bilinear", align_corners=False)
+        return self.fusion(u, projected, visible, atlas_mask)

@@ -33,10 +33,17 @@ class LearnedPredictor:
         self.garment = ck["garment"]
         self.kind = ck["kind"]
         cfg = UnwarperConfig.from_dict(ck["model_config"])
-        self.model = (DirectUNet if self.kind == "DirectUNet" else TextureUnwarper)(cfg)
+        if self.kind == "HybridUnwarper":
+            from .models import FusionConfig, HybridUnwarper
+
+            self.model = HybridUnwarper(cfg, FusionConfig(res=ck["fusion_res"]))
+        else:
+            self.model = (DirectUNet if self.kind == "DirectUNet" else TextureUnwarper)(cfg)
         state = {k: v.float() for k, v in ck["model"].items()}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
-        needed = [k for k in missing if not k.startswith(("image_ae.decoder.", "texture_ae.encoder."))]
+        unused = ("image_ae.decoder.", "texture_ae.encoder.", "unwarper.image_ae.decoder.",
+                  "unwarper.texture_ae.encoder.")
+        needed = [k for k in missing if not k.startswith(unused)]
         if needed or unexpected:
             raise UnwarpError(f"file {path}: weights do not match their config (missing {needed[:2]}, unexpected "
                               f"{unexpected[:2]})")
@@ -44,7 +51,8 @@ class LearnedPredictor:
         self.model.to(self.device).eval()
         self.image_res = cfg.image.res
         self.atlas_res = cfg.texture.res
-        self.name = name or ("unet" if self.kind == "DirectUNet" else "unwarper")
+        self.name = name or {"DirectUNet": "unet", "HybridUnwarper": "hybrid"}.get(self.kind, "unwarper")
+        self._projection = None
 
     def model_input(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images and (N, H, W) masks -> (N, 4, S, S) framed model input."""
@@ -62,7 +70,31 @@ class LearnedPredictor:
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         img, m = check_image(image, mask)
         t = torch.from_numpy(img).permute(2, 0, 1)[None]
+        if self.kind == "HybridUnwarper":
+            return self._predict_hybrid(img, m, t, pose, camera)
         out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
+        return to_uint8(out)
+
+    @torch.no_grad()
+    def _predict_hybrid(self, img, m, t, pose, camera) -> np.ndarray:
+        """The Texture Unwarper's atlas fused with the projection through the method's own drape of ``pose``."""
+        import warnings
+
+        x = self.model_input(t.to(self.device), torch.from_numpy(m)[None].to(self.device))
+        if pose is None or camera is None:
+            warnings.warn("hybrid without a pose and camera: falling back to the Texture Unwarper", stacklevel=3)
+            return to_uint8(self.model.unwarper(x)[0].permute(1, 2, 0).cpu().numpy())
+        from .baselines import ProjectionBaseline, projected_colors
+
+        res = self.model.fusion.cfg.res
+        if self._projection is None:
+            self._projection = ProjectionBaseline(self.garment, res)
+        v = self._projection.own_view(pose, camera)
+        col, vis = projected_colors(img, v["visible"], v["px"].astype(np.float64), v["shading"], m)
+        am = torch.from_numpy(self._projection.atlas.mask(res))[None, None].float().to(self.device)
+        proj = torch.from_numpy(col).permute(2, 0, 1)[None].float().to(self.device)
+        visible = torch.from_numpy(vis)[None, None].float().to(self.device)
+        out = self.model(x, proj, visible, am)[0].permute(1, 2, 0).cpu().numpy()
         return to_uint8(out)
 
 
@@ -94,6 +126,4 @@ def load(garment: str = "tshirt", method: str = "unwarper", *, device: str = "cp
         from .baselines import MeanTexture
 
         return MeanTexture(garment)
-    if method == "hybrid":
-        raise UnwarpError("the pose-aware hybrid is not trained yet (see docs/results.md); use 'unwarper'")
     return LearnedPredictor(weights or shipped_weights(garment, method), device=device, name=method)

@@ -38,6 +38,7 @@ from .models import DirectUNet, TextureUnwarper, UnwarperConfig, unwarper_config
 
 STAGES = ("texture", "image", "mapper", "finetune")
 ABLATIONS = ("e2e", "unet")
+HYBRID = "hybrid"  # after the staged unwarper: the atlas-space fusion with the pose-aware projection
 
 
 @dataclass
@@ -51,6 +52,7 @@ class TrainConfig:
         steps: Steps per stage (``texture``, ``image``, ``mapper``, ``finetune``; ``e2e`` and ``unet`` get the sum
             of the first four, the same budget as the whole staged recipe).
         latent_weight: Weight of the latent loss of stage 3. ckpt_every_s: Checkpoint interval [s].
+        hybrid_steps: Steps of the ``hybrid`` stage (the unwarper frozen, the atlas-space fusion trained).
     """
 
     image_res: int = 128
@@ -66,12 +68,15 @@ class TrainConfig:
     latent_weight: float = 1.0
     ckpt_every_s: float = 60.0
     seed: int = 0
+    hybrid_steps: int = 400
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
                                flat_dim=self.flat_dim, mapper_width=self.mapper_width, mapper_depth=self.mapper_depth)
 
     def stage_steps(self, stage: str) -> int:
+        if stage == HYBRID:
+            return self.hybrid_steps
         return sum(self.steps[s] for s in STAGES) if stage in ABLATIONS else self.steps[stage]
 
 
@@ -79,17 +84,17 @@ CONFIGS = {
     # a minute on the CPU: the tests use it
     "smoke": TrainConfig(image_res=64, atlas_res=64, widths=(8, 16, 32), latent_ch=8, mapper_width=32,
                          mapper_depth=1, batch=4, steps={"texture": 6, "image": 6, "mapper": 6, "finetune": 4},
-                         ckpt_every_s=0.0),
+                         ckpt_every_s=0.0, hybrid_steps=4),
     # the 2-core CPU (128^2 images and atlas, narrow)
     "cpu": TrainConfig(),
     # one H100: wider, a 256^2 atlas, bigger batches (inference weights stay under 10 MB in fp16)
     "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, mapper_width=192,
                        mapper_depth=4, batch=32, lr=1e-3,
-                       steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}),
+                       steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}, hybrid_steps=600),
     # the flat-latent ablation of "gpu": one 512-vector per image and per texture instead of spatial maps
     "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, flat_dim=512,
                             mapper_width=192, mapper_depth=4, batch=32, lr=1e-3,
-                            steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}),
+                            steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}, hybrid_steps=600),
     # the flat-latent ablation of "cpu"
     "cpu-flat": TrainConfig(flat_dim=512),
 }
@@ -205,6 +210,17 @@ class Trainer:
         torch.manual_seed(self.cfg.seed + STAGES.index(stage) if stage in STAGES else self.cfg.seed + 17)
         if stage == "unet":
             return DirectUNet(self.mcfg)
+        if stage == HYBRID:
+            from .models import FusionConfig, HybridUnwarper
+
+            h = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
+            src = next((s for s in ("finetune", "mapper") if self.ckpt_path(s).is_file()
+                        and self.done(s)), None)
+            if src is None:
+                raise UnwarpError(f"stage 'hybrid' needs the staged unwarper finished first (in {self.out})")
+            ck = load_checkpoint(self.ckpt_path(src))
+            h.unwarper.load_state_dict({k: v.float() for k, v in ck["model"].items()})
+            return h
         m = TextureUnwarper(self.mcfg)
         # staged stages start from the previous stage's weights
         prev = {"image": "texture", "mapper": "image", "finetune": "mapper"}.get(stage)
@@ -222,13 +238,18 @@ class Trainer:
             return list(model.image_ae.parameters())
         if stage == "mapper":
             return list(model.mapper.parameters())
+        if stage == HYBRID:
+            return list(model.fusion.parameters())
         return list(model.parameters())
 
     # --------------------------------------------------------------- one step
     def _loss(self, model, stage: str, step: int):
-        b = self.synth.batch(self.cfg.batch, step, seed=self.cfg.seed * 1000 + _stage_salt(stage))
+        b = self.synth.batch(self.cfg.batch, step, seed=self.cfg.seed * 1000 + _stage_salt(stage),
+                             projection=stage == HYBRID)
         am = b.atlas_mask
         x = torch.cat([b.image, b.mask], 1)
+        if stage == HYBRID:
+            return texture_loss(model(x, b.projected, b.visible, am), b.texture, am)
         if stage == "texture":
             pred = model.texture_ae(b.texture)
             return texture_loss(pred, b.texture, am)
@@ -258,7 +279,7 @@ class Trainer:
         total = self.cfg.stage_steps(stage)
         path = self.ckpt_path(stage)
         model = self._model_for(stage).to(self.device)
-        if stage in ("image", "mapper"):
+        if stage in ("image", "mapper", HYBRID):
             for p in model.parameters():
                 p.requires_grad_(False)
         params = self._trainable(model, stage)
@@ -313,7 +334,8 @@ class Trainer:
         return metrics
 
     def _save(self, path, stage, model, opt, sched, step, total, metrics, history):
-        payload = dict(kind="TextureUnwarper" if stage != "unet" else "DirectUNet", stage=stage, step=step,
+        kind = {"unet": "DirectUNet", HYBRID: "HybridUnwarper"}.get(stage, "TextureUnwarper")
+        payload = dict(kind=kind, stage=stage, step=step, fusion_res=self.cfg.atlas_res,
                        total_steps=total, config=asdict(self.cfg), model_config=self.mcfg.to_dict(),
                        garment=self.garment, atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res,
                        metrics=metrics, history=history, code_version=code_version(), n_views=self.n_views,
@@ -339,7 +361,7 @@ class Trainer:
 
 
 def _stage_salt(stage: str) -> int:
-    return (STAGES + ABLATIONS).index(stage) + 1
+    return (STAGES + ABLATIONS + (HYBRID,)).index(stage) + 1
 
 
 def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:
@@ -349,8 +371,9 @@ def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:
     ck = load_checkpoint(ckpt_path)
     out_path = check_output(out_path, force)
     state = ck["model"]
-    if ck["kind"] == "TextureUnwarper":  # inference needs E_i, M and D_t only
-        keep = ("image_ae.encoder.", "mapper.", "texture_ae.decoder.")
+    if ck["kind"] in ("TextureUnwarper", "HybridUnwarper"):  # inference needs E_i, M and D_t (and the fusion) only
+        pre = "unwarper." if ck["kind"] == "HybridUnwarper" else ""
+        keep = tuple(pre + k for k in ("image_ae.encoder.", "mapper.", "texture_ae.decoder.")) + ("fusion.",)
         state = {k: v for k, v in state.items() if k.startswith(keep)}
     payload = {k: v for k, v in ck.items() if k not in ("optimizer", "scheduler", "model")}
     payload["model"] = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
@@ -363,15 +386,16 @@ def parse_stages(s: str) -> list[str]:
         return list(STAGES)
     out = [x.strip() for x in s.split(",")]
     for x in out:
-        if x not in STAGES + ABLATIONS:
-            raise UnwarpError(f"unknown stage '{x}' (stages: all, {', '.join(STAGES + ABLATIONS)})")
+        if x not in STAGES + ABLATIONS + (HYBRID,):
+            raise UnwarpError(f"unknown stage '{x}' (stages: all, {', '.join(STAGES + ABLATIONS + (HYBRID,))})")
     return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--garment", default="tshirt")
     p.add_argument("--data", nargs="+", required=True, help="correspondence dataset folder(s) (train split)")
-    p.add_argument("--stage", default="all", help="all | texture,image,mapper,finetune | e2e | unet (comma list)")
+    p.add_argument("--stage", default="all",
+                   help="all | texture,image,mapper,finetune | hybrid | e2e | unet (comma list)")
     p.add_argument("--config", default="cpu", help=f"training recipe ({', '.join(CONFIGS)})")
     p.add_argument("--smoke", action="store_true", help="the 'smoke' recipe (a minute on the CPU)")
     p.add_argument("--out", required=True, help="run folder (resumes what is there)")
