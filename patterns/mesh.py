@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import igl.triangle
 import numpy as np
 
 from .errors import PatternError
@@ -46,6 +45,8 @@ def triangulate_polygon(boundary: np.ndarray, max_area: float,
     """
     b = len(boundary)
     edges = np.stack([np.arange(b), (np.arange(b) + 1) % b], axis=1).astype(np.int64)
+    import igl.triangle  # imported here: patterns' other modules (and training machines) do without libigl
+
     v, f, *_ = igl.triangle.triangulate(np.ascontiguousarray(boundary, dtype=np.float64), edges,
                                         flags=f"pq{min_angle:g}a{max_area:.12f}YQ")
     if len(v) < b or not np.allclose(v[:b], boundary):

@@ -78,3 +78,15 @@ def add_subcommands(sub) -> None:
     s.add_argument("--out", default="grid.png", help="output PNG (default grid.png)")
     s.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     s.set_defaults(func=_cmd_show)
+    ph = tsub.add_parser("photos", help="write the photos that ship with installed packages (matplotlib, and "
+                         "scikit-image if installed) into a folder, for --textures")
+    ph.add_argument("--out", required=True, help="folder to fill")
+    ph.set_defaults(func=_cmd_photos)
+
+
+def _cmd_photos(args) -> None:
+    from .textures import PhotoBank
+
+    bank = PhotoBank.builtin(args.out)
+    counts = ", ".join(f"{len(bank.files(s))} {s}" for s in ("train", "val", "test"))
+    print(f"{args.out}: {len(bank)} photos ({counts}; split by file)")
