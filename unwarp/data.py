@@ -373,9 +373,10 @@ def gapped_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, r
     """What the projection baseline would hand the hybrid, with a simulated reality gap, for training pairs.
 
     The image (at the views' resolution) is divided by its true shading and splatted onto the atlas through the
-    view's true UVs; then the gap the hybrid meets at test time (its drape's folds are not the photo's, its lights
-    are the defaults) is imitated: a smooth random displacement of up to ``3 * gap`` texels, a smooth shading error
-    of up to +-15 %, and random patches of lost or wrong visibility.
+    view's true UVs; then the gap the hybrid meets at test time (its drape's folds are not the photo's, its pose and
+    camera are estimates, its lights are the defaults; docs/unwarp.md measures 3-6 cm of median fabric offset on the
+    test set) is imitated: a smooth random displacement of up to ``6 * gap`` % of the atlas side (about 6-8 cm of
+    fabric), a smooth shading error of up to +-15 %, and random patches of lost visibility.
 
     Returns:
         ``(projected (N, 3, R, R), visible (N, 1, R, R))``.
@@ -400,7 +401,7 @@ def gapped_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, r
     proj = torch.where(cnt > 0, sums / cnt.clamp(min=1), bs / bc.clamp(min=1e-6))
     vis = (bc > 0).float()
     # the gap: displacement, shading error, lost and spurious visibility
-    amp = gap * 3.0 * 2 / res * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
+    amp = gap * 0.12 * torch.rand(n, 1, 1, 1, generator=gen, device=dev)  # grid units: 2 = the atlas side
     disp = _smooth_noise(n, 2, res, 5, gen, dev).permute(0, 2, 3, 1) * amp[..., 0:1]
     t = (torch.arange(res, device=dev, dtype=torch.float32) + 0.5) / res * 2 - 1
     base = torch.stack(torch.meshgrid(t, t, indexing="xy"), -1)[None]
@@ -408,7 +409,7 @@ def gapped_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, r
     proj = F.grid_sample(proj, g, mode="bilinear", padding_mode="border", align_corners=False)
     vis = F.grid_sample(vis, g, mode="nearest", padding_mode="zeros", align_corners=False)
     proj = (proj * (1 + gap * 0.15 * _smooth_noise(n, 3, res, 3, gen, dev))).clamp(0, 1)
-    lost = _smooth_noise(n, 1, res, 8, gen, dev) > 1 - 0.5 * gap * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
+    lost = _smooth_noise(n, 1, res, 8, gen, dev) > 1 - 0.8 * gap * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
     vis = vis * (~lost).float()
     return proj, vis
 
