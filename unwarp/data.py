@@ -317,10 +317,12 @@ class PairSynthesizer:
         image_res: Model input size S.
         device: torch device. augment: Augmentation strength (0: none).
         dtype: Compositing precision (float16 on CUDA is faster; textures are converted).
+        pool: If > 0, the textures of the first ``pool`` training seeds are generated once and batches draw from
+            them (generation, not the GPU, bounds a fast device's training otherwise).
     """
 
     def __init__(self, views: ViewBank, textures, *, image_res: int = 128, device="cpu", augment: float = 1.0,
-                 dtype=torch.float32):
+                 dtype=torch.float32, pool: int = 0):
         self.device = torch.device(device)
         self.views = views.to(self.device)
         self.textures = textures
@@ -328,13 +330,23 @@ class PairSynthesizer:
         self.augment = augment
         self.dtype = dtype
         self.atlas_mask = textures.mask.to(self.device)[None, None].float()
+        self.pool = None
+        if pool:
+            from .textures import SEED_RANGES
+
+            lo = SEED_RANGES["train"][0]
+            self.pool = torch.cat([textures.sample(list(range(lo + k, lo + min(k + 64, pool)))).to(self.device).half()
+                                   for k in range(0, pool, 64)])
 
     def make(self, view_idx: torch.Tensor, texture_seeds, seed: int, *, projection: bool = False) -> PairBatch:
         """Pairs for the given views and texture seeds; ``seed`` drives skin, background and augmentation."""
         gen = torch.Generator(device=self.device).manual_seed(int(seed))
         view_idx = view_idx.to(self.device)
         n = len(view_idx)
-        tex = self.textures.sample(list(map(int, texture_seeds))).to(self.device)
+        if self.pool is not None:  # texture_seeds index the pool
+            tex = self.pool[torch.as_tensor(np.asarray(texture_seeds), device=self.device).long()].float()
+        else:
+            tex = self.textures.sample(list(map(int, texture_seeds))).to(self.device)
         h = w = self.views.res
         skin_i = torch.randint(0, len(SKIN_TONES), (n,), generator=gen, device=self.device)
         skin = SKIN_TONES.to(self.device)[skin_i] * (0.9 + 0.2 * torch.rand(n, 1, generator=gen, device=self.device))
@@ -358,7 +370,7 @@ class PairSynthesizer:
         g = np.random.default_rng([seed, step])
         lo, hi = SEED_RANGES[texture_split]
         idx = torch.from_numpy(g.integers(0, len(self.views), n))
-        tseeds = g.integers(lo, hi, n)
+        tseeds = g.integers(0, len(self.pool), n) if self.pool is not None else g.integers(lo, hi, n)
         return self.make(idx, tseeds, int(g.integers(0, 2**62)), projection=projection)
 
 

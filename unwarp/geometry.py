@@ -121,27 +121,53 @@ def harmonic_fill(image: np.ndarray, known: np.ndarray, regions: np.ndarray) -> 
 
     Returns:
         (R, R, C) float: ``image`` where known, the fill elsewhere inside the regions, 0 outside.
+
+    The sparse factorization depends only on ``known`` and ``regions``; it is cached, so filling many images with
+    the same visibility (every texture of one test view) costs one factorization.
     """
+    img = np.asarray(image, np.float64)
+    out = np.where(known[..., None], img, 0.0)
+    inside = known & (regions >= 0)
+    glob = img[inside].mean(0) if inside.any() else np.full(img.shape[-1], 0.5)
+    for rid, rows, cols, solve, nb_r, nb_c, nb_k in _fill_systems(known, regions):
+        if solve is None:  # no known pixel in the region
+            out[regions == rid] = glob
+            continue
+        b = np.zeros((len(rows), img.shape[-1]))
+        np.add.at(b, nb_k, img[nb_r, nb_c])
+        out[rows, cols] = solve(b + 1e-6 * glob[None])
+    return out
+
+
+_FILL_CACHE: dict = {}
+
+
+def _fill_systems(known: np.ndarray, regions: np.ndarray):
+    """Per region: ``(id, rows, cols, solve, nb_rows, nb_cols, nb_index)``, the factorized Laplace system of its
+    unknown pixels and the known neighbors feeding its right-hand side (cached by the masks' bytes)."""
+    import hashlib
+
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
-    img = np.asarray(image, np.float64)
-    out = np.where(known[..., None], img, 0.0)
-    glob = img[known & (regions >= 0)].mean(0) if (known & (regions >= 0)).any() else np.full(img.shape[-1], 0.5)
+    key = hashlib.sha1(np.packbits(known).tobytes() + regions.astype(np.int16).tobytes()).hexdigest()
+    if key in _FILL_CACHE:
+        return _FILL_CACHE[key]
+    systems = []
     for rid in np.unique(regions[regions >= 0]):
         reg = regions == rid
         unk = reg & ~known
         if not unk.any():
             continue
         if not (reg & known).any():
-            out[reg] = glob
+            systems.append((rid, None, None, None, None, None, None))
             continue
         idx = -np.ones(reg.shape, np.int64)
         idx[unk] = np.arange(unk.sum())
         rows, cols = np.nonzero(unk)
         n = len(rows)
-        a_r, a_c, a_v = [], [], []
-        b = np.zeros((n, img.shape[-1]))
+        a_r, a_c = [], []
+        nb_r, nb_c, nb_k = [], [], []
         deg = np.zeros(n)
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
             rr, cc = rows + dr, cols + dc
@@ -152,14 +178,17 @@ def harmonic_fill(image: np.ndarray, known: np.ndarray, regions: np.ndarray) -> 
             nb_unknown[ok] = unk[rr[ok], cc[ok]]
             a_r.append(np.nonzero(nb_unknown)[0])
             a_c.append(idx[rr[nb_unknown], cc[nb_unknown]])
-            a_v.append(-np.ones(nb_unknown.sum()))
             nb_known = ok & ~nb_unknown
-            b[nb_known] += img[rr[nb_known], cc[nb_known]]
-        deg = np.maximum(deg, 1)
-        a = sp.csr_matrix((np.concatenate(a_v + [deg]), (np.concatenate(a_r + [np.arange(n)]),
-                                                         np.concatenate(a_c + [np.arange(n)]))), shape=(n, n))
-        # a component of unknowns with no known neighbor has a singular block: a tiny diagonal shift pulls it to 0
-        a = a + sp.identity(n) * 1e-6
-        sol = spla.spsolve(a.tocsc(), b + 1e-6 * glob[None])
-        out[rows, cols] = np.asarray(sol).reshape(n, -1)
-    return out
+            nb_r.append(rr[nb_known])
+            nb_c.append(cc[nb_known])
+            nb_k.append(np.nonzero(nb_known)[0])
+        deg = np.maximum(deg, 1) + 1e-6  # a component of unknowns with no known neighbor is pulled to the mean
+        vals = np.concatenate([-np.ones(sum(len(x) for x in a_r)), deg])
+        a = sp.csc_matrix((vals, (np.concatenate(a_r + [np.arange(n)]), np.concatenate(a_c + [np.arange(n)]))),
+                          shape=(n, n))
+        lu = spla.splu(a)
+        systems.append((rid, rows, cols, lu.solve, np.concatenate(nb_r), np.concatenate(nb_c), np.concatenate(nb_k)))
+    if len(_FILL_CACHE) > 64:
+        _FILL_CACHE.clear()
+    _FILL_CACHE[key] = systems
+    return systems

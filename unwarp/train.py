@@ -53,6 +53,8 @@ class TrainConfig:
             of the first four, the same budget as the whole staged recipe).
         latent_weight: Weight of the latent loss of stage 3. ckpt_every_s: Checkpoint interval [s].
         hybrid_steps: Steps of the ``hybrid`` stage (the unwarper frozen, the atlas-space fusion trained).
+        texture_pool: Textures generated once and reused (0: a new texture for every pair); see
+            :class:`unwarp.data.PairSynthesizer`.
     """
 
     image_res: int = 128
@@ -69,6 +71,7 @@ class TrainConfig:
     ckpt_every_s: float = 60.0
     seed: int = 0
     hybrid_steps: int = 400
+    texture_pool: int = 0
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
@@ -90,11 +93,13 @@ CONFIGS = {
     # one H100: wider, a 256^2 atlas, bigger batches (inference weights stay under 10 MB in fp16)
     "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, mapper_width=192,
                        mapper_depth=4, batch=32, lr=1e-3,
-                       steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}, hybrid_steps=600),
+                       steps={"texture": 400, "image": 250, "mapper": 600, "finetune": 150}, hybrid_steps=250,
+                       texture_pool=3072),
     # the flat-latent ablation of "gpu": one 512-vector per image and per texture instead of spatial maps
     "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, flat_dim=512,
                             mapper_width=192, mapper_depth=4, batch=32, lr=1e-3,
-                            steps={"texture": 600, "image": 400, "mapper": 900, "finetune": 300}, hybrid_steps=600),
+                            steps={"texture": 400, "image": 250, "mapper": 600, "finetune": 150}, hybrid_steps=250,
+                       texture_pool=3072),
     # the flat-latent ablation of "cpu"
     "cpu-flat": TrainConfig(flat_dim=512),
 }
@@ -191,7 +196,8 @@ class Trainer:
         if views.garment != self.atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
         self.textures = TextureSampler(self.atlas, cfg.atlas_res, device=self.device)
-        self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device)
+        self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device,
+                                     pool=cfg.texture_pool)
         self.n_views = len(views)
         self.mcfg = cfg.model_config()
 
