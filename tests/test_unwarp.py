@@ -237,3 +237,18 @@ def test_corrupt_checkpoint_is_refused(tmp_path):
     torch.save({"weights": 1}, tmp_path / "foreign.pt")
     with pytest.raises(UnwarpError, match="not a deepiron"):
         load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_pair_stream_workers_and_ranks_draw_different_batches(tiny_dataset):
+    from unwarp.data import PairStream, PairSynthesizer, ViewBank
+    from unwarp.textures import TextureSampler
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    syn = PairSynthesizer(ViewBank.from_datasets(tiny_dataset, ("train", "val")), TextureSampler(atlas, 32),
+                          image_res=32)
+    r0 = next(iter(PairStream(syn, 2, rank=0, world=2)))
+    r1 = next(iter(PairStream(syn, 2, rank=1, world=2)))
+    again = next(iter(PairStream(syn, 2, rank=0, world=2)))
+    assert torch.equal(r0.image, again.image) and not torch.equal(r0.texture, r1.texture)
+    loader = torch.utils.data.DataLoader(PairStream(syn, 2), batch_size=None)
+    assert next(iter(loader)).image.shape == (2, 3, 32, 32)
