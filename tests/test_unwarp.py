@@ -252,3 +252,15 @@ def test_pair_stream_workers_and_ranks_draw_different_batches(tiny_dataset):
     assert torch.equal(r0.image, again.image) and not torch.equal(r0.texture, r1.texture)
     loader = torch.utils.data.DataLoader(PairStream(syn, 2), batch_size=None)
     assert next(iter(loader)).image.shape == (2, 3, 32, 32)
+
+
+def test_ssim_matches_scikit_image():
+    from unwarp.metrics import ssim_map
+
+    a = torch.rand(1, 3, 48, 48, generator=torch.Generator().manual_seed(0))
+    b = (a + 0.1 * torch.randn(a.shape, generator=torch.Generator().manual_seed(1))).clamp(0, 1)
+    assert torch.allclose(ssim_map(a, a), torch.ones(1, 48, 48), atol=1e-5)
+    ski = pytest.importorskip("skimage.metrics")
+    ref = ski.structural_similarity(a[0].permute(1, 2, 0).numpy(), b[0].permute(1, 2, 0).numpy(), channel_axis=2,
+                                    data_range=1.0)
+    assert abs(float(ssim_map(a, b)[0, 3:-3, 3:-3].mean()) - ref) < 1e-4

@@ -6,29 +6,27 @@ import torch
 import torch.nn.functional as F
 
 
-def _gauss(size: int = 11, sigma: float = 1.5, device=None, dtype=torch.float32) -> torch.Tensor:
-    x = torch.arange(size, device=device, dtype=dtype) - (size - 1) / 2
-    g = torch.exp(-(x**2) / (2 * sigma**2))
-    return g / g.sum()
-
-
-def ssim_map(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
-    """Per-pixel SSIM (Wang et al. 2004, Gaussian window, K1 0.01, K2 0.03, data range 1) of (N, C, H, W) images in
-    [0, 1], averaged over channels: (N, H, W). Borders use reflection padding."""
-    c = a.shape[1]
-    g = _gauss(window, sigma, a.device, a.dtype)
-    kx = g.view(1, 1, 1, -1).expand(c, 1, 1, window)
-    ky = g.view(1, 1, -1, 1).expand(c, 1, window, 1)
+def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Mean over a ``window`` x ``window`` square around every pixel of (N, C, H, W), reflection at the borders
+    (running sums: the cost does not grow with the window)."""
     p = window // 2
+    x = F.pad(x, (p, p, p, p), mode="reflect")
+    c = F.pad(x.cumsum(-1), (1, 0))
+    x = c[..., window:] - c[..., :-window]
+    c = F.pad(x.cumsum(-2), (0, 0, 1, 0))
+    return (c[..., window:, :] - c[..., :-window, :]) / (window * window)
 
-    def blur(x):
-        x = F.pad(x, (p, p, p, p), mode="reflect")
-        return F.conv2d(F.conv2d(x, kx, groups=c), ky, groups=c)
 
-    mu_a, mu_b = blur(a), blur(b)
-    saa = blur(a * a) - mu_a**2
-    sbb = blur(b * b) - mu_b**2
-    sab = blur(a * b) - mu_a * mu_b
+def ssim_map(a: torch.Tensor, b: torch.Tensor, *, window: int = 7) -> torch.Tensor:
+    """Per-pixel SSIM (Wang et al. 2004) of (N, C, H, W) images in [0, 1] with a ``window`` x ``window`` uniform
+    window (scikit-image's default: 7, K1 0.01, K2 0.03, data range 1, sample covariances), averaged over channels:
+    (N, H, W). Borders use reflection padding."""
+    n_px = window * window
+    cov_norm = n_px / (n_px - 1)
+    mu_a, mu_b = box_filter(a, window), box_filter(b, window)
+    saa = cov_norm * (box_filter(a * a, window) - mu_a**2)
+    sbb = cov_norm * (box_filter(b * b, window) - mu_b**2)
+    sab = cov_norm * (box_filter(a * b, window) - mu_a * mu_b)
     c1, c2 = 0.01**2, 0.03**2
     s = ((2 * mu_a * mu_b + c1) * (2 * sab + c2)) / ((mu_a**2 + mu_b**2 + c1) * (saa + sbb + c2))
     return s.mean(1)
