@@ -297,7 +297,7 @@ class Trainer:
         step, metrics, history = 0, {}, []
         if path.is_file():
             ck = load_checkpoint(path, self.device)
-            if ck["config"] != asdict(self.cfg) or ck["garment"] != self.garment:
+            if _config_differs(ck["config"], asdict(self.cfg)) or ck["garment"] != self.garment:
                 raise UnwarpError(f"file {path}: a checkpoint of another config or garment; use another --out")
             model.load_state_dict({k: v.float() for k, v in ck["model"].items()})
             if ck.get("optimizer") is not None:
@@ -364,6 +364,13 @@ class Trainer:
             if not self.done(s):
                 break
         return out
+
+
+def _config_differs(old: dict, new: dict) -> list[str]:
+    """Keys whose values differ; a key missing on one side (a field added to the code later) counts as its
+    default."""
+    d = asdict(TrainConfig())
+    return [k for k in set(old) | set(new) if old.get(k, d.get(k)) != new.get(k, d.get(k))]
 
 
 def _stage_salt(stage: str) -> int:
