@@ -222,6 +222,20 @@ def test_smoke_training_lowers_loss_and_resumes_exactly(tiny_dataset, tmp_path):
     # the later stages run from the finished one
     full.run(["image", "mapper", "finetune"])
     assert full.done("finetune")
+    # shipped-style fp16 weights predict through the CLI: an RGBA image (alpha = garment) -> atlas PNG
+    from PIL import Image
+
+    from unwarp.train import export_weights
+
+    w = export_weights(full.ckpt_path("finetune"), tmp_path / "w16.pt")
+    assert all(v.dtype == torch.float16 for v in torch.load(w, weights_only=False)["model"].values())
+    b = full.synth.batch(1, 0)
+    rgba = np.concatenate([b.image[0].permute(1, 2, 0).numpy(), b.mask[0].permute(1, 2, 0).numpy()], -1)
+    Image.fromarray((rgba * 255).astype(np.uint8)).save(tmp_path / "photo.png")
+    r = subprocess.run([sys.executable, "-m", "unwarp.cli", "unwarp", str(tmp_path / "photo.png"), "--weights", str(w),
+                        "--out", str(tmp_path / "atlas.png")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    assert np.asarray(Image.open(tmp_path / "atlas.png")).shape == (64, 64, 3)
 
 
 def test_corrupt_checkpoint_is_refused(tmp_path):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from . import geometry as G
 from .data import ViewBank, augment, composite, random_backgrounds
@@ -126,17 +127,19 @@ class Evaluator:
         am = torch.from_numpy(self.atlas_mask)[None].expand(len(cases), -1, -1)
         vis = torch.from_numpy(np.stack([c.visible for c in cases]))
         out = image_metrics(pred, true, {"all": am, "visible": am & vis, "occluded": am & ~vis})
-        # novel-pose re-render: the two next test poses' reference garments, both textures, same body and lights
+        # novel-pose re-render: the two next test poses' reference garments, both textures, same body and lights;
+        # rendered at the test views' size, scored at the atlas' size (area-averaged down when smaller)
         n = len(self.ts)
+        k = max(self.bank.res // self.res, 1)
         ss, ps = [], []
         for shift in (1, 2):
             idx = torch.tensor([(c.case + shift) % n for c in cases])
-            gen = torch.Generator().manual_seed(7)
             skin = torch.full((len(cases), 3), 0.8)
             bg = torch.ones(len(cases), 3, self.bank.res, self.bank.res)
             a, cov = composite(self.bank, idx, pred, skin, bg)
             b, _ = composite(self.bank, idx, true, skin, bg)
-            del gen
+            if k > 1:
+                a, b, cov = F.avg_pool2d(a, k), F.avg_pool2d(b, k), F.avg_pool2d(cov[:, None], k)[:, 0]
             m = image_metrics(a, b, {"garment": cov >= 0.5})
             ss.append(m["ssim_garment"])
             ps.append(m["psnr_garment"])
