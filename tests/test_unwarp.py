@@ -73,7 +73,7 @@ def test_projection_recovers_visible_texels_without_gap():
     import garmentsim
     from garmentsim.camera import frame_torso
     from garmentsim.render import Scene, render_correspondence, render_textured
-    from unwarp.baselines import ProjectionBaseline
+    from unwarp.baselines import ProjectionBaseline, headlight
     from unwarp.metrics import image_metrics
 
     res = 64
@@ -86,7 +86,7 @@ def test_projection_recovers_visible_texels_without_gap():
     pose = garmentsim.named_pose("a-pose")
     drape = garmentsim.simulate("tshirt", body, pose, resolution=0.05)
     cam = frame_torso(body, drape.body_vertices, width=96, height=96)
-    corr = render_correspondence(Scene.from_drapes([drape]), cam, supersample=2, ao_rays=4)
+    corr = render_correspondence(Scene.from_drapes([drape]), cam, supersample=2, ao_rays=4, lights=headlight(cam))
     image = render_textured(corr, tex)
     pred = proj.predict(image, mask=corr.coverage >= 0.5, pose=pose, camera=cam)
     vis = proj.own_view(pose, cam)["visible"] & atlas.mask(res)

@@ -42,6 +42,19 @@ def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(f[..., :3], 0, 1), m
 
 
+MIN_COS = 0.3  # texels seen at more than ~72 degrees from their normal are not copied (grazing views smear)
+
+
+def headlight(camera):
+    """The projection's guess at unknown lights: one light from the camera's side, above it, and ambient light,
+    with the mean intensities of the photos' light rigs (:meth:`garmentsim.render.Lights.random`)."""
+    from garmentsim.render import Lights
+
+    r, u, f = camera.basis()
+    d = -f + 0.5 * u
+    return Lights(np.array([d / np.linalg.norm(d)]), np.array([[0.77, 0.77, 0.77]]), np.full(3, 0.275))
+
+
 def to_uint8(x: np.ndarray) -> np.ndarray:
     return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
 
@@ -54,7 +67,7 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
         image: (H, W, 3) float image. visible: (R, R) texels seen. px: (R, R, 2) their image coordinates.
         shading: (H, W, 3) RGB shading the image is divided by.
         regions: (R, R) panel index per texel (-1 outside), the fill's regions.
-        mask: (H, W) garment mask of the image; texels landing within 1 pixel of its border are not copied (their
+        mask: (H, W) garment mask of the image; texels landing within 2 pixels of its border are not copied (their
             bilinear samples would mix in the background).
 
     Returns:
@@ -67,10 +80,10 @@ def project_to_atlas(image: np.ndarray, visible: np.ndarray, px: np.ndarray, sha
 def projected_colors(image: np.ndarray, visible: np.ndarray, px: np.ndarray, shading: np.ndarray,
                      mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(colors (R, R, 3), visible (R, R))``: ``image / shading`` sampled at every texel's image position, and the
-    texels that are seen and land at least one pixel inside the garment mask (see :func:`project_to_atlas`)."""
+    texels that are seen and land at least two pixels inside the garment mask (see :func:`project_to_atlas`)."""
     from scipy.ndimage import binary_erosion
 
-    inner = binary_erosion(mask, iterations=1)
+    inner = binary_erosion(mask, iterations=2)
     r = np.clip(np.round(np.nan_to_num(px[..., 1])).astype(int), 0, mask.shape[0] - 1)
     c = np.clip(np.round(np.nan_to_num(px[..., 0])).astype(int), 0, mask.shape[1] - 1)
     visible = visible & inner[r, c]
@@ -102,8 +115,9 @@ class ProjectionBaseline:
     """UV projection + inpainting (Pix2Surf-like), using the pipeline's own drape of the known pose.
 
     Simulates the garment in the given pose with the pipeline's defaults, renders its correspondence from the given
-    camera, copies every garment pixel of the image (divided by the simulated shading) onto the atlas texel it shows,
-    and fills the texels it cannot see by a harmonic fill per sewing-pattern panel.
+    camera (the lights are unknown: a light from the camera's side, :func:`headlight`), copies every garment pixel
+    of the image (divided by the simulated shading) onto the atlas texel it shows (not at grazing angles), and fills
+    the texels it cannot see by a harmonic fill per sewing-pattern panel.
 
     Args:
         garment: Garment name. res: Atlas resolution of the prediction.
@@ -128,7 +142,8 @@ class ProjectionBaseline:
         self._body = None
 
     def _key(self, pose, camera) -> str:
-        s = json.dumps([self.garment, self.res, self.resolution, pose.to_dict(), camera.to_dict()], sort_keys=True)
+        s = json.dumps([self.garment, self.res, self.resolution, pose.to_dict(), camera.to_dict(), "headlight",
+                        MIN_COS], sort_keys=True)
         return hashlib.sha256(s.encode()).hexdigest()[:20]
 
     def own_view(self, pose, camera) -> dict:
@@ -147,11 +162,13 @@ class ProjectionBaseline:
             if self._body is None:
                 self._body = Body.default()
             drape = simulate(self.garment, self._body, pose, resolution=self.resolution, device=self.device)
-            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=2, ao_rays=4)
+            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=2, ao_rays=4,
+                                         lights=headlight(camera))
             face, bary = G.texel_surface(drape.uv, drape.faces, self.res)
             pts = G.texel_points(drape.vertices, drape.faces, face, bary)
             vis, px = G.texel_visibility(pts, G.texel_uv_grid(self.res), camera, corr.uv, corr.coverage,
-                                         self.atlas.side)
+                                         self.atlas.side, normals=G.texel_normals(drape.vertices, drape.faces, face),
+                                         min_cos=MIN_COS)
             view = dict(visible=vis, px=px.astype(np.float32), shading=corr.shading.astype(np.float32),
                         coverage=corr.coverage.astype(np.float32))
             if f is not None:
@@ -184,8 +201,9 @@ class OracleProjection:
         self.regions = atlas.panel_id_image(res)
         face, bary = G.texel_surface(reference.uv, reference.faces, res)
         pts = G.texel_points(reference.vertices, reference.faces, face, bary)
-        self.visible, self.px = G.texel_visibility(pts, G.texel_uv_grid(res), reference.camera, reference.corr.uv,
-                                                   reference.corr.coverage, atlas.side)
+        self.visible, self.px = G.texel_visibility(
+            pts, G.texel_uv_grid(res), reference.camera, reference.corr.uv, reference.corr.coverage, atlas.side,
+            normals=G.texel_normals(reference.vertices, reference.faces, face), min_cos=MIN_COS)
         self.shading = reference.corr.shading
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:

@@ -49,8 +49,20 @@ def texel_points(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary
     return out
 
 
+def texel_normals(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """(R, R, 3) unit normal of the triangle under every texel (NaN where ``face < 0``)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+    out = np.full(face.shape + (3,), np.nan)
+    out[face >= 0] = fn[face[face >= 0]]
+    return out
+
+
 def texel_visibility(points: np.ndarray, texel_uv: np.ndarray, camera, corr_uv: np.ndarray, coverage: np.ndarray,
-                     atlas_side: float, *, tolerance: float = 0.015) -> tuple[np.ndarray, np.ndarray]:
+                     atlas_side: float, *, tolerance: float = 0.015, normals: np.ndarray | None = None,
+                     min_cos: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Which texels a view sees, and where.
 
     A texel is visible when its surface point projects into the image onto a garment pixel (coverage >= 0.5) that
@@ -65,6 +77,8 @@ def texel_visibility(points: np.ndarray, texel_uv: np.ndarray, camera, corr_uv: 
         coverage: (H, W) garment coverage of the view.
         atlas_side: Atlas side [m] (``patterns.Atlas.side``).
         tolerance: [m] of fabric.
+        normals: (R, R, 3) texel normals; with ``min_cos`` > 0, texels seen at a grazing angle (``|cos| <
+            min_cos`` between the normal and the ray) are not counted as visible (their pixels smear the fabric).
 
     Returns:
         ``(visible (R, R) bool, pixel (R, R, 2) float (col, row) image coordinates of every texel)``.
@@ -86,6 +100,11 @@ def texel_visibility(points: np.ndarray, texel_uv: np.ndarray, camera, corr_uv: 
     seen_uv = corr_uv[ri, ci]
     d = np.linalg.norm(np.nan_to_num(seen_uv, nan=10.0) - texel_uv[inside], axis=-1) * atlas_side
     vis[inside] = (coverage[ri, ci] >= 0.5) & (d < max(tolerance, 3.0 * atlas_side / res))
+    if normals is not None and min_cos > 0:
+        ray = points - np.asarray(camera.eye, float)
+        ray /= np.maximum(np.linalg.norm(ray, axis=-1, keepdims=True), 1e-12)
+        cos = np.abs(np.nan_to_num((ray * normals).sum(-1)))
+        vis &= cos >= min_cos
     return vis, px
 
 
