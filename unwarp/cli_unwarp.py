@@ -96,11 +96,12 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
 def _eval(a) -> None:
     from patterns.io_utils import check_output
 
-    from .eval import Evaluator, figure, markdown_table, save_results
+    from .eval import Evaluator, figure, markdown_table, novel_pose_figure, save_results
     from .textures import PhotoBank
 
     out = Path(a.out)
-    for f in (out / f"{a.garment}_results.json", out / f"{a.garment}_results.md", out / f"{a.garment}_figure.png"):
+    for f in (out / f"{a.garment}_results.json", out / f"{a.garment}_results.md", out / f"{a.garment}_figure.png",
+              out / f"{a.garment}_novel_pose.png"):
         check_output(f, a.force)
     photos = PhotoBank(a.textures) if a.textures else None
     ev = Evaluator(a.testset, res=a.res, textures_per_pose=a.textures_per_pose, photos=photos)
@@ -125,6 +126,8 @@ def _eval(a) -> None:
         tag = row.replace(" ", "-")
         figs.append(figure(ev, fk, out / (f"{a.garment}_figure.png" if row == rows[0] else
                                           f"{a.garment}_figure_{tag}.png"), force=a.force))
+    figs.append(novel_pose_figure(ev, {m: kept[m][rows[0]] for m in kept}, out / f"{a.garment}_novel_pose.png",
+                                  force=a.force))
     print(markdown_table(results, a.garment))
     print(f"wrote {files['json']}, {files['markdown']}, " + ", ".join(map(str, figs)))
 

@@ -254,6 +254,38 @@ def figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False) -> Pa
     return path
 
 
+def novel_pose_figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False, shift: int = 1) -> Path:
+    """Grid: per example, every method's atlas (and the true one) on the reference garment of another test pose."""
+    from PIL import Image, ImageDraw
+
+    from patterns.io_utils import atomic_write, check_output
+
+    path = check_output(path, force)
+    methods = list(kept)
+    first = kept[methods[0]]
+    n = len(evaluator.ts)
+    rows = []
+    for k, (case, _) in enumerate(first):
+        atl = [kept[m][k][1] for m in methods] + [(case.texture * 255 + 0.5).astype(np.uint8)]
+        t = torch.from_numpy(np.stack(atl)).permute(0, 3, 1, 2).float() / 255
+        idx = torch.full((len(atl),), (case.case + shift) % n)
+        img, _ = composite(evaluator.bank, idx, t, torch.full((len(atl), 3), 0.8), torch.ones(len(atl), 3,
+                                                                                           evaluator.bank.res,
+                                                                                           evaluator.bank.res))
+        u8 = (img.permute(0, 2, 3, 1).numpy() * 255 + 0.5).astype(np.uint8)
+        rows.append(np.concatenate([case.input.image] + list(u8), 1))
+    grid = np.concatenate(rows, 0)
+    s = evaluator.bank.res
+    head = 16
+    canvas = Image.new("RGB", (grid.shape[1], grid.shape[0] + head), "white")
+    canvas.paste(Image.fromarray(grid), (0, head))
+    d = ImageDraw.Draw(canvas)
+    for i, lab in enumerate(["input (test pose)"] + [f"{m}, another pose" for m in methods] + ["truth, another pose"]):
+        d.text((i * s + 3, 2), lab, fill=(0, 0, 0))
+    atomic_write(path, lambda tmp: canvas.save(tmp))
+    return path
+
+
 def save_results(results: dict, out, garment: str, command: str, *, force: bool = False) -> dict[str, Path]:
     """Write ``results.json`` (every number) and ``results.md`` (the tables and the command)."""
     from patterns.io_utils import atomic_write_text, check_output
