@@ -73,10 +73,19 @@ def main():
     for w in a.weights:
         p = LearnedPredictor(w, device=a.device)
         x = torch.rand(1, 4, p.image_res, p.image_res, device=dev)
+        extra = []
+        if p.kind == "HybridUnwarper":  # the fusion's inputs (the projection itself is timed with the baselines)
+            r = p.model.fusion.cfg.res
+            extra = [torch.rand(1, 3, r, r, device=dev), torch.ones(1, 1, r, r, device=dev),
+                     torch.ones(1, 1, r, r, device=dev)]
+
+        def run(b, p=p, x=x, extra=extra):
+            return p.model(x.expand(b, -1, -1, -1), *[e if k == 2 else e.expand(b, -1, -1, -1)
+                                                      for k, e in enumerate(extra)])
+
         with torch.no_grad():
-            t1 = timed(lambda p=p, x=x: p.model(x), max(a.reps, 10), dev)
-            xb = x.expand(32, -1, -1, -1).contiguous()
-            t32 = timed(lambda p=p, xb=xb: p.model(xb), a.reps, dev)
+            t1 = timed(lambda: run(1), max(a.reps, 10), dev)
+            t32 = timed(lambda: run(32), a.reps, dev)
         print(f"| inference {w} ({p.kind}, {p.image_res}^2 -> {p.atlas_res}^2) | {1000 * t1:.1f} ms per image "
               f"(batch 1), {1000 * t32 / 32:.2f} ms per image (batch 32) |")
 

@@ -26,7 +26,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
 
     e = sub.add_parser("eval", help="score texture predictors on a test set (JSON, markdown table, figure grid)")
     e.add_argument("--garment", default="tshirt")
-    e.add_argument("--testset", required=True, help="folder made by `deepiron testset build`")
+    e.add_argument("--testset", default=None,
+                   help="folder made by `deepiron testset build` (default data/test_<garment>)")
     e.add_argument("--method", default="mean,projection,oracle",
                    help="comma list of mean, projection, oracle, unwarper, unet, or NAME=CHECKPOINT.pt")
     e.add_argument("--n", type=int, default=None, help="pairs per row (default: all, textures-per-pose x poses)")
@@ -103,6 +104,10 @@ def _eval(a) -> None:
     for f in (out / f"{a.garment}_results.json", out / f"{a.garment}_results.md", out / f"{a.garment}_figure.png",
               out / f"{a.garment}_novel_pose.png"):
         check_output(f, a.force)
+    a.testset = a.testset or f"data/test_{a.garment}"
+    if not Path(a.testset).is_dir():
+        raise UnwarpError(f"folder {a.testset}: no test set; make one with `deepiron testset build --garment "
+                          f"{a.garment} --out {a.testset}`")
     photos = PhotoBank(a.textures) if a.textures else None
     ev = Evaluator(a.testset, res=a.res, textures_per_pose=a.textures_per_pose, photos=photos)
     if ev.garment != a.garment:
