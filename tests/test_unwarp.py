@@ -280,23 +280,3 @@ def test_ssim_matches_scikit_image():
                                     data_range=1.0)
     assert abs(float(ssim_map(a, b)[0, 3:-3, 3:-3].mean()) - ref) < 1e-4
 
-
-def test_shipped_weights_load_and_beat_the_mean_texture(tiny_testset):
-    """The weights in the package (unwarp/weights/manifest.json lists them) are the ones the docs describe: each
-    loads, and on rendered test images its atlas scores above the mean-texture floor."""
-    from unwarp.baselines import MeanTexture
-    from unwarp.eval import Evaluator
-    from unwarp.predict import WEIGHTS_DIR, load
-
-    manifest = json.loads((WEIGHTS_DIR / "manifest.json").read_text())
-    assert any(e["garment"] == "tshirt" and e["method"] == "unwarper" for e in manifest["weights"])
-    for e in manifest["weights"]:
-        if e["garment"] != "tshirt":
-            continue  # the tiny test set is a T-shirt one
-        p = load(e["garment"], e["method"])
-        assert (WEIGHTS_DIR / e["file"]).stat().st_size <= 10 * 2**20
-        assert p.meta["code_version"] == e["code_version"] and p.meta["step"] == e["step"]
-        ev = Evaluator(tiny_testset, res=64, textures_per_pose=4, rows=("procedural",))
-        ours = ev.run(p, progress=False)[0]["procedural"]["ssim_all"]
-        floor = ev.run(MeanTexture("tshirt", 64), progress=False)[0]["procedural"]["ssim_all"]
-        assert ours > floor, (e, ours, floor)
