@@ -184,7 +184,9 @@ class Evaluator:
             summary[row] = {k: float(np.nanmean(v)) for k, v in m.items()}
             summary[row]["n"] = len(cs)
             summary[row]["seconds_per_image"] = secs / max(len(cs), 1)
-            kept[row] = list(zip(cs[:keep], preds[:keep], strict=True)) if keep else []
+            # figure examples spread over the test poses (the same ones for every method)
+            pick = np.linspace(0, len(cs) - 1, keep).round().astype(int) if keep else []
+            kept[row] = [(cs[j], preds[j]) for j in pick]
         return summary, per, kept
 
 
