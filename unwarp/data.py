@@ -268,18 +268,19 @@ def augment(x: torch.Tensor, gen: torch.Generator, strength: float = 1.0) -> tor
     tint = 1 + strength * 0.08 * (2 * r(n, 3, 1, 1) - 1)
     expo = torch.exp(strength * 0.25 * (2 * r(n, 1, 1, 1) - 1))
     x = (x * tint * expo).clamp(0, 1)
-    blur = (r(n, 1, 1, 1) < 0.3 * strength).to(x.dtype)
-    k = torch.tensor([0.25, 0.5, 0.25], device=dev, dtype=x.dtype)
-    kk = (k[:, None] * k[None]).expand(3, 1, 3, 3)
-    xb = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kk, groups=3)
-    x = blur * xb + (1 - blur) * x
+    blur = torch.nonzero(r(n) < 0.3 * strength)[:, 0]  # only the images that get it are blurred
+    if len(blur):
+        k = torch.tensor([0.25, 0.5, 0.25], device=dev, dtype=x.dtype)
+        kk = (k[:, None] * k[None]).expand(3, 1, 3, 3)
+        x = x.clone()
+        x[blur] = F.conv2d(F.pad(x[blur], (1, 1, 1, 1), mode="replicate"), kk, groups=3)
     sigma = strength * 0.02 * r(n, 1, 1, 1)
-    x = (x + sigma * torch.randn(x.shape, generator=gen, device=dev, dtype=x.dtype)).clamp(0, 1)
+    x = (x + sigma * torch.randn(x.shape, generator=gen, device=dev, dtype=x.dtype)).clamp_(0, 1)
     if x.shape[-1] % 8 == 0 and x.shape[-2] % 8 == 0:
-        use = r(n) < 0.5 * strength
-        if bool(use.any()):
-            q = 35 + 60 * r(n)
-            x = torch.where(use[:, None, None, None], jpeg_like(x, q), x)
+        use = torch.nonzero(r(n) < 0.5 * strength)[:, 0]
+        q = 35 + 60 * r(n)
+        if len(use):
+            x[use] = jpeg_like(x[use], q[use])
     return x
 
 
