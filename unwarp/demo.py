@@ -93,7 +93,8 @@ STAGES = [
     ("body", "posable anny body (garmentsim.body)", _stage_body),
     ("drape", "Warp cloth simulation: dress and pose (garmentsim.cloth)", _stage_drape),
     ("render", "ray-cast correspondences, textured renders and exports (garmentsim.render)", _stage_render),
-    ("unwarp", "texture unwarper: image -> atlas texture (unwarp)", None),
+    ("unwarp", "texture unwarper with shipped weights: image -> atlas texture (unwarp; trained weights not shipped "
+               "yet, see docs/results.md)", None),
 ]
 
 
@@ -104,7 +105,7 @@ def run_demo(out: str | Path = "deepiron_demo", *, force: bool = False) -> dict[
     status = {}
     for name, desc, runner in STAGES:
         if runner is None:
-            print(f"[{name}] missing: {desc} is not implemented yet")
+            print(f"[{name}] missing: {desc}")
             status[name] = "missing"
             continue
         t = time.perf_counter()
