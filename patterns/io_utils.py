@@ -55,3 +55,25 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
             fh.write(text)
 
     return atomic_write(path, w)
+
+
+def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what: str, error=None) -> None:
+    """Write a resumable job's ``meta.json``, or check that the one there has the same settings.
+
+    Values are compared after a JSON round trip (tuples become lists), so a job resumes with the settings it wrote.
+
+    Raises:
+        ``error`` (default :class:`DeepironError`) naming the folder and the differing settings.
+    """
+    import json
+
+    meta_file = Path(meta_file)
+    norm = json.loads(json.dumps(meta))
+    if meta_file.exists():
+        old = json.loads(meta_file.read_text())
+        diff = {k: (old.get(k), v) for k, v in norm.items() if old.get(k) != v}
+        if diff:
+            raise (error or DeepironError)(f"folder {meta_file.parent} holds a {what} with other settings {diff}; "
+                                           "use another --out")
+    else:
+        atomic_write_text(meta_file, json.dumps(dict(norm, code_version=version), indent=1) + "\n")

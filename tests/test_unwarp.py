@@ -280,3 +280,13 @@ def test_ssim_matches_scikit_image():
                                     data_range=1.0)
     assert abs(float(ssim_map(a, b)[0, 3:-3, 3:-3].mean()) - ref) < 1e-4
 
+
+
+def test_testset_build_resumes_and_refuses_other_settings(tiny_testset):
+    from unwarp.protocol import build_testset, read_cases
+
+    before = read_cases(tiny_testset)
+    build_testset("tshirt", tiny_testset, n_poses=2, res=64, reference_resolution=0.04, progress=False)  # no-op
+    assert read_cases(tiny_testset) == before
+    with pytest.raises(UnwarpError, match="other settings"):
+        build_testset("tshirt", tiny_testset, n_poses=2, res=96, reference_resolution=0.04, progress=False)

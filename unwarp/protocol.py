@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, atomic_write_text
+from patterns.io_utils import atomic_write, claim_folder
 
 from .errors import UnwarpError
 
@@ -140,16 +140,9 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
     pattern = patterns.load(garment)
     meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), n_poses=n_poses, seed=seed, res=res,
                 reference_resolution=ref_res, protocol={k: v for k, v in PROTOCOL.items() if k != "image_res"})
-    mf = out / "meta.json"
-    if mf.exists():
-        old = json.loads(mf.read_text())
-        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v}
-        if diff:
-            raise UnwarpError(f"folder {out} holds a test set with other settings {diff}; use another --out")
-    else:
-        from garmentsim import __version__
+    from garmentsim import __version__
 
-        atomic_write_text(mf, json.dumps(dict(meta, code_version=__version__), indent=1) + "\n")
+    claim_folder(out / "meta.json", meta, version=__version__, what="test set", error=UnwarpError)
     body = Body.default() if body is None else body
     cases_file = out / "cases.jsonl"
     done = {c["pose_id"] for c in read_cases(out, check=False)}
@@ -197,13 +190,9 @@ def read_cases(path: str | os.PathLike, *, check: bool = True) -> list[dict]:
     if check and not (path / "meta.json").is_file():
         raise UnwarpError(f"folder {path}: no meta.json (not a deepiron test set; make one with "
                           "`deepiron eval build`)")
-    rows = []
-    if f.exists():
-        for line in f.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass
+    from garmentsim.render.dataset import _read_jsonl
+
+    rows = _read_jsonl(f)
     return [r for r in rows if (path / "ref" / f"{r['pose_id']:07d}.npz").is_file()]
 
 

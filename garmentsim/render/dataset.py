@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, atomic_write_text
+from patterns.io_utils import atomic_write, claim_folder
 
 from ..camera import Camera, frame_legs, frame_torso
 from ..errors import SimulationError
@@ -152,16 +152,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     pattern = patterns.load(garment)
     meta = {"garment": pattern.name, "pattern_hash": pattern.content_hash(), "res": res, "views": views,
             "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
-    meta_file = out / "meta.json"
-    if meta_file.exists():
-        old = json.loads(meta_file.read_text())
-        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v}
-        if diff:
-            raise SimulationError(f"folder {out} holds a dataset with other settings {diff}; use another --out")
-    else:
-        from .. import __version__
+    from .. import __version__
 
-        atomic_write_text(meta_file, json.dumps(dict(meta, code_version=__version__), indent=1) + "\n")
+    claim_folder(out / "meta.json", meta, version=__version__, what="dataset", error=SimulationError)
     index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
     done = {r["pose_id"] for r in _read_jsonl(index_file)} | {r["pose_id"] for r in _read_jsonl(fail_file)}
     if splits is not None and not set(splits) <= set(SPLITS):
