@@ -319,7 +319,8 @@ class PairSynthesizer:
         device: torch device. augment: Augmentation strength (0: none).
         dtype: Compositing precision (float16 on CUDA is faster; textures are converted).
         pool: If > 0, the textures of the first ``pool`` training seeds are generated once and batches draw from
-            them (generation, not the GPU, bounds a fast device's training otherwise).
+            them (generation, not the GPU, bounds a fast device's training otherwise), each draw recoloured by a
+            random channel permutation and, half the time, inversion (12 variants of each pooled texture).
     """
 
     def __init__(self, views: ViewBank, textures, *, image_res: int = 128, device="cpu", augment: float = 1.0,
@@ -333,11 +334,13 @@ class PairSynthesizer:
         self.atlas_mask = textures.mask.to(self.device)[None, None].float()
         self.pool = None
         if pool:
+            from tqdm.auto import tqdm
+
             from .textures import SEED_RANGES
 
             lo = SEED_RANGES["train"][0]
             self.pool = torch.cat([textures.sample(list(range(lo + k, lo + min(k + 64, pool)))).to(self.device).half()
-                                   for k in range(0, pool, 64)])
+                                   for k in tqdm(range(0, pool, 64), desc="texture pool", unit="batch", leave=False)])
 
     def make(self, view_idx: torch.Tensor, texture_seeds, seed: int, *, projection: bool = False) -> PairBatch:
         """Pairs for the given views and texture seeds; ``seed`` drives skin, background and augmentation."""
@@ -345,7 +348,8 @@ class PairSynthesizer:
         view_idx = view_idx.to(self.device)
         n = len(view_idx)
         if self.pool is not None:  # texture_seeds index the pool
-            tex = self.pool[torch.as_tensor(np.asarray(texture_seeds), device=self.device).long()].float()
+            tex = recolor(self.pool[torch.as_tensor(np.asarray(texture_seeds), device=self.device).long()].float(),
+                          gen)
         else:
             tex = self.textures.sample(list(map(int, texture_seeds))).to(self.device)
         h = w = self.views.res
@@ -373,6 +377,16 @@ class PairSynthesizer:
         idx = torch.from_numpy(g.integers(0, len(self.views), n))
         tseeds = g.integers(0, len(self.pool), n) if self.pool is not None else g.integers(lo, hi, n)
         return self.make(idx, tseeds, int(g.integers(0, 2**62)), projection=projection)
+
+
+def recolor(tex: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Per texture, a random permutation of the colour channels and, half the time, inversion (``1 - x``); the
+    neutral 0.5 outside the atlas stays 0.5. tex: (N, 3, R, R) in [0, 1]."""
+    n = tex.shape[0]
+    perm = torch.argsort(torch.rand(n, 3, generator=gen, device=tex.device), dim=1)
+    out = torch.gather(tex, 1, perm[:, :, None, None].expand_as(tex))
+    inv = torch.rand(n, 1, 1, 1, generator=gen, device=tex.device) < 0.5
+    return torch.where(inv, 1 - out, out)
 
 
 def _smooth_noise(n: int, c: int, res: int, cells: int, gen: torch.Generator, device) -> torch.Tensor:

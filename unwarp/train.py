@@ -39,6 +39,8 @@ from .models import DirectUNet, TextureUnwarper, UnwarperConfig, unwarper_config
 STAGES = ("texture", "image", "mapper", "finetune")
 ABLATIONS = ("e2e", "unet")
 HYBRID = "hybrid"  # after the staged unwarper: the atlas-space fusion with the pose-aware projection
+# each stage's share of a planned chunk of device time (``--budget-minutes``)
+STAGE_SHARE = {"texture": 0.30, "image": 0.12, "mapper": 0.33, "finetune": 0.10, HYBRID: 0.15}
 
 
 @dataclass
@@ -55,6 +57,7 @@ class TrainConfig:
         hybrid_steps: Steps of the ``hybrid`` stage (the unwarper frozen, the atlas-space fusion trained).
         texture_pool: Textures generated once and reused (0: a new texture for every pair); see
             :class:`unwarp.data.PairSynthesizer`.
+        amp: bf16 autocast of the models' forward passes on CUDA (the losses stay fp32); ignored on the CPU.
     """
 
     image_res: int = 128
@@ -72,6 +75,7 @@ class TrainConfig:
     seed: int = 0
     hybrid_steps: int = 400
     texture_pool: int = 0
+    amp: bool = False
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
@@ -90,16 +94,16 @@ CONFIGS = {
                          ckpt_every_s=0.0, hybrid_steps=4),
     # the 2-core CPU (128^2 images and atlas, narrow)
     "cpu": TrainConfig(),
-    # one H100: wider, a 256^2 atlas, bigger batches (inference weights stay under 10 MB in fp16)
-    "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, mapper_width=192,
-                       mapper_depth=4, batch=32, lr=1e-3,
-                       steps={"texture": 400, "image": 250, "mapper": 600, "finetune": 150}, hybrid_steps=250,
-                       texture_pool=3072),
+    # one H100: wider, a 256^2 atlas, bf16 autocast, a recoloured texture pool (generation would bound the GPU);
+    # inference weights stay under 10 MB in fp16. Step counts are planned per device chunk (--budget-minutes).
+    "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 128), latent_ch=48, mapper_width=192,
+                       mapper_depth=4, batch=64, lr=1e-3, amp=True, texture_pool=2048,
+                       steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000}, hybrid_steps=1500),
     # the flat-latent ablation of "gpu": one 512-vector per image and per texture instead of spatial maps
-    "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 160), latent_ch=48, flat_dim=512,
-                            mapper_width=192, mapper_depth=4, batch=32, lr=1e-3,
-                            steps={"texture": 400, "image": 250, "mapper": 600, "finetune": 150}, hybrid_steps=250,
-                       texture_pool=3072),
+    "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 128), latent_ch=16, flat_dim=512,
+                            mapper_width=192, mapper_depth=4, batch=64, lr=1e-3, amp=True, texture_pool=2048,
+                            steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000},
+                            hybrid_steps=1500),
     # the flat-latent ablation of "cpu"
     "cpu-flat": TrainConfig(flat_dim=512),
 }
@@ -254,27 +258,28 @@ class Trainer:
                              projection=stage == HYBRID)
         am = b.atlas_mask
         x = torch.cat([b.image, b.mask], 1)
-        if stage == HYBRID:
-            return texture_loss(model(x, b.projected, b.visible, am), b.texture, am)
-        if stage == "texture":
-            pred = model.texture_ae(b.texture)
-            return texture_loss(pred, b.texture, am)
-        if stage == "image":
-            pred = model.image_ae(x)
-            w = (0.1 + 0.9 * b.mask)
-            return texture_loss(pred, b.image, w)
-        if stage == "mapper":
-            with torch.no_grad():
-                zi = model.image_ae.encoder(x)
-                zt = model.texture_ae.encoder(b.texture)
-            zm = model.mapper(zi)
-            lat = F.mse_loss(zm, zt)
-            pred = model.texture_ae.decoder(zm)
-            loss, logs = texture_loss(pred, b.texture, am)
+        target, weight, lat = b.texture, am, None
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.cfg.amp and self.device.type == "cuda"):
+            if stage == HYBRID:
+                pred = model(x, b.projected, b.visible, am)
+            elif stage == "texture":
+                pred = model.texture_ae(b.texture)
+            elif stage == "image":
+                pred, target, weight = model.image_ae(x), b.image, 0.1 + 0.9 * b.mask
+            elif stage == "mapper":
+                with torch.no_grad():
+                    zi = model.image_ae.encoder(x)
+                    zt = model.texture_ae.encoder(b.texture)
+                zm = model.mapper(zi)
+                lat = F.mse_loss(zm.float(), zt.float())
+                pred = model.texture_ae.decoder(zm)
+            else:  # finetune, e2e, unet
+                pred = model(x)
+        loss, logs = texture_loss(pred.float(), target, weight)
+        if lat is not None:
             logs["latent"] = float(lat.detach())
-            return loss + self.cfg.latent_weight * lat, logs
-        pred = model(x)  # finetune, e2e, unet
-        return texture_loss(pred, b.texture, am)
+            loss = loss + self.cfg.latent_weight * lat
+        return loss, logs
 
     # --------------------------------------------------------------- a stage
     def run_stage(self, stage: str, *, max_seconds: float | None = None) -> dict:
@@ -350,6 +355,66 @@ class Trainer:
                        scheduler=sched.state_dict() if step < total else None)
         save_checkpoint(path, payload)
 
+    # --------------------------------------------------------------- planning a chunk of device time
+    def time_step(self, stage: str, n: int = 12, warm: int = 3) -> float:
+        """Seconds per training step of ``stage`` on this device (fresh random weights, nothing saved)."""
+        from .models import FusionConfig, HybridUnwarper
+
+        if stage == "unet":
+            model = DirectUNet(self.mcfg)
+        elif stage == HYBRID:
+            model = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
+        else:
+            model = TextureUnwarper(self.mcfg)
+        model = model.to(self.device).train()
+        for p in model.parameters():
+            p.requires_grad_(False)
+        params = self._trainable(model, stage)
+        for p in params:
+            p.requires_grad_(True)
+        opt = torch.optim.AdamW(params, lr=self.cfg.lr)
+        t = 0.0
+        for k in range(warm + n):
+            if k == warm:
+                _sync(self.device)
+                t = time.perf_counter()
+            loss, _ = self._loss(model, stage, 10**9 + k)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        _sync(self.device)
+        return (time.perf_counter() - t) / n
+
+    def plan(self, stages, seconds: float) -> TrainConfig:
+        """A recipe whose step counts fill ``seconds`` of this device: each stage's share of the time
+        (:data:`STAGE_SHARE`, renormalized over ``stages``) divided by its measured step time. The plan is written
+        to ``plan.json`` in the run folder and reused on resume, so a resumed run keeps its step counts."""
+        path = self.out / "plan.json"
+        if path.is_file():
+            d = json.loads(path.read_text())["config"]
+            d["widths"] = tuple(d["widths"])
+            return TrainConfig(**d)
+        secs = {s: self.time_step(s) for s in stages}
+        share = {s: STAGE_SHARE.get(s, 1.0) for s in stages}
+        tot = sum(share.values())
+        steps = {s: max(10, int(seconds * share[s] / tot / secs[s])) for s in stages}
+        d = asdict(self.cfg)
+        for s, n in steps.items():
+            if s == HYBRID:
+                d["hybrid_steps"] = n
+            elif s in STAGES:
+                d["steps"][s] = n
+            else:  # e2e / unet take the sum of the staged steps: give the staged slots the same total
+                d["steps"] = {k: max(1, round(n * v / sum(d["steps"].values()))) for k, v in d["steps"].items()}
+                d["steps"]["texture"] += n - sum(d["steps"].values())
+        d["widths"] = tuple(d["widths"])
+        cfg = TrainConfig(**d)
+        from patterns.io_utils import atomic_write_text
+
+        atomic_write_text(path, json.dumps(dict(seconds=seconds, seconds_per_step=secs, device=str(self.device),
+                                                config=asdict(cfg)), indent=1))
+        return cfg
+
     def run(self, stages, *, max_seconds: float | None = None) -> dict:
         """Run stages in order, skipping finished ones; stops after ``max_seconds`` in all."""
         t0 = time.perf_counter()
@@ -364,6 +429,11 @@ class Trainer:
             if not self.done(s):
                 break
         return out
+
+
+def _sync(device) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
 
 
 def _config_differs(old: dict, new: dict) -> list[str]:
@@ -394,6 +464,24 @@ def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:
     return out_path
 
 
+def parse_steps(s: str | None, base: str) -> dict:
+    """``"texture=8000,hybrid=3000"`` -> config overrides (``steps`` merged into the recipe's, ``hybrid_steps``)."""
+    if not s:
+        return {}
+    steps, out = dict(CONFIGS.get(base, TrainConfig()).steps), {}
+    for item in s.split(","):
+        k, _, v = item.partition("=")
+        k = k.strip()
+        if k not in STAGES + (HYBRID,) or not v.strip().isdigit() or int(v) < 1:
+            raise UnwarpError(f"--steps: '{item}' is not STAGE=N with a stage of {', '.join(STAGES + (HYBRID,))}")
+        if k == HYBRID:
+            out["hybrid_steps"] = int(v)
+        else:
+            steps[k] = int(v)
+    out["steps"] = steps
+    return out
+
+
 def parse_stages(s: str) -> list[str]:
     if s == "all":
         return list(STAGES)
@@ -416,13 +504,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop (checkpointed) after this long")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--steps", default=None, metavar="STAGE=N,...",
+                   help="override the recipe's steps per stage, e.g. texture=8000,mapper=9000,hybrid=3000")
+    p.add_argument("--batch", type=int, default=None, help="override the recipe's pairs per step")
+    p.add_argument("--budget-minutes", type=float, default=None,
+                   help="plan the step counts to fill this much device time (timed here; kept in plan.json)")
+    p.add_argument("--pool", type=int, default=None, help="override the recipe's texture pool (0: fresh textures)")
 
 
 def run_from_args(a) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
-    cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed)
+    cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
+                         **parse_steps(a.steps, "smoke" if a.smoke else a.config))
     tr = Trainer(cfg, a.garment, a.data, a.out, device=a.device)
+    if a.budget_minutes:
+        tr.cfg = cfg = tr.plan(parse_stages(a.stage), 60 * a.budget_minutes)
+        print("planned steps:", cfg.steps, "hybrid", cfg.hybrid_steps)
     print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device {a.device}")
     tr.run(parse_stages(a.stage), max_seconds=None if a.max_minutes is None else 60 * a.max_minutes)
     for s in parse_stages(a.stage):
