@@ -76,7 +76,23 @@ class UnwarperConfig:
 
 
 def _norm(c: int) -> nn.Module:
-    return nn.GroupNorm(min(8, c // 4) if c >= 8 else 1, c)
+    """No normalization. A per-sample norm (GroupNorm, as first built) removes each image's mean and contrast per
+    channel group at every layer, and the autoencoders then lost the garment's colors (grey reconstructions after
+    thousands of steps); the networks train without one from :func:`init_weights` instead."""
+    return nn.Identity()
+
+
+def init_weights(module: nn.Module) -> nn.Module:
+    """Kaiming-normal convolutions with zero biases, and the last convolution of every residual block at zero (each
+    block starts as the identity), so deep stacks without normalization keep their signal."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            nn.init.zeros_(m.bias)
+    for m in module.modules():
+        if isinstance(m, ResBlock):
+            nn.init.zeros_(m.body[-1].weight)
+    return module
 
 
 class ResBlock(nn.Module):
@@ -161,6 +177,7 @@ class Autoencoder(nn.Module):
         self.cfg = cfg
         self.encoder = Encoder(cfg)
         self.decoder = Decoder(cfg)
+        init_weights(self)
 
     def forward(self, x):
         return self.decoder(self.encoder(x))
@@ -229,6 +246,7 @@ class TextureUnwarper(nn.Module):
         self.image_ae = ImageAutoencoder(cfg.image)
         self.texture_ae = TextureAutoencoder(cfg.texture)
         self.mapper = LatentMapper(cfg.mapper)
+        init_weights(self)
 
     def forward(self, x):
         return self.texture_ae.decoder(self.mapper(self.image_ae.encoder(x)))
@@ -244,6 +262,7 @@ class DirectUNet(nn.Module):
         self.encoder = Encoder(cfg.image)
         self.mapper = LatentMapper(cfg.mapper)
         self.decoder = Decoder(cfg.texture, skip_widths=cfg.image.widths)
+        init_weights(self)
 
     def forward(self, x):
         z, feats = self.encoder.features(x)
@@ -282,6 +301,7 @@ class AtlasFusion(nn.Module):
         self.decoder = Decoder(ae, skip_widths=tuple(cfg.widths))
         self.stem = nn.Conv2d(8, 16, 3, padding=1)
         self.head = nn.Conv2d(16 + 4, 4, 3, padding=1)
+        init_weights(self)
 
     def forward(self, unwarped, projected, visible, atlas_mask):
         x = torch.cat([unwarped, projected * visible, visible, atlas_mask.expand_as(visible)], 1)
