@@ -6,9 +6,10 @@ Wings: ``body/`` (the posable body), ``cloth/`` (builder, model, solver, kernels
 
 __version__ = "0.1.0"
 
+from . import render  # noqa: E402 (garmentsim.render.photo / export)
 from .body import Body, Pose, named_pose, sample_pose  # noqa: E402
 from .cloth import Drape, DrapeReport, simulate  # noqa: E402
 from .errors import BodyError, SimulationError  # noqa: E402
 
 __all__ = ["Body", "BodyError", "Drape", "DrapeReport", "Pose", "SimulationError", "__version__", "named_pose",
-           "sample_pose", "simulate"]
+           "render", "sample_pose", "simulate"]

@@ -7,7 +7,7 @@ mean, oracle), ``models`` and ``train`` (the Texture Unwarper, trained in stages
 
 from .errors import UnwarpError
 
-__all__ = ["UnwarpError", "load"]
+__all__ = ["UnwarpError", "fill_pattern", "load"]
 
 
 def load(garment: str = "tshirt", method: str = "unwarper", **kw):
@@ -16,3 +16,15 @@ def load(garment: str = "tshirt", method: str = "unwarper", **kw):
     from .predict import load as _load
 
     return _load(garment, method, **kw)
+
+
+def fill_pattern(garment, atlas, out, *, dpi: float | None = None, force: bool = False):
+    """Write the garment's sewing pattern filled with a predicted ``atlas`` into folder ``out``: one PNG per panel
+    cut to its outline, the whole pattern as PNG and true-size SVG, and its GarmentCode JSON with the texture beside
+    it (see :func:`patterns.fill.write_filled_pattern`). ``garment``: a name, specification file or
+    :class:`patterns.Pattern`."""
+    import patterns
+    from patterns.fill import write_filled_pattern
+
+    pattern = garment if isinstance(garment, patterns.Pattern) else patterns.load(garment)
+    return write_filled_pattern(patterns.Atlas(pattern), atlas, out, dpi=dpi, force=force)

@@ -180,14 +180,29 @@ class ProjectionBaseline:
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         img, m = check_image(image, mask)
-        if pose is None or camera is None:
-            raise UnwarpError("the projection baseline needs the pose and the camera of the image")
+        if pose is None:
+            raise UnwarpError("the projection baseline needs the pose of the image")
+        camera = camera or default_camera_for(self.garment, pose, img.shape)
         if (camera.height, camera.width) != img.shape[:2]:
             raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
                               f"{img.shape[1]}x{img.shape[0]}")
         v = self.own_view(pose, camera)
         px = v["px"].astype(np.float64)
         return to_uint8(project_to_atlas(img, v["visible"], px, v["shading"], self.regions, m))
+
+
+def default_camera_for(garment: str, pose, shape) -> object:
+    """The camera :func:`garmentsim.render.photo` frames ``garment`` in ``pose`` with, for an image of ``shape``
+    (square images only: another framing needs its camera given)."""
+    from garmentsim import Body
+    from garmentsim.body.pose import as_pose
+    from garmentsim.render import default_camera
+
+    if shape[0] != shape[1]:
+        raise UnwarpError(f"image is {shape[1]}x{shape[0]}: without a camera only square images (framed as "
+                          "garmentsim.render.photo frames them) can be projected")
+    body = Body.default()
+    return default_camera(garment, body.pose(as_pose(pose).clamped()), body=body, res=shape[1])
 
 
 class OracleProjection:

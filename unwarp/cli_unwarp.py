@@ -50,9 +50,13 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     u.add_argument("image")
     u.add_argument("--garment", default="tshirt")
     u.add_argument("--mask", default=None, help="garment mask image (default: the image's alpha)")
-    u.add_argument("--pose", default=None, help="pose JSON (projection method)")
-    u.add_argument("--camera", default=None, help="camera JSON (projection method)")
-    u.add_argument("--method", default="unwarper", help="unwarper | unet | projection | mean")
+    u.add_argument("--pose", default=None, help="the image's pose: a name or pose JSON (hybrid, projection)")
+    u.add_argument("--camera", default=None,
+                   help="camera JSON (hybrid, projection; default: the framing garmentsim.render.photo uses)")
+    u.add_argument("--method", default="hybrid", help="hybrid | unwarper | unet | projection | mean")
+    u.add_argument("--pattern", default=None, metavar="DIR",
+                   help="also write the sewing pattern filled with the atlas (panel PNGs, sheet PNG + SVG, JSON)")
+    u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
     u.add_argument("--weights", default=None, help="a checkpoint instead of the shipped weights")
     u.add_argument("--device", default="cpu")
     u.add_argument("--out", required=True)
@@ -167,6 +171,8 @@ def _unwarp(a) -> None:
     from .predict import load
 
     out = check_output(a.out, a.force)
+    if a.pattern:
+        from patterns.fill import write_filled_pattern  # noqa: F401 (fail on a missing dependency before the work)
     img = _read_image(a.image, "image")
     mask = _read_image(a.mask, "mask") if a.mask else None
     pose = cam = None
@@ -185,3 +191,8 @@ def _unwarp(a) -> None:
     atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
     atomic_write(out, lambda tmp: Image.fromarray(atlas).save(tmp))
     print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({a.method})")
+    if a.pattern:
+        from . import fill_pattern
+
+        f = fill_pattern(a.garment, atlas, a.pattern, dpi=a.dpi, force=a.force)
+        print(f"{f.svg.parent}: filled sewing pattern ({len(f.panels)} panels, {f.sheet.name}, {f.svg.name})")

@@ -83,11 +83,20 @@ def _norm(c: int) -> nn.Module:
 
 
 def init_weights(module: nn.Module) -> nn.Module:
-    """Kaiming-normal convolutions with zero biases, and the last convolution of every residual block at zero (each
-    block starts as the identity), so deep stacks without normalization keep their signal."""
+    """Variance-preserving initialization for SiLU networks without normalization: every convolution's weights
+    ~ N(0, gain^2 / fan_in) with the SiLU gain (1.68; a transposed stride-2 convolution's fan-in is a quarter of its
+    kernel), zero biases, and the last convolution of every residual block at zero (each block starts as the
+    identity). Kaiming's ReLU gain lets the signal shrink by ~0.7 a layer: the latents of these stacks started 20x
+    too small and the networks learned colors only after thousands of steps."""
+    silu_gain = 1.68  # 1 / sqrt(E[silu(x)^2]) for x ~ N(0, 1)
     for m in module.modules():
         if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
-            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            k = m.kernel_size[0] * m.kernel_size[1]
+            if isinstance(m, nn.ConvTranspose2d):
+                fan_in = m.in_channels * k / (m.stride[0] * m.stride[1])
+            else:
+                fan_in = m.in_channels // m.groups * k
+            nn.init.normal_(m.weight, 0.0, silu_gain / fan_in**0.5)
             nn.init.zeros_(m.bias)
     for m in module.modules():
         if isinstance(m, ResBlock):

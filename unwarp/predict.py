@@ -22,9 +22,11 @@ class LearnedPredictor:
 
     Args:
         path: Checkpoint (training) or shipped fp16 weights. device: torch device. name: Label in tables.
+        unwarper_only: For a hybrid checkpoint: predict with its Texture Unwarper alone (the hybrid's unwarper is
+            the staged one, frozen while the fusion trained, so one shipped file serves both methods).
     """
 
-    def __init__(self, path, *, device: str = "cpu", name: str | None = None):
+    def __init__(self, path, *, device: str = "cpu", name: str | None = None, unwarper_only: bool = False):
         from .models import DirectUNet, TextureUnwarper, UnwarperConfig
         from .train import load_checkpoint
 
@@ -53,6 +55,9 @@ class LearnedPredictor:
         self.atlas_res = cfg.texture.res
         self.name = name or {"DirectUNet": "unet", "HybridUnwarper": "hybrid"}.get(self.kind, "unwarper")
         self._projection = None
+        if unwarper_only and self.kind == "HybridUnwarper":
+            self.model, self.kind = self.model.unwarper, "TextureUnwarper"
+            self.name = name or "unwarper"
 
     def model_input(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images and (N, H, W) masks -> (N, 4, S, S) framed model input."""
@@ -81,9 +86,13 @@ class LearnedPredictor:
         import warnings
 
         x = self.model_input(t.to(self.device), torch.from_numpy(m)[None].to(self.device))
-        if pose is None or camera is None:
-            warnings.warn("hybrid without a pose and camera: falling back to the Texture Unwarper", stacklevel=3)
+        if pose is None:
+            warnings.warn("hybrid without a pose: falling back to the Texture Unwarper", stacklevel=3)
             return to_uint8(self.model.unwarper(x)[0].permute(1, 2, 0).cpu().numpy())
+        if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
+            from .baselines import default_camera_for
+
+            camera = default_camera_for(self.garment, pose, img.shape)
         from .baselines import ProjectionBaseline, projected_colors
 
         res = self.model.fusion.cfg.res
@@ -99,8 +108,11 @@ class LearnedPredictor:
 
 
 def shipped_weights(garment: str, method: str = "unwarper") -> Path:
-    """Path of the shipped weights of a garment and method (``unwarp/weights/<garment>_<method>.pt``)."""
+    """Path of the shipped weights of a garment and method (``unwarp/weights/<garment>_<method>.pt``; the Texture
+    Unwarper ships inside the hybrid's file when it has none of its own)."""
     p = WEIGHTS_DIR / f"{garment}_{method}.pt"
+    if method == "unwarper" and not p.is_file() and (WEIGHTS_DIR / f"{garment}_hybrid.pt").is_file():
+        p = WEIGHTS_DIR / f"{garment}_hybrid.pt"
     if not p.is_file():
         have = sorted(f.stem for f in WEIGHTS_DIR.glob("*.pt")) if WEIGHTS_DIR.is_dir() else []
         raise UnwarpError(f"file {p}: no shipped weights for garment '{garment}', method '{method}' "
@@ -126,4 +138,5 @@ def load(garment: str = "tshirt", method: str = "unwarper", *, device: str = "cp
         from .baselines import MeanTexture
 
         return MeanTexture(garment)
-    return LearnedPredictor(weights or shipped_weights(garment, method), device=device, name=method)
+    return LearnedPredictor(weights or shipped_weights(garment, method), device=device, name=method,
+                            unwarper_only=method == "unwarper")

@@ -92,8 +92,9 @@ CONFIGS = {
     "smoke": TrainConfig(image_res=64, atlas_res=64, widths=(8, 16, 32), latent_ch=8, mapper_width=32,
                          mapper_depth=1, batch=4, steps={"texture": 6, "image": 6, "mapper": 6, "finetune": 4},
                          ckpt_every_s=0.0, hybrid_steps=4),
-    # the 2-core CPU (128^2 images and atlas, narrow)
-    "cpu": TrainConfig(),
+    # the 2-core CPU (128^2 images and atlas, narrow, 16 x 16 latents, a recoloured texture pool: generating every
+    # texture costs 4x the rest of a step here)
+    "cpu": TrainConfig(widths=(16, 32, 64), texture_pool=1024),
     # one H100: wider, a 256^2 atlas, bf16 autocast, a recoloured texture pool (generation would bound the GPU);
     # inference weights stay under 10 MB in fp16. Step counts are planned per device chunk (--budget-minutes).
     "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 128), latent_ch=48, mapper_width=192,
@@ -105,7 +106,7 @@ CONFIGS = {
                             steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000},
                             hybrid_steps=1500),
     # the flat-latent ablation of "cpu"
-    "cpu-flat": TrainConfig(flat_dim=512),
+    "cpu-flat": TrainConfig(widths=(16, 32, 64), texture_pool=1024, flat_dim=512),
 }
 
 
