@@ -10,7 +10,7 @@ from .errors import UnwarpError
 __all__ = ["UnwarpError", "fill_pattern", "load"]
 
 
-def load(garment: str = "tshirt", method: str = "unwarper", **kw):
+def load(garment: str = "tshirt", method: str | None = None, **kw):
     """A texture predictor with ``predict(image, mask=None, pose=None, camera=None) -> (R, R, 3) uint8``; see
     :func:`unwarp.predict.load`."""
     from .predict import load as _load

@@ -29,7 +29,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--testset", default=None,
                    help="folder made by `deepiron testset build` (default data/test_<garment>)")
     e.add_argument("--method", default="mean,projection,oracle",
-                   help="comma list of mean, projection, oracle, unwarper, unet, or NAME=CHECKPOINT.pt")
+                   help="comma list of mean, projection, oracle, unwarper, unet, hybrid, or NAME=CHECKPOINT.pt "
+                        "(NAME=CHECKPOINT.pt:cm colour-matches its atlases)")
     e.add_argument("--n", type=int, default=None, help="pairs per row (default: all, textures-per-pose x poses)")
     e.add_argument("--textures-per-pose", type=int, default=21)
     e.add_argument("--textures", default=None, help="photo folder: adds the photo-print row (its test photos)")
@@ -53,7 +54,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--pose", default=None, help="the image's pose: a name or pose JSON (hybrid, projection)")
     u.add_argument("--camera", default=None,
                    help="camera JSON (hybrid, projection; default: the framing garmentsim.render.photo uses)")
-    u.add_argument("--method", default="hybrid", help="hybrid | unwarper | unet | projection | mean")
+    u.add_argument("--method", default=None,
+                   help="hybrid | unwarper | unet | projection | mean (default: the garment's best shipped method)")
     u.add_argument("--pattern", default=None, metavar="DIR",
                    help="also write the sewing pattern filled with the atlas (panel PNGs, sheet PNG + SVG, JSON)")
     u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
@@ -81,7 +83,10 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
     for item in [s.strip() for s in spec.split(",") if s.strip()]:
         name, _, path = item.partition("=")
         if path:
-            p = LearnedPredictor(path, device=device, name=name)
+            path, _, opt = path.partition(":")  # NAME=FILE.pt:cm -> colour-matched
+            if opt not in ("", "cm"):
+                raise UnwarpError(f"method '{item}': the only option after ':' is 'cm' (colour match)")
+            p = LearnedPredictor(path, device=device, name=name, color_match=opt == "cm")
             if p.garment != garment:
                 raise UnwarpError(f"file {path}: weights of garment '{p.garment}', evaluating '{garment}'")
             out.append(p)
@@ -190,7 +195,7 @@ def _unwarp(a) -> None:
     pred = load(a.garment, a.method, device=a.device, weights=a.weights)
     atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
     atomic_write(out, lambda tmp: Image.fromarray(atlas).save(tmp))
-    print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({a.method})")
+    print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({pred.name})")
     if a.pattern:
         from . import fill_pattern
 

@@ -24,9 +24,12 @@ class LearnedPredictor:
         path: Checkpoint (training) or shipped fp16 weights. device: torch device. name: Label in tables.
         unwarper_only: For a hybrid checkpoint: predict with its Texture Unwarper alone (the hybrid's unwarper is
             the staged one, frozen while the fusion trained, so one shipped file serves both methods).
+        color_match: Shift the predicted atlas so its mean color over the fabric is the image's mean garment color
+            (:func:`match_color`; no learning: it corrects the desaturated colors of briefly trained weights).
     """
 
-    def __init__(self, path, *, device: str = "cpu", name: str | None = None, unwarper_only: bool = False):
+    def __init__(self, path, *, device: str = "cpu", name: str | None = None, unwarper_only: bool = False,
+                 color_match: bool = False):
         from .models import DirectUNet, TextureUnwarper, UnwarperConfig
         from .train import load_checkpoint
 
@@ -55,6 +58,8 @@ class LearnedPredictor:
         self.atlas_res = cfg.texture.res
         self.name = name or {"DirectUNet": "unet", "HybridUnwarper": "hybrid"}.get(self.kind, "unwarper")
         self._projection = None
+        self.color_match = color_match
+        self._atlas_mask = {}
         if unwarper_only and self.kind == "HybridUnwarper":
             self.model, self.kind = self.model.unwarper, "TextureUnwarper"
             self.name = name or "unwarper"
@@ -76,8 +81,16 @@ class LearnedPredictor:
         img, m = check_image(image, mask)
         t = torch.from_numpy(img).permute(2, 0, 1)[None]
         if self.kind == "HybridUnwarper":
-            return self._predict_hybrid(img, m, t, pose, camera)
-        out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
+            out = self._predict_hybrid(img, m, t, pose, camera)
+        else:
+            out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
+        if self.color_match:
+            r = out.shape[0]
+            if r not in self._atlas_mask:
+                import patterns
+
+                self._atlas_mask[r] = patterns.Atlas(patterns.load(self.garment)).mask(r)
+            out = match_color(out, img[m].mean(0), self._atlas_mask[r])
         return to_uint8(out)
 
     @torch.no_grad()
@@ -88,7 +101,7 @@ class LearnedPredictor:
         x = self.model_input(t.to(self.device), torch.from_numpy(m)[None].to(self.device))
         if pose is None:
             warnings.warn("hybrid without a pose: falling back to the Texture Unwarper", stacklevel=3)
-            return to_uint8(self.model.unwarper(x)[0].permute(1, 2, 0).cpu().numpy())
+            return self.model.unwarper(x)[0].permute(1, 2, 0).float().cpu().numpy()
         if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
             from .baselines import default_camera_for
 
@@ -103,8 +116,34 @@ class LearnedPredictor:
         am = torch.from_numpy(self._projection.atlas.mask(res))[None, None].float().to(self.device)
         proj = torch.from_numpy(col).permute(2, 0, 1)[None].float().to(self.device)
         visible = torch.from_numpy(vis)[None, None].float().to(self.device)
-        out = self.model(x, proj, visible, am)[0].permute(1, 2, 0).cpu().numpy()
-        return to_uint8(out)
+        return self.model(x, proj, visible, am)[0].permute(1, 2, 0).float().cpu().numpy()
+
+
+def match_color(atlas: np.ndarray, color: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Shift an (R, R, 3) float atlas in [0, 1] so that its mean over ``mask`` (R, R) is ``color`` (3,)."""
+    out = atlas.astype(np.float32).copy()
+    out[mask] = np.clip(out[mask] + (np.asarray(color, np.float32) - out[mask].mean(0)), 0, 1)
+    return out
+
+
+def shipped_manifest() -> dict:
+    """``unwarp/weights/manifest.json``: every shipped file with its run, commit, device and eval numbers, and the
+    methods of each garment ranked by their test SSIM (the first is :func:`load`'s default)."""
+    import json
+
+    p = WEIGHTS_DIR / "manifest.json"
+    if not p.is_file():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except ValueError:
+        raise UnwarpError(f"file {p}: corrupt manifest of the shipped weights") from None
+
+
+def default_method(garment: str) -> str:
+    """The best shipped learned method of ``garment`` (by the manifest), else ``unwarper``."""
+    ranking = shipped_manifest().get("ranking", {}).get(garment) or ["unwarper"]
+    return ranking[0]
 
 
 def shipped_weights(garment: str, method: str = "unwarper") -> Path:
@@ -120,14 +159,16 @@ def shipped_weights(garment: str, method: str = "unwarper") -> Path:
     return p
 
 
-def load(garment: str = "tshirt", method: str = "unwarper", *, device: str = "cpu", weights=None):
+def load(garment: str = "tshirt", method: str | None = None, *, device: str = "cpu", weights=None):
     """A predictor: ``unwarp.load("tshirt").predict(image, mask=mask)`` -> (R, R, 3) uint8 atlas.
 
     Args:
         garment: ``"tshirt"`` or ``"pants"``.
         method: ``unwarper`` (the Texture Unwarper), ``unet`` (direct U-Net), ``projection`` or ``mean``.
         weights: A checkpoint to use instead of the shipped weights.
+        method: None: the garment's best shipped method (:func:`default_method`).
     """
+    method = method or default_method(garment)
     if method not in METHODS:
         raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
     if method == "projection":

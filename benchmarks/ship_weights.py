@@ -1,0 +1,73 @@
+"""Ship trained weights into the package: copy fp16 inference files into ``unwarp/weights/`` and write
+``manifest.json`` (file, sha256, size, run, steps, device, commit, and the eval numbers of ``deepiron eval`` result
+files), ranking each garment's methods by their procedural-row SSIM.
+
+    python benchmarks/ship_weights.py --weights tshirt:hybrid=runs/gpu/tshirt_staged_hybrid.pt \
+        pants:unet=runs/gpu/pants_unet_unet.pt \
+        --results tshirt:unwarper=results/tshirt_gpu1/tshirt_results.json#staged+finetune ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from patterns.io_utils import atomic_write_text
+from unwarp.predict import WEIGHTS_DIR
+from unwarp.train import load_checkpoint
+
+MAX_FILE, MAX_TOTAL = 10e6, 40e6
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--weights", nargs="+", required=True, help="GARMENT:METHOD=FILE.pt (exported fp16 weights)")
+    ap.add_argument("--results", nargs="*", default=[], help="GARMENT:METHOD=RESULTS.json#ROW_NAME")
+    ap.add_argument("--also", nargs="*", default=[], help="GARMENT:METHOD=SHIPPED_METHOD (served by another file)")
+    ap.add_argument("--note", default="")
+    a = ap.parse_args()
+    WEIGHTS_DIR.mkdir(exist_ok=True)
+    man = {"note": a.note, "files": {}, "methods": {}, "ranking": {}}
+    for item in a.weights:
+        key, _, path = item.partition("=")
+        garment, method = key.split(":")
+        ck = load_checkpoint(path)
+        assert ck["garment"] == garment, (path, ck["garment"])
+        assert all(v.dtype in (torch.float16, torch.int64, torch.long) for v in ck["model"].values()), "fp16 only"
+        dst = WEIGHTS_DIR / f"{garment}_{method}.pt"
+        shutil.copyfile(path, dst)
+        size = dst.stat().st_size
+        assert size <= MAX_FILE, f"{dst}: {size / 1e6:.1f} MB > 10 MB"
+        man["files"][dst.name] = dict(garment=garment, method=method, kind=ck["kind"], stage=ck["stage"],
+                                      step=ck["step"], config=ck["config"], device=ck["device"],
+                                      commit=ck["code_version"], n_views=ck["n_views"], bytes=size,
+                                      sha256=hashlib.sha256(dst.read_bytes()).hexdigest(), source=str(path))
+        man["methods"].setdefault(garment, {})[method] = {"file": dst.name}
+    for item in a.also:
+        key, _, other = item.partition("=")
+        garment, method = key.split(":")
+        man["methods"][garment][method] = {"file": man["methods"][garment][other]["file"], "part": "unwarper"}
+    for item in a.results:
+        key, _, ref = item.partition("=")
+        garment, method = key.split(":")
+        path, _, row = ref.partition("#")
+        d = json.loads(Path(path).read_text())
+        man["methods"][garment][method]["eval"] = {
+            "command": d["command"], "rows": {r: {k: round(v, 4) for k, v in m.items()}
+                                              for r, m in d["results"][row].items()}}
+    for garment, ms in man["methods"].items():
+        man["ranking"][garment] = sorted(ms, key=lambda m: -ms[m].get("eval", {}).get("rows", {})
+                                         .get("procedural", {}).get("ssim_all", 0))
+    total = sum(f.stat().st_size for f in WEIGHTS_DIR.glob("*.pt"))
+    assert total <= MAX_TOTAL, f"{total / 1e6:.1f} MB > 40 MB"
+    atomic_write_text(WEIGHTS_DIR / "manifest.json", json.dumps(man, indent=1))
+    print(f"shipped {len(man['files'])} files, {total / 1e6:.1f} MB; ranking {man['ranking']}")
+
+
+if __name__ == "__main__":
+    main()
