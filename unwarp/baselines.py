@@ -147,7 +147,11 @@ class ProjectionBaseline:
         return hashlib.sha256(s.encode()).hexdigest()[:20]
 
     def own_view(self, pose, camera) -> dict:
-        """The method's own drape of ``pose`` seen from ``camera``: texel visibility, image coordinates, shading."""
+        """The method's own drape of ``pose`` (a :class:`garmentsim.Pose`, name, dict or JSON file) seen from
+        ``camera``: texel visibility, image coordinates, shading."""
+        from garmentsim.body.pose import as_pose
+
+        pose = as_pose(pose)
         key = self._key(pose, camera)
         if key in self._mem:
             return self._mem[key]

@@ -1,0 +1,154 @@
+"""The product end to end: the README's "simulate, then unwarp" snippet as written, the shipped weights the docs
+describe, and ``deepiron demo``."""
+
+import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_snippet() -> str:
+    text = (ROOT / "README.md").read_text()
+    sec = text[text.index("## Simulate, then unwarp"):]
+    return re.search(r"```python\n(.*?)```", sec, re.S).group(1)
+
+
+def test_readme_snippet_runs_as_written(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    exec(compile(_readme_snippet(), "README.md", "exec"), ns)  # noqa: S102 (the README's own code)
+    atlas, image, mask = ns["atlas"], ns["image"], ns["mask"]
+    assert atlas.dtype == np.uint8 and atlas.ndim == 3 and atlas.shape[0] == atlas.shape[1] and atlas.shape[2] == 3
+    assert image.shape == (256, 256, 3) and mask.dtype == bool and 0.05 < mask.mean() < 0.9
+    assert (tmp_path / "shirt.glb").stat().st_size > 10_000
+    assert (tmp_path / "shirt_pattern" / "tshirt_pattern.svg").is_file()
+    import trimesh
+
+    scene = trimesh.load(tmp_path / "shirt.glb")
+    mesh = next(iter(scene.geometry.values())) if hasattr(scene, "geometry") else scene
+    assert mesh.visual.uv is not None and len(mesh.visual.uv) == len(mesh.vertices)
+
+
+def _manifest():
+    from unwarp.predict import WEIGHTS_DIR
+
+    return WEIGHTS_DIR, json.loads((WEIGHTS_DIR / "manifest.json").read_text())
+
+
+def test_shipped_weights_are_the_documented_ones():
+    import torch
+
+    wdir, man = _manifest()
+    files = sorted(p.name for p in wdir.glob("*.pt"))
+    assert files == sorted(man["files"]), "every shipped file is in the manifest and nothing else ships"
+    total = 0
+    for name, info in man["files"].items():
+        data = (wdir / name).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == info["sha256"], name
+        assert len(data) <= 10e6
+        total += len(data)
+        ck = torch.load(wdir / name, weights_only=False)
+        assert all(v.dtype == torch.float16 for v in ck["model"].values() if v.is_floating_point())
+        assert "optimizer" not in ck and ck["garment"] == info["garment"]
+    assert total <= 40e6
+    docs = (ROOT / "docs" / "results.md").read_text()
+    for garment, ms in man["methods"].items():
+        for m, info in ms.items():
+            if "eval" in info:  # the docs quote the shipped numbers
+                assert f"{info['eval']['rows']['procedural']['ssim_all']:.3f}" in docs, (garment, m)
+
+
+def _rendered_case(garment):
+    import garmentsim
+    import patterns
+    from unwarp.textures import SEED_RANGES, TextureSampler
+
+    drape = garmentsim.simulate(garment, pose="walk", resolution=0.04)
+    atlas = patterns.Atlas(patterns.load(garment))
+    lo = SEED_RANGES["test"][0]
+    tex = TextureSampler(atlas, 128).sample(list(range(lo, lo + 6)))
+    cases = []
+    for t in tex:
+        true = (t.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+        img, mask = garmentsim.render.photo(drape, texture=true)
+        cases.append((img, mask, true))
+    return cases
+
+
+@pytest.mark.parametrize("garment", ["tshirt", "pants"])
+def test_shipped_weights_predict_deterministic_atlases(garment):
+    import unwarp
+
+    _, man = _manifest()
+    img, mask, _ = _rendered_case(garment)[0]
+    for method in man["ranking"][garment]:
+        p = unwarp.load(garment, method)
+        a, b = p.predict(img, mask=mask, pose="walk"), p.predict(img, mask=mask, pose="walk")
+        assert a.dtype == np.uint8 and a.shape[2] == 3 and np.array_equal(a, b), method
+        assert a.std() > 1.0  # not a constant image
+
+
+@pytest.mark.xfail(strict=True, reason="the shipped weights (~5 GPU-minutes of training) do not beat the mean-color "
+                   "floor on rendered front views; docs/results.md has the numbers. Remove this mark when they do.")
+@pytest.mark.parametrize("garment", ["tshirt", "pants"])
+def test_shipped_weights_beat_the_mean_texture(garment):
+    import torch
+
+    import patterns
+    import unwarp
+    from unwarp.baselines import MeanTexture
+    from unwarp.demo import atlas_ssim
+
+    cases = _rendered_case(garment)
+    best = unwarp.load(garment)
+    mean = MeanTexture(garment, 128)
+    torch.manual_seed(0)
+    s_best = np.mean([atlas_ssim(best.predict(i, mask=m, pose="walk"), t, garment) for i, m, t in cases])
+    s_mean = np.mean([atlas_ssim(mean.predict(i, mask=m), t, garment) for i, m, t in cases])
+    assert patterns.Atlas(patterns.load(garment)).mask(128).any()
+    assert s_best > s_mean, (s_best, s_mean)
+
+
+def test_missing_or_corrupt_weights_are_one_clear_line(tmp_path):
+    from unwarp.errors import UnwarpError
+    from unwarp.predict import LearnedPredictor, shipped_weights
+
+    with pytest.raises(UnwarpError, match="no shipped weights for garment 'pants', method 'hybrid'"):
+        shipped_weights("pants", "hybrid")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(UnwarpError, match="corrupt or unreadable"):
+        LearnedPredictor(bad)
+    r = subprocess.run([sys.executable, "-m", "unwarp.cli", "unwarp", str(bad), "--garment", "tshirt", "--out",
+                        str(tmp_path / "a.png")], capture_output=True, text=True, cwd=tmp_path,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_demo_writes_the_product_and_refuses_to_overwrite(tmp_path):
+    from unwarp.demo import run_demo
+
+    out = tmp_path / "demo"
+    res = run_demo(out, garments=("pants",))
+    r = res[0]
+    assert set(r["ssim"]) >= {"unet", "mean texture (floor)"} and all(0 <= v <= 1 for v in r["ssim"].values())
+    for key in ("input", "atlas_true", "pattern_png", "pattern_svg", "redrape_arm-raised", "redrape_crouch",
+                "glb_crouch", "obj"):
+        assert Path(r["files"][key]).is_file(), key
+    page = (out / "index.html").read_text()
+    assert "sheet.png" in page and "pants_crouch.glb" in page
+    from PIL import Image
+
+    assert Image.open(out / "sheet.png").size[0] >= 4 * 256
+    from patterns.errors import DeepironError
+
+    with pytest.raises(DeepironError, match="exists"):
+        run_demo(out, garments=("pants",))
