@@ -152,3 +152,17 @@ def test_demo_writes_the_product_and_refuses_to_overwrite(tmp_path):
 
     with pytest.raises(DeepironError, match="exists"):
         run_demo(out, garments=("pants",))
+
+
+def test_every_command_has_help_with_a_working_example():
+    import shlex
+
+    from unwarp.cli import EXAMPLES, build_parser, leaf_parsers
+
+    parser = build_parser()
+    paths = [p for p, _ in leaf_parsers(parser)]
+    assert sorted(paths) == sorted(EXAMPLES)
+    for path, p in leaf_parsers(parser):
+        assert "example:" in p.format_help(), path
+        args = parser.parse_args(shlex.split(EXAMPLES[path])[1:])  # the example's flags exist
+        assert callable(args.func), path

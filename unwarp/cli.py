@@ -27,7 +27,46 @@ def build_parser() -> argparse.ArgumentParser:
 
     cli_textures.add_subcommands(sub)
     cli_unwarp.add_subcommands(sub)
+    for path, p in leaf_parsers(parser):
+        if not p.epilog:
+            p.epilog = "example:\n  " + EXAMPLES.get(path, f"deepiron {path} --help")
+            p.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
+
+
+# one example per command, shown at the end of its --help
+EXAMPLES = {
+    "demo": "deepiron demo --garment tshirt --out my_demo",
+    "patterns list": "deepiron patterns list",
+    "patterns show": "deepiron patterns show tshirt --out tshirt.png",
+    "patterns mesh": "deepiron patterns mesh tshirt --resolution 0.015 --out tshirt.obj",
+    "body poses": "deepiron body poses",
+    "body show": "deepiron body show --pose walk --out body.png",
+    "simulate": "deepiron simulate tshirt --pose walk --out drape.npz --preview drape.png",
+    "preview": "deepiron preview drape.npz --out drape.png",
+    "render": "deepiron render drape.npz --texture stripes --out maps.png",
+    "export": "deepiron export drape.npz --texture photo --out shirt.glb",
+    "dataset generate": "deepiron dataset generate --garment tshirt --poses 2000 --views 2 --res 256 --out data/tshirt",
+    "dataset show": "deepiron dataset show data/tshirt --n 16 --out grid.png",
+    "textures show": "deepiron textures show --n 33 --out textures.png",
+    "textures photos": "deepiron textures photos --out data/photos",
+    "testset build": "deepiron testset build --garment tshirt --poses 24 --out data/test_tshirt",
+    "eval": "deepiron eval --garment tshirt --testset data/test_tshirt --method mean,projection,unwarper "
+            "--out results/",
+    "train": "deepiron train --garment tshirt --data data/tshirt --stage all --config cpu --out runs/tshirt",
+    "unwarp": "deepiron unwarp photo.png --garment tshirt --mask mask.png --pose walk --out atlas.png "
+              "--pattern shirt_pattern/",
+}
+
+
+def leaf_parsers(parser: argparse.ArgumentParser, prefix: str = ""):
+    """(``"patterns show"``, parser) for every command that runs (subcommand groups are walked into)."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield prefix.strip(), parser
+        return
+    for name, p in subs[0].choices.items():
+        yield from leaf_parsers(p, f"{prefix} {name}")
 
 
 def _quiet_libraries() -> None:
