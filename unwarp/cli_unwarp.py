@@ -96,10 +96,12 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             out.append(ProjectionBaseline(garment, res, cache_dir=cache_dir))
         elif name == "oracle":
             out.append("oracle")
-        elif name in ("unwarper", "unet"):
-            out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name))
+        elif name in ("unwarper", "unet", "hybrid"):
+            out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name,
+                                        unwarper_only=name == "unwarper"))
         else:
-            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, unwarper, unet, NAME=FILE.pt)")
+            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, unwarper, unet, hybrid, "
+                              "NAME=FILE.pt)")
     return out
 
 
