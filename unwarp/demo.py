@@ -74,7 +74,7 @@ def atlas_ssim(pred: np.ndarray, true: np.ndarray, garment: str, res: int = 128)
 
     def t(a):
         a = np.asarray(Image.fromarray(a).resize((res, res), Image.Resampling.BILINEAR)) if a.shape[0] != res else a
-        return torch.from_numpy(a).permute(2, 0, 1)[None].float() / 255
+        return torch.from_numpy(np.array(a)).permute(2, 0, 1)[None].float() / 255
 
     m = torch.from_numpy(patterns.Atlas(patterns.load(garment)).mask(res))[None]
     return float(image_metrics(t(pred), t(true), {"all": m})["ssim_all"][0])
