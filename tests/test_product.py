@@ -140,13 +140,17 @@ def test_demo_writes_the_product_and_refuses_to_overwrite(tmp_path):
     res = run_demo(out, garments=("pants",))
     r = res[0]
     assert set(r["ssim"]) >= {"unet", "mean texture (floor)"} and all(0 <= v <= 1 for v in r["ssim"].values())
-    for key in ("input", "atlas_true", "pattern_png", "pattern_svg", "redrape_arm-raised", "redrape_crouch",
-                "glb_crouch", "obj"):
-        assert Path(r["files"][key]).is_file(), key
-    page = (out / "index.html").read_text()
-    assert "sheet.png" in page and "pants_crouch.glb" in page
+    for key in ("input", "atlas_true", "atlas_unet", "pattern_png", "pattern_svg", "redrape_arm-raised",
+                "redrape_crouch", "glb_arm-raised", "glb_crouch", "obj", "orbit", "glb_input_pose"):
+        assert Path(r["files"][key]).is_file() and Path(r["files"][key]).stat().st_size > 1000, key
     from PIL import Image
 
+    assert Image.open(r["files"]["orbit"]).n_frames == 16
+    assert sorted(p.name for p in (out / "pants_pattern").iterdir()) == sorted(
+        ["pants_pattern.json", "pants_pattern.png", "pants_pattern.svg", "pants_texture.png"]
+        + [f"pants_panel_{n}.png" for n in __import__("patterns").load("pants").panel_order])
+    page = (out / "index.html").read_text()
+    assert "sheet.png" in page and "pants_crouch.glb" in page
     assert Image.open(out / "sheet.png").size[0] >= 4 * 256
     from patterns.errors import DeepironError
 
@@ -166,3 +170,56 @@ def test_every_command_has_help_with_a_working_example():
         assert "example:" in p.format_help(), path
         args = parser.parse_args(shlex.split(EXAMPLES[path])[1:])  # the example's flags exist
         assert callable(args.func), path
+
+
+def test_redrape_keeps_the_texture_on_the_pattern():
+    """A texel's color lands on the same pattern point in every pose: vertex UVs are the pattern coordinates in
+    every drape and in the exported file, and the rendered garment samples only fabric texels."""
+    import garmentsim
+    import patterns
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    drapes = [garmentsim.simulate("tshirt", pose=p, resolution=0.04) for p in ("walk", "crouch")]
+    a, b = drapes
+    assert np.array_equal(a.faces, b.faces) and np.array_equal(a.uv, b.uv)
+    assert np.allclose(a.uv, atlas.uv_of(a.pattern_mesh))
+    assert np.abs(a.vertices - b.vertices).max() > 0.05  # the poses differ
+    from garmentsim.render import Scene, default_camera, render_correspondence
+
+    mask = atlas.mask(512)
+    for d in drapes:
+        corr = render_correspondence(Scene.from_drapes([d]), default_camera("tshirt", d.body_vertices, res=128))
+        on = corr.coverage > 0.99
+        uv = corr.uv[on]
+        rows = np.clip(((1 - uv[:, 1]) * 512).astype(int), 0, 511)
+        cols = np.clip((uv[:, 0] * 512).astype(int), 0, 511)
+        assert on.sum() > 500 and mask[rows, cols].mean() > 0.97
+
+
+def test_interrupted_write_leaves_no_partial_file(tmp_path, monkeypatch):
+    from PIL import Image
+
+    import patterns
+    from patterns.fill import write_filled_pattern
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    tex = np.full((64, 64, 3), 200, np.uint8)
+    real_save, calls = Image.Image.save, []
+
+    def flaky_save(self, fp, *a, **kw):
+        calls.append(fp)
+        if len(calls) == 3:  # half-way through the third file: write some bytes, then Ctrl-C
+            with open(fp, "wb") as fh:
+                fh.write(b"\x89PNG partial")
+            raise KeyboardInterrupt
+        return real_save(self, fp, *a, **kw)
+
+    monkeypatch.setattr(Image.Image, "save", flaky_save)
+    with pytest.raises(KeyboardInterrupt):
+        write_filled_pattern(atlas, tex, tmp_path)
+    monkeypatch.setattr(Image.Image, "save", real_save)
+    left = sorted(tmp_path.iterdir())
+    assert len(left) == 2, left  # the two finished files, nothing half-written, no temporary file
+    for f in left:
+        Image.open(f).load()  # complete images
+    write_filled_pattern(atlas, tex, tmp_path, force=True)  # and the next run completes

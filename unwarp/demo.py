@@ -164,6 +164,12 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         files[f"glb_{new}"] = glb[0]
     files["obj"] = garmentsim.render.export(again, out / f"{garment}_{NEW_POSES[-1]}.obj", texture=preds[best],
                                             force=force)[0]
+    step(f"{garment}: orbit of the re-posed garment")
+    files["orbit"] = garmentsim.render.orbit(again, out / f"{garment}_{NEW_POSES[-1]}_orbit.gif", preds[best],
+                                             frames=16, res=192, device=_warp_device(device), force=force)
+    if image is None:  # the garment in the input's own pose, textured with its prediction
+        files["glb_input_pose"] = garmentsim.render.export(drape, out / f"{garment}_input_pose.glb",
+                                                           texture=preds[best], force=force)[0]
     tiles = [_tile(img, f"input ({res['texture']})")]
     tiles += [_tile(a, f"{m}" + (f"  SSIM {res['ssim'][m]:.3f}" if m in res["ssim"] else "")) for m, a in preds.items()]
     if true is not None:
@@ -235,7 +241,7 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
         if msk is None and img.ndim == 3 and img.shape[2] == 4:
             msk = img[..., 3] > 127
         img = img[..., :3]
-    bar = tqdm(total=len(garments) * (5 + len(NEW_POSES)), desc="deepiron demo", unit="step")
+    bar = tqdm(total=len(garments) * (6 + len(NEW_POSES)), desc="deepiron demo", unit="step")
 
     def step(msg):
         bar.set_postfix_str(msg)

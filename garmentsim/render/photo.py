@@ -62,3 +62,42 @@ def photo(drape, texture="stripes", *, camera: Camera | None = None, res: int = 
     cam = camera or default_camera(garment, drape.body_vertices, res=res, azimuth=azimuth)
     corr = render_correspondence(Scene.from_drapes([drape], device), cam)
     return render_textured(corr, tex[..., :3], background=background), corr.coverage >= 0.5
+
+
+def orbit(drape, path, texture="stripes", *, frames: int = 24, res: int = 256, device: str = "cpu",
+          seconds: float = 3.0, force: bool = False, progress: bool = False):
+    """Write an orbit GIF of the textured drape: ``frames`` views all around the body (the picture a user shares).
+
+    Args:
+        drape: A :class:`garmentsim.Drape`. path: Output ``.gif``. texture: As :func:`photo`.
+        frames: Views, evenly spaced in azimuth. res: Frame side [px]. seconds: Length of one loop.
+        force: Overwrite an existing file. progress: A tqdm bar over the frames.
+
+    Returns:
+        The written path.
+    """
+    from pathlib import Path
+
+    from PIL import Image
+    from tqdm.auto import tqdm
+
+    import patterns
+    from patterns.io_utils import atomic_write, check_output
+
+    from .cli import texture_image
+    from .raycast import Scene, render_correspondence, render_textured
+
+    out = check_output(path, force)
+    if Path(out).suffix.lower() != ".gif":
+        raise SimulationError(f"file {out}: an orbit is written as .gif")
+    garment = drape.meta.get("garment", "tshirt")
+    atlas = patterns.Atlas(patterns.load(garment)) if drape.pattern_mesh is None else drape.pattern_mesh.atlas
+    tex = texture[..., :3] if isinstance(texture, np.ndarray) else texture_image(str(texture), atlas, 1024)
+    scene = Scene.from_drapes([drape], device)
+    ims = []
+    for k in tqdm(range(frames), desc="orbit", unit="frame", disable=not progress):
+        cam = default_camera(garment, drape.body_vertices, res=res, azimuth=360.0 * k / frames)
+        ims.append(Image.fromarray(render_textured(render_correspondence(scene, cam), tex)))
+    atomic_write(out, lambda tmp: ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
+                                              duration=int(1000 * seconds / frames), loop=0))
+    return out
