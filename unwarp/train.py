@@ -17,6 +17,11 @@ never interrupted. Checkpoints describe themselves (config, stage, step, metrics
 resolution) and are written atomically.
 
     python -m unwarp.train --garment tshirt --data data/tshirt_gpu --stage all --config cpu --out runs/tshirt
+
+Data-parallel on N processes or GPUs (PyTorch's ``torchrun``; gloo on the CPU, NCCL on GPUs): each rank draws its own
+pairs, gradients are averaged every step, rank 0 writes checkpoints and logs, every rank resumes from them:
+
+    torchrun --nproc_per_node=2 -m unwarp.train --garment tshirt --data data/tshirt --config gpu --out runs/tshirt
 """
 
 from __future__ import annotations
@@ -176,6 +181,36 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     return ck
 
 
+# ------------------------------------------------------------------------------------------------ data parallel
+@dataclass(frozen=True)
+class DistInfo:
+    """This process's place in a data-parallel run (``torchrun``): rank 0 of 1 when run alone."""
+
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: str = "cpu") -> tuple[DistInfo, str]:
+    """Join the process group ``torchrun`` describes (``WORLD_SIZE`` > 1): gloo on the CPU, NCCL on CUDA (one GPU per
+    local rank). Returns ``(DistInfo, device)``; alone, ``(DistInfo(), device)`` and nothing is initialized."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistInfo(), device
+    import torch.distributed as dist
+
+    cuda = str(device).startswith("cuda")
+    if cuda:
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if cuda else "gloo")
+    return DistInfo(dist.get_rank(), dist.get_world_size()), device
+
+
 # ------------------------------------------------------------------------------------------------ training
 class Trainer:
     """Runs stages of one garment's training into ``out`` (resumable).
@@ -183,19 +218,23 @@ class Trainer:
     Args:
         cfg: The recipe. garment: Garment name. data: Dataset folder(s) of correspondences (train split).
         out: Run folder. device: torch device.
+        dist: This process's rank in a data-parallel run (:func:`init_distributed`): every rank draws its own
+            pairs (its rank salts the batch seeds), gradients are averaged over the ranks after every step, rank 0
+            alone writes checkpoints and logs, and every rank resumes from them.
     """
 
     def __init__(self, cfg: TrainConfig, garment: str, data, out, *, device="cpu", progress: bool = True,
-                 views=None):
+                 views=None, dist: DistInfo | None = None):
         import patterns
 
         from .data import PairSynthesizer, ViewBank
         from .textures import TextureSampler
 
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
+        self.dist = dist or DistInfo()
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.progress = progress
+        self.progress = progress and self.dist.main
         self.atlas = patterns.Atlas(patterns.load(garment))
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != self.atlas.pattern.name:
@@ -254,9 +293,41 @@ class Trainer:
         return list(model.parameters())
 
     # --------------------------------------------------------------- one step
+    def batch_seed(self, stage: str) -> int:
+        """The seed of this rank's batch stream of ``stage`` (rank 0's is the single-process stream)."""
+        return self.cfg.seed * 1000 + _stage_salt(stage) + 7919 * self.dist.rank
+
+    def _allreduce_grads(self, params) -> None:
+        """Average the gradients over the ranks (one flat all-reduce)."""
+        import torch.distributed as dist
+
+        grads = [p.grad for p in params if p.grad is not None]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        dist.all_reduce(flat)
+        flat /= self.dist.world
+        k = 0
+        for g in grads:
+            g.copy_(flat[k:k + g.numel()].view_as(g))
+            k += g.numel()
+
+    def _agree(self, *flags: bool) -> list[bool]:
+        """Rank 0's decisions (stop, checkpoint), so every rank takes the same branch."""
+        if self.dist.world == 1:
+            return list(flags)
+        import torch.distributed as dist
+
+        t = torch.tensor([int(f) for f in flags], dtype=torch.int64, device=self.device)
+        dist.broadcast(t, 0)
+        return [bool(v) for v in t.tolist()]
+
+    def _barrier(self) -> None:
+        if self.dist.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+
     def _loss(self, model, stage: str, step: int):
-        b = self.synth.batch(self.cfg.batch, step, seed=self.cfg.seed * 1000 + _stage_salt(stage),
-                             projection=stage == HYBRID)
+        b = self.synth.batch(self.cfg.batch, step, seed=self.batch_seed(stage), projection=stage == HYBRID)
         am = b.atlas_mask
         x = torch.cat([b.image, b.mask], 1)
         target, weight, lat = b.texture, am, None
@@ -311,6 +382,7 @@ class Trainer:
                 sched.load_state_dict(ck["scheduler"])
             step, metrics, history = ck["step"], ck["metrics"], ck.get("history", [])
         model.train()
+        self.last_model = model  # the weights in memory (on every rank; only rank 0 writes them)
         t_start = last = time.perf_counter()
         bar = tqdm(total=total, initial=step, desc=f"{self.garment} {stage}", disable=None if self.progress else True,
                    unit="step")
@@ -319,6 +391,8 @@ class Trainer:
             loss, logs = self._loss(model, stage, step)
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if self.dist.world > 1:
+                self._allreduce_grads(params)
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()
             sched.step()
@@ -330,8 +404,9 @@ class Trainer:
             if step % 50 == 0 or step == total:
                 history.append(dict(step=step, **{k: round(v, 5) for k, v in run.items()}))
             now = time.perf_counter()
-            timed_out = max_seconds is not None and now - t_start > max_seconds
-            if step == total or now - last >= self.cfg.ckpt_every_s or timed_out:
+            timed_out, due = self._agree(max_seconds is not None and now - t_start > max_seconds,
+                                         now - last >= self.cfg.ckpt_every_s)
+            if step == total or due or timed_out:
                 metrics = dict(run)
                 self._save(path, stage, model, opt, sched, step, total, metrics, history)
                 last = now
@@ -340,12 +415,17 @@ class Trainer:
         bar.close()
         if step >= total and not path.is_file():
             self._save(path, stage, model, opt, sched, step, total, metrics, history)
-        with open(self.out / "log.jsonl", "a") as fh:
-            fh.write(json.dumps(dict(stage=stage, step=step, total=total, metrics=metrics,
-                                     seconds=time.perf_counter() - t_start)) + "\n")
+        if self.dist.main:
+            with open(self.out / "log.jsonl", "a") as fh:
+                fh.write(json.dumps(dict(stage=stage, step=step, total=total, metrics=metrics, ranks=self.dist.world,
+                                         seconds=time.perf_counter() - t_start)) + "\n")
+        self._barrier()
         return metrics
 
     def _save(self, path, stage, model, opt, sched, step, total, metrics, history):
+        if not self.dist.main:  # rank 0 writes; the others wait for it
+            self._barrier()
+            return
         kind = {"unet": "DirectUNet", HYBRID: "HybridUnwarper"}.get(stage, "TextureUnwarper")
         payload = dict(kind=kind, stage=stage, step=step, fusion_res=self.cfg.atlas_res,
                        total_steps=total, config=asdict(self.cfg), model_config=self.mcfg.to_dict(),
@@ -353,8 +433,9 @@ class Trainer:
                        metrics=metrics, history=history, code_version=code_version(), n_views=self.n_views,
                        device=str(self.device), model=model.state_dict(),
                        optimizer=opt.state_dict() if step < total else None,
-                       scheduler=sched.state_dict() if step < total else None)
+                       scheduler=sched.state_dict() if step < total else None, ranks=self.dist.world)
         save_checkpoint(path, payload)
+        self._barrier()
 
     # --------------------------------------------------------------- planning a chunk of device time
     def time_step(self, stage: str, n: int = 12, warm: int = 3) -> float:
@@ -391,10 +472,15 @@ class Trainer:
         (:data:`STAGE_SHARE`, renormalized over ``stages``) divided by its measured step time. The plan is written
         to ``plan.json`` in the run folder and reused on resume, so a resumed run keeps its step counts."""
         path = self.out / "plan.json"
-        if path.is_file():
-            d = json.loads(path.read_text())["config"]
-            d["widths"] = tuple(d["widths"])
-            return TrainConfig(**d)
+        if not self._agree(path.is_file())[0]:  # rank 0 times and writes the plan; every rank reads it
+            if self.dist.main:
+                self._write_plan(path, stages, seconds)
+            self._barrier()
+        d = json.loads(path.read_text())["config"]
+        d["widths"] = tuple(d["widths"])
+        return TrainConfig(**d)
+
+    def _write_plan(self, path: Path, stages, seconds: float) -> None:
         secs = {s: self.time_step(s) for s in stages}
         share = {s: STAGE_SHARE.get(s, 1.0) for s in stages}
         tot = sum(share.values())
@@ -408,13 +494,10 @@ class Trainer:
             else:  # e2e / unet take the sum of the staged steps: give the staged slots the same total
                 d["steps"] = {k: max(1, round(n * v / sum(d["steps"].values()))) for k, v in d["steps"].items()}
                 d["steps"]["texture"] += n - sum(d["steps"].values())
-        d["widths"] = tuple(d["widths"])
-        cfg = TrainConfig(**d)
         from patterns.io_utils import atomic_write_text
 
         atomic_write_text(path, json.dumps(dict(seconds=seconds, seconds_per_step=secs, device=str(self.device),
-                                                config=asdict(cfg)), indent=1))
-        return cfg
+                                                config=d), indent=1))
 
     def run(self, stages, *, max_seconds: float | None = None) -> dict:
         """Run stages in order, skipping finished ones; stops after ``max_seconds`` in all."""
@@ -424,7 +507,7 @@ class Trainer:
             if self.done(s):
                 continue
             left = None if max_seconds is None else max_seconds - (time.perf_counter() - t0)
-            if left is not None and left <= 0:
+            if self._agree(left is not None and left <= 0)[0]:
                 break
             out[s] = self.run_stage(s, max_seconds=left)
             if not self.done(s):
@@ -518,12 +601,18 @@ def run_from_args(a) -> None:
         torch.set_num_threads(a.threads)
     cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
                          **parse_steps(a.steps, "smoke" if a.smoke else a.config))
-    tr = Trainer(cfg, a.garment, a.data, a.out, device=a.device)
+    dist, device = init_distributed(a.device)
+    tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist)
     if a.budget_minutes:
         tr.cfg = cfg = tr.plan(parse_stages(a.stage), 60 * a.budget_minutes)
-        print("planned steps:", cfg.steps, "hybrid", cfg.hybrid_steps)
-    print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device {a.device}")
+        if dist.main:
+            print("planned steps:", cfg.steps, "hybrid", cfg.hybrid_steps)
+    if dist.main:
+        print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device "
+              f"{device}" + (f", {dist.world} ranks (global batch {cfg.batch * dist.world})" if dist.world > 1 else ""))
     tr.run(parse_stages(a.stage), max_seconds=None if a.max_minutes is None else 60 * a.max_minutes)
+    if not dist.main:
+        return
     for s in parse_stages(a.stage):
         p = tr.ckpt_path(s)
         if p.is_file():
@@ -545,6 +634,11 @@ def main(argv=None) -> int:
     except DeepironError as e:
         print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    finally:
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            dist.destroy_process_group()
     return 0
 
 
