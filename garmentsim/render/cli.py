@@ -67,6 +67,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--resolution", type=float, default=0.02, help="garment mesh edge length [m]")
     g.add_argument("--start", type=int, default=0, help="first pose id (default 0)")
     g.add_argument("--splits", default=None, help="comma-separated splits to simulate (e.g. train,val); default all")
+    g.add_argument("--ray", action="store_true", help="one Ray task per pose shard (pip install '.[cluster]')")
+    g.add_argument("--address", default=None, help="Ray cluster address with --ray ('auto': a running cluster)")
+    g.add_argument("--jobs", type=int, default=None, help="shards with --ray (default: the cluster's CPUs)")
+    g.add_argument("--gpus-per-job", type=float, default=0.0, help="GPUs per Ray task (then device cuda:0 in it)")
     g.set_defaults(func=_generate)
     s = ds.add_parser("show", help="grid of samples textured with a checkerboard")
     s.add_argument("path")
@@ -136,6 +140,16 @@ def _generate(args) -> None:
         i, n = (int(x) for x in args.shard.split("/"))
     except ValueError:
         raise SimulationError(f"--shard must look like i/N, got '{args.shard}'") from None
+    if args.ray:
+        if (i, n) != (0, 1):
+            raise SimulationError("--ray makes its own shards: leave --shard out")
+        from .distributed import generate_ray
+
+        print(generate_ray(args.garment, args.out, poses=args.poses, jobs=args.jobs, address=args.address,
+                           gpus_per_job=args.gpus_per_job, views=args.views, res=args.res,
+                           device=_device(args.device), seed=args.seed, resolution=args.resolution,
+                           splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start))
+        return
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res,
                        device=_device(args.device), seed=args.seed, shard=(i, n), resolution=args.resolution,
                        progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start)

@@ -111,10 +111,17 @@ def _read_jsonl(path: Path) -> list[dict]:
 
 
 def _append_jsonl(path: Path, rows: list[dict]) -> None:
+    """Append rows under an exclusive lock (jobs of one dataset, local or Ray workers, share the index)."""
+    import fcntl
+
     with open(path, "a") as fh:
-        fh.write("".join(json.dumps(r) + "\n" for r in rows))
-        fh.flush()
-        os.fsync(fh.fileno())
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fh.write("".join(json.dumps(r) + "\n" for r in rows))
+            fh.flush()
+            os.fsync(fh.fileno())
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2, res: int = 256, device: str = "cpu",
