@@ -252,8 +252,9 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
     bar.close()
     sheet, page = write_sheet(results, out, force=force)
     for r in results:
-        scores = ", ".join(f"{k} {v:.3f}" for k, v in r["ssim"].items()) or "no truth to score against"
-        print(f"{r['garment']}: {r['pose']}, {r['texture']}: SSIM {scores} ({r['seconds']} s)")
+        scores = ("SSIM " + ", ".join(f"{k} {v:.3f}" for k, v in r["ssim"].items())) if r["ssim"] else \
+            "no true atlas to score against"
+        print(f"{r['garment']}: {r['pose']}, {r['texture']}: {scores} ({r['seconds']} s)")
     print(f"{page}  (sheet: {sheet})")
     return results
 
