@@ -135,12 +135,14 @@ def panel_image(atlas: Atlas, texture: np.ndarray, panel: str, *, dpi: float | N
     return rgba, lo
 
 
-def sheet_image(atlas: Atlas, texture: np.ndarray, *, dpi: float | None = None, seams: bool = True):
+def sheet_image(atlas: Atlas, texture: np.ndarray, *, dpi: float | None = None, seams: bool = True,
+                panels: dict | None = None):
     """The whole pattern filled with its texture on one transparent sheet (the atlas layout), outlines and seams
-    drawn. Returns ``(rgba PIL.Image, pixels_per_meter)``."""
+    drawn. ``panels``: the :func:`panel_image` results of every panel at this ``dpi``, if already made.
+    Returns ``(rgba PIL.Image, pixels_per_meter)``."""
     from PIL import Image, ImageDraw
 
-    texture = bleed(atlas, check_texture(atlas, texture))
+    texture = check_texture(atlas, texture)
     res = texture.shape[0]
     ppm = _scale(atlas, res, dpi)
     n = int(np.ceil(atlas.side * ppm))
@@ -148,7 +150,7 @@ def sheet_image(atlas: Atlas, texture: np.ndarray, *, dpi: float | None = None, 
         raise PatternError(f"pattern sheet at {ppm * INCH:.0f} dpi would be {n} x {n} pixels; ask for a lower dpi")
     out = Image.new("RGBA", (n, n), (0, 0, 0, 0))
     for p in atlas.pattern.panel_order:  # each panel resampled from its own texels only
-        img, lo = panel_image(atlas, texture, p, dpi=dpi)
+        img, lo = panels[p] if panels else panel_image(atlas, texture, p, dpi=dpi)
         corner = lo + atlas.offsets[p] + np.array([0.0, img.size[1] / ppm])  # the picture's top-left [m]
         out.alpha_composite(img, (int(round(corner[0] * ppm)), int(round((atlas.side - corner[1]) * ppm))))
     if seams:
@@ -240,12 +242,12 @@ def write_filled_pattern(atlas: Atlas, texture, out, *, dpi: float | None = None
     ppm = _scale(atlas, texture.shape[0], dpi)
     dpi_tag = {"dpi": (round(ppm * INCH),) * 2}
     save_png(Image.fromarray(texture), paths["texture"])
-    panels = {}
+    panels, pictures = {}, {}
     for p in atlas.pattern.panel_order:
-        img, _ = panel_image(atlas, texture, p, dpi=dpi)
-        save_png(img, paths[f"panel:{p}"], **dpi_tag)
+        pictures[p] = panel_image(atlas, texture, p, dpi=dpi)
+        save_png(pictures[p][0], paths[f"panel:{p}"], **dpi_tag)
         panels[p] = paths[f"panel:{p}"]
-    sheet, ppm = sheet_image(atlas, texture, dpi=dpi)
+    sheet, ppm = sheet_image(atlas, texture, dpi=dpi, panels=pictures)
     buf = io.BytesIO()
     sheet.save(buf, format="PNG", **dpi_tag)
     atomic_write(paths["sheet"], lambda tmp: Path(tmp).write_bytes(buf.getvalue()))

@@ -84,7 +84,7 @@ def shipped_methods(garment: str) -> list[str]:
     """The learned methods with shipped weights for ``garment``, best first (as the manifest ranks them)."""
     from .predict import shipped_manifest
 
-    return [m for m in shipped_manifest().get("ranking", {}).get(garment, [])]
+    return list(shipped_manifest().get("ranking", {}).get(garment, []))
 
 
 def _tile(img: np.ndarray, label: str, size: int = 256) -> np.ndarray:
@@ -127,9 +127,9 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
     preds = {}
     for method in shipped_methods(garment):
         step(f"{garment}: unwarp ({method})")
-        pr = load(garment, method, device=device)
-        if method == "hybrid" and known_pose is None:
+        if method == "hybrid" and known_pose is None:  # the hybrid needs the pose
             continue
+        pr = load(garment, method, device=device)
         preds[method] = pr.predict(img, mask=msk, pose=known_pose)
         files[f"atlas_{method}"] = save_image(preds[method], out / f"{garment}_atlas_{method}.png", force=force)
         if true is not None:

@@ -46,22 +46,29 @@ def photo(drape, texture="stripes", *, camera: Camera | None = None, res: int = 
     Returns:
         ``(image (H, W, 3) uint8, mask (H, W) bool)``: the mask marks pixels covered by the garment.
     """
-    import patterns
-
-    from .cli import texture_image
     from .raycast import Scene, render_correspondence, render_textured
 
     garment = drape.meta.get("garment", "tshirt")
-    atlas = patterns.Atlas(patterns.load(garment)) if drape.pattern_mesh is None else drape.pattern_mesh.atlas
-    if isinstance(texture, np.ndarray):
-        tex = texture
-        if tex.ndim != 3 or tex.shape[2] < 3 or tex.shape[0] != tex.shape[1]:
-            raise SimulationError(f"texture of shape {tex.shape}: expected a square (R, R, 3) atlas image")
-    else:
-        tex = texture_image(str(texture), atlas, texture_res)
+    tex = drape_texture(drape, texture, texture_res)
     cam = camera or default_camera(garment, drape.body_vertices, res=res, azimuth=azimuth)
     corr = render_correspondence(Scene.from_drapes([drape], device), cam)
-    return render_textured(corr, tex[..., :3], background=background), corr.coverage >= 0.5
+    return render_textured(corr, tex, background=background), corr.coverage >= 0.5
+
+
+def drape_texture(drape, texture, res: int = 1024) -> np.ndarray:
+    """(R, R, 3) atlas image of a drape's garment: a named texture (``checks``, ``stripes``, ``photo``) made at
+    ``res``, an image file, or an atlas array (checked square)."""
+    import patterns
+
+    from .cli import texture_image
+
+    if isinstance(texture, np.ndarray):
+        if texture.ndim != 3 or texture.shape[2] < 3 or texture.shape[0] != texture.shape[1]:
+            raise SimulationError(f"texture of shape {texture.shape}: expected a square (R, R, 3) atlas image")
+        return texture[..., :3]
+    atlas = (patterns.Atlas(patterns.load(drape.meta.get("garment", "tshirt"))) if drape.pattern_mesh is None
+             else drape.pattern_mesh.atlas)
+    return texture_image(str(texture), atlas, res)
 
 
 def orbit(drape, path, texture="stripes", *, frames: int = 24, res: int = 256, device: str = "cpu",
@@ -81,18 +88,15 @@ def orbit(drape, path, texture="stripes", *, frames: int = 24, res: int = 256, d
     from PIL import Image
     from tqdm.auto import tqdm
 
-    import patterns
     from patterns.io_utils import atomic_write, check_output
 
-    from .cli import texture_image
     from .raycast import Scene, render_correspondence, render_textured
 
     out = check_output(path, force)
     if Path(out).suffix.lower() != ".gif":
         raise SimulationError(f"file {out}: an orbit is written as .gif")
     garment = drape.meta.get("garment", "tshirt")
-    atlas = patterns.Atlas(patterns.load(garment)) if drape.pattern_mesh is None else drape.pattern_mesh.atlas
-    tex = texture[..., :3] if isinstance(texture, np.ndarray) else texture_image(str(texture), atlas, 1024)
+    tex = drape_texture(drape, texture)
     scene = Scene.from_drapes([drape], device)
     ims = []
     for k in tqdm(range(frames), desc="orbit", unit="frame", disable=not progress):
