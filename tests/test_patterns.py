@@ -184,8 +184,13 @@ def test_atlas_equal_scale_and_mapping(name):
     areas = np.bincount(ids[ids >= 0].ravel(), minlength=len(p.panels))
     largest = np.argsort([-abs(geometry.polygon_area(q.outline(0.002))) for q in p.ordered_panels])[:2]
     assert set(np.argsort(-areas)[:2]) == set(largest)
-    # panels do not overlap and keep a gutter: dilating each panel by half a gutter never hits another
-    assert areas.sum() == (ids >= 0).sum()
+    # panels do not overlap and keep a gutter: each panel dilated by a third of the gutter never meets another
+    from scipy.ndimage import binary_dilation
+
+    px = max(int(atlas.gutter / atlas.side * res / 3), 1)
+    for k in range(len(p.panels)):
+        grown = binary_dilation(ids == k, iterations=px)
+        assert not ((ids >= 0) & (ids != k) & grown).any(), f"panel {k} is within {px} px of another"
     # pixel -> (panel, pattern xy) -> uv lands back in the same pixel
     rows, cols = np.nonzero(ids >= 0)
     pid, xy = atlas.pixel_to_pattern(rows, cols, res)

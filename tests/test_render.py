@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-import patterns
 from garmentsim import Body, simulate
 from garmentsim.camera import Camera, frame_torso
 from garmentsim.cloth import SimConfig
@@ -144,7 +143,8 @@ def test_splits_by_pose():
     s = [split_of(i) for i in range(2000)]
     frac = {k: s.count(k) / len(s) for k in ("train", "val", "test")}
     assert 0.75 < frac["train"] < 0.85 and 0.07 < frac["val"] < 0.13 and 0.07 < frac["test"] < 0.13
-    assert split_of(17) == split_of(17)
+    # the split of a pose id never changes (a change would move test poses into training)
+    assert [split_of(i) for i in range(12)] == ["val"] + ["train"] * 10 + ["test"]
 
 
 def test_export_obj_glb_and_cli(drape, tmp_path, capsys):
@@ -174,8 +174,10 @@ def test_dataset_show_cli(body, tmp_path):
     generate("tshirt", tmp_path / "ds", poses=1, views=2, res=40, resolution=0.05, body=body, sim_config=FAST,
              ao_rays=0)
     assert main(["dataset", "show", str(tmp_path / "ds"), "--n", "4", "--out", str(tmp_path / "g.png")]) == 0
-    assert (tmp_path / "g.png").stat().st_size > 500
-    assert patterns.load("tshirt").name == "tshirt"
+    from PIL import Image
+
+    grid = np.asarray(Image.open(tmp_path / "g.png").convert("RGB"), float)
+    assert grid.std() > 10  # views drawn, not a blank sheet
 
 
 def test_simulate_and_dataset_cli(tmp_path, capsys):
@@ -185,7 +187,9 @@ def test_simulate_and_dataset_cli(tmp_path, capsys):
     assert main(["simulate", "tshirt", "--pose", "t-pose", "--resolution", "0.05", "--out", str(out),
                  "--preview", str(tmp_path / "d.png")]) == 0
     text = capsys.readouterr().out
-    assert "wrote" in text and ("passes the gates" in text or "FAILED" in text)
+    from garmentsim.cloth import Drape
+
+    assert "wrote" in text and Drape.load(out).report.summary() in text  # the saved drape's own report
     assert out.exists() and (tmp_path / "d.png").stat().st_size > 1000
     assert main(["simulate", "tshirt", "--out", str(out)]) == 2  # exists, no --force
     assert main(["dataset", "generate", "--garment", "tshirt", "--poses", "1", "--views", "1", "--res", "32",

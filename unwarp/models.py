@@ -28,6 +28,11 @@ class AEConfig:
         widths: Channels after each stride-2 stage (the resolution halves at every stage).
         blocks: Residual blocks at the lowest resolution.
         latent_ch: Channels of the spatial latent. flat_dim: If > 0, a flat latent vector of this size instead.
+        chroma_gain: Gain on the colour (chroma) part of the RGB input, around its per-pixel channel mean (1: plain
+            RGB). Chroma carries a small part of a fabric's variance (std 0.11 against luminance 0.28 on the training
+            textures), so a plain-RGB network learns it far later than brightness (:func:`scale_chroma`). The same
+            gain on the output logits saturates the sigmoid at the start and stops learning
+            (``benchmarks/colour_probe.py``).
     """
 
     in_ch: int = 3
@@ -37,6 +42,7 @@ class AEConfig:
     blocks: int = 2
     latent_ch: int = 32
     flat_dim: int = 0
+    chroma_gain: float = 1.0
 
     @property
     def latent_res(self) -> int:
@@ -73,6 +79,16 @@ class UnwarperConfig:
         img, tex = dict(d["image"]), dict(d["texture"])
         img["widths"], tex["widths"] = tuple(img["widths"]), tuple(tex["widths"])
         return cls(AEConfig(**img), AEConfig(**tex), MapperConfig(**d["mapper"]))
+
+
+def scale_chroma(x: torch.Tensor, gain: float, center: float = 0.0) -> torch.Tensor:
+    """``x`` (N, C >= 3, H, W) with the chroma of its first three channels (their deviation from the per-pixel
+    channel mean) multiplied by ``gain``; ``center`` is subtracted first and added back (0.5 for images in [0, 1])."""
+    if gain == 1.0:
+        return x
+    rgb = x[:, :3] - center
+    y = rgb.mean(1, keepdim=True)
+    return torch.cat([center + y + gain * (rgb - y), x[:, 3:]], 1)
 
 
 def _norm(c: int) -> nn.Module:
@@ -132,6 +148,7 @@ class Encoder(nn.Module):
         self.flat = nn.Linear(cfg.latent_ch * r * r, cfg.flat_dim) if cfg.flat_dim else None
 
     def features(self, x):
+        x = scale_chroma(x, self.cfg.chroma_gain, 0.5) if self.cfg.in_ch >= 3 else x
         feats = []
         for s in self.stages:
             x = s(x)
@@ -279,10 +296,13 @@ class DirectUNet(nn.Module):
 
 
 def unwarper_config(image_res: int = 128, atlas_res: int = 128, *, widths=(16, 32, 64, 128), latent_ch: int = 32,
-                    flat_dim: int = 0, mapper_width: int = 256, mapper_depth: int = 4) -> UnwarperConfig:
+                    flat_dim: int = 0, mapper_width: int = 256, mapper_depth: int = 4,
+                    chroma_gain: float = 1.0) -> UnwarperConfig:
     """A consistent config: both autoencoders, and a mapper between their latents."""
-    img = AEConfig(in_ch=4, out_ch=3, res=image_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim)
-    tex = AEConfig(in_ch=3, out_ch=3, res=atlas_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim)
+    img = AEConfig(in_ch=4, out_ch=3, res=image_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim,
+                   chroma_gain=chroma_gain)
+    tex = AEConfig(in_ch=3, out_ch=3, res=atlas_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim,
+                   chroma_gain=chroma_gain)
     mp = MapperConfig(in_ch=latent_ch, out_ch=latent_ch, in_res=img.latent_res, out_res=tex.latent_res,
                       width=mapper_width, depth=mapper_depth, flat_in=flat_dim, flat_out=flat_dim)
     return UnwarperConfig(img, tex, mp)

@@ -15,15 +15,13 @@ SEAM_COMPLIANCE = 1.0e-6  # m/N: seams are nearly rigid once closed
 
 
 def interior_edges(faces: np.ndarray) -> np.ndarray:
-    """(B, 4) int64 ``[i, j, k, l]`` for every edge (i, j) shared by two triangles with opposite vertices k and l."""
+    """(B, 4) int64 ``[i, j, k, l]`` for every edge (i, j) shared by two triangles with opposite vertices k and l
+    (trimesh's face adjacency)."""
+    import trimesh
+
     f = np.asarray(faces, np.int64)
-    he = np.concatenate([f[:, [0, 1, 2]], f[:, [1, 2, 0]], f[:, [2, 0, 1]]])  # (a, b, opposite)
-    key = np.sort(he[:, :2], axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    key, he = key[order], he[order]
-    same = np.all(key[1:] == key[:-1], axis=1)
-    idx = np.flatnonzero(same)
-    return np.stack([key[idx, 0], key[idx, 1], he[idx, 2], he[idx + 1, 2]], axis=1)
+    m = trimesh.Trimesh(np.zeros((int(f.max()) + 1, 3)), f, process=False, validate=False)
+    return np.concatenate([m.face_adjacency_edges, m.face_adjacency_unshared], axis=1).astype(np.int64)
 
 
 def greedy_colors(ci: np.ndarray, cj: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -130,18 +128,12 @@ class GarmentBuilder:
         np.add.at(mass, faces.ravel(), np.repeat(area * mat.density / 3.0, 3))
         if (mass <= 0).any():
             raise SimulationError("pattern mesh has vertices without triangles")
-        # per-triangle rest matrices
-        d1 = rest[faces[:, 1]] - rest[faces[:, 0]]
-        d2 = rest[faces[:, 2]] - rest[faces[:, 0]]
-        dm = np.stack([d1, d2], axis=2)  # columns are the rest edge vectors
-        dm_inv = np.linalg.inv(dm)
         # stretch: mesh edges, with the area each edge represents
         edges = pm.edges
         e_rest = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
         e_area = np.zeros(len(edges))
         fe = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-        e_index = {tuple(e): k for k, e in enumerate(edges.tolist())}
-        fe_k = np.array([e_index[tuple(e)] for e in fe.tolist()])
+        fe_k = np.searchsorted(edges[:, 0] * n + edges[:, 1], fe[:, 0] * n + fe[:, 1])  # edges are sorted
         np.add.at(e_area, fe_k, np.tile(area / 3.0, 3))
         stretch_c = e_rest**2 / (mat.stretch_stiffness * e_area)
         bend = interior_edges(faces)
@@ -159,11 +151,8 @@ class GarmentBuilder:
         # sorted by graph color: the constraints of one color share no particle (Gauss-Seidel solves a color at once)
         colors = greedy_colors(ci, cj, n)
         order = np.lexsort((np.arange(len(ci)), colors))
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
         ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
         color_offsets = [0] + [int(o) for o in np.flatnonzero(np.diff(colors)) + 1] + [len(ci)]
-        seam_con = inv[len(edges) + len(bend):]
         # particle -> constraint adjacency for the Jacobi gather: 2c (first particle) or 2c + 1 (second)
         ends = np.concatenate([ci, cj])
         code = np.concatenate([2 * np.arange(len(ci)), 2 * np.arange(len(ci)) + 1])
@@ -184,12 +173,8 @@ class GarmentBuilder:
         return ClothModel(
             device=wp.get_device(device), material=mat, pattern_mesh=pm,
             particle_q0=arr(self.positions.astype(np.float32), wp.vec3),
-            particle_mass=arr(mass.astype(np.float32), wp.float32),
             particle_inv_mass=arr((1.0 / mass).astype(np.float32), wp.float32),
             tri_indices=arr(faces.astype(np.int32), wp.int32),
-            tri_rest_inv=arr(dm_inv.astype(np.float32), wp.mat22),
-            tri_area=arr(area.astype(np.float32), wp.float32),
-            bend_edges=arr(bend.astype(np.int32), wp.int32),
             seam_pairs=arr(seams.astype(np.int32).reshape(-1, 2), wp.int32),
             con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
             con_rest=arr(c_rest.astype(np.float32), wp.float32),
@@ -202,7 +187,6 @@ class GarmentBuilder:
             excl_offsets=arr(ex_off, wp.int32), excl_faces=arr(ex_f, wp.int32),
             attachment=arr(att, wp.int32),
             weld_group=arr(weld, wp.int32), weld_offsets=arr(w_off, wp.int32), weld_members=arr(w_mem, wp.int32),
-            con_type=c_type, con_rest_np=c_rest, seam_con=seam_con, particle_con_count=con_count,
             color_offsets=color_offsets,
             group_names=group_names, edges=edges, edge_rest=e_rest, faces=faces, seam_pairs_np=seams,
             attachment_np=att.astype(np.int64),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from ..body.pose import as_pose
 from ..errors import SimulationError
 from .builder import GarmentBuilder
 from .materials import Material
-from .report import GATES, DrapeReport, measure_drape
+from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
 from .solver import BodyCollider, ClothSolver
 
 DEFAULT_RESOLUTION = 0.02  # m: ~2.5K vertices for the T-shirt; 0.01 gives the ~10K-vertex "default" benchmark mesh
@@ -139,6 +140,18 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False, unit="frame")
 
 
+def open_seam_particles(model, seam_pairs: np.ndarray, gaps: np.ndarray, limit: float) -> np.ndarray:
+    """(V,) bool: the particles of every seam group with a pair more than ``limit`` [m] apart (``gaps`` (S,) [m]):
+    such a seam did not close, and welding it would hide that (the weld would snap it shut)."""
+    refuse = np.zeros(model.particle_count, bool)
+    bad = seam_pairs[gaps > limit].ravel()
+    if len(bad):
+        group = model.weld_group.numpy()
+        open_groups = np.unique(group[bad])
+        refuse = np.isin(group, open_groups[open_groups >= 0])
+    return refuse
+
+
 def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None = "walk", *,
              resolution: float = DEFAULT_RESOLUTION, material: Material | str | None = None, device: str = "cpu",
              seed: int = 0, config: SimConfig | None = None, gates: dict | None = None,
@@ -208,6 +221,10 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         report.wall_time_s[name] = time.perf_counter() - t0
         report.static[name] = done_static
 
+    gates = GATES if gates is None else gates
+    gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
+    weld = {"gaps": None}
+
     # 1. dress in the rest pose: seams close over seam_close_s, attachments held for hold_s
     def dress_frame(k):
         t = (k + 1) * dt
@@ -215,6 +232,9 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         solver.set_gravity(0.0 if closing else 1.0)
         if len(seam):
             solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
+            if not closing and weld["gaps"] is None:  # the weld engages: what did physics achieve?
+                weld["gaps"] = gaps = seam_gaps(state.particle_q.numpy(), seam)
+                solver.weld_seams(True, refuse=open_seam_particles(model, seam, gaps, gap_limit))
             solver.weld_seams(not closing)
         solver.hold_attachments(t < cfg.hold_s)
         solver.set_friction(cfg.dress_friction if closing else model.material.friction)
@@ -257,7 +277,8 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     q = state.particle_q.numpy().astype(np.float64)
     body_v = collider.points.numpy().astype(np.float64)
     t0 = time.perf_counter()
-    rep = measure_drape(q, model, collider.full, gates=gates or GATES)
+    rep = measure_drape(q, model, collider.full, body_face_part=body_face_parts(body), weld_gaps=weld["gaps"],
+                        gates=gates)
     rep.frames, rep.wall_time_s, rep.static = report.frames, report.wall_time_s, report.static
     rep.wall_time_s["report"] = time.perf_counter() - t0
     from .. import __version__

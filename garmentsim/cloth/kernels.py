@@ -482,18 +482,6 @@ def count_moving(
 
 
 @wp.kernel
-def lerp_points(
-    a: wp.array(dtype=wp.vec3),
-    b: wp.array(dtype=wp.vec3),
-    t: float,
-    out: wp.array(dtype=wp.vec3),
-):
-    """``out = a + t (b - a)``: body positions between two frames."""
-    i = wp.tid()
-    out[i] = a[i] + t * (b[i] - a[i])
-
-
-@wp.kernel
 def sub_points(a: wp.array(dtype=wp.vec3), b: wp.array(dtype=wp.vec3), scale: float, out: wp.array(dtype=wp.vec3)):
     """``out = (a - b) * scale``."""
     i = wp.tid()
@@ -515,6 +503,30 @@ def body_signed_distance(
         return
     cp = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
     out[i] = query.sign * wp.length(q[i] - cp)
+
+
+@wp.kernel
+def query_body_surface(
+    q: wp.array(dtype=wp.vec3),
+    mesh: wp.uint64,
+    sd_out: wp.array(dtype=wp.float32),
+    face_out: wp.array(dtype=wp.int32),
+    point_out: wp.array(dtype=wp.vec3),
+):
+    """Each particle's closest point on the body, whatever its distance: signed distance [m] (negative inside, the
+    sign from the winding number, so no search radius can turn a deep vertex into an outside one), the closest face
+    and the closest point [m]. The particle's own position and face -1 where the body has no faces."""
+    i = wp.tid()
+    query = wp.mesh_query_point_sign_winding_number(mesh, q[i], 1.0e6, 2.0, 0.5)
+    if not query.result:
+        sd_out[i] = 1.0e6
+        face_out[i] = -1
+        point_out[i] = q[i]
+        return
+    cp = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
+    sd_out[i] = query.sign * wp.length(q[i] - cp)
+    face_out[i] = query.face
+    point_out[i] = cp
 
 
 @wp.kernel

@@ -27,18 +27,10 @@ class ClothModel:
     pattern_mesh: object
     #: (V,) vec3 initial positions [m].
     particle_q0: wp.array = None
-    #: (V,) float32 lumped particle masses [kg].
-    particle_mass: wp.array = None
     #: (V,) float32 inverse masses [1/kg].
     particle_inv_mass: wp.array = None
     #: (F, 3) int32 triangle vertex indices.
     tri_indices: wp.array = None
-    #: (F,) mat22 inverse rest-shape matrices ``Dm^-1`` from the 2D pattern [1/m].
-    tri_rest_inv: wp.array = None
-    #: (F,) float32 rest areas [m^2].
-    tri_area: wp.array = None
-    #: (B, 4) int32 bending edges: the edge's two vertices, then the two opposite vertices.
-    bend_edges: wp.array = None
     #: (S, 2) int32 seam vertex pairs.
     seam_pairs: wp.array = None
     #: (C,) int32 first / second particle of each distance constraint.
@@ -61,7 +53,7 @@ class ClothModel:
     vertex_group: wp.array = None
     #: (V+1,) int32 offsets into :attr:`excl_faces`.
     excl_offsets: wp.array = None
-    #: (X,) int32 sorted triangles that vertex v never self-collides with (its seam-aware 2-ring).
+    #: (X,) int32 sorted triangles that vertex v never self-collides with (its seam-aware 3-ring).
     excl_faces: wp.array = None
     #: (A,) int32 attachment vertices (neckline / waistband).
     attachment: wp.array = None
@@ -71,10 +63,6 @@ class ClothModel:
     weld_offsets: wp.array = None
     weld_members: wp.array = None
     # host-side metadata
-    con_type: np.ndarray = None  #: (C,) int8 STRETCH / BEND / SEAM
-    con_rest_np: np.ndarray = None  #: (C,) float64 rest lengths as built [m]
-    seam_con: np.ndarray = None  #: (S,) int64 constraint index of each seam pair
-    particle_con_count: np.ndarray = None  #: (V,) int64 constraints per particle
     color_offsets: list = field(default_factory=list)  #: constraint index where each color starts (+ the end)
     group_names: list = field(default_factory=list)  #: each group's excluded body parts, e.g. ('leg.R',)
     edges: np.ndarray = None  #: (E, 2) int64 mesh edges
@@ -108,7 +96,3 @@ class ClothState:
 
     particle_q: wp.array
     particle_qd: wp.array
-
-    def assign(self, other: ClothState) -> None:
-        wp.copy(self.particle_q, other.particle_q)
-        wp.copy(self.particle_qd, other.particle_qd)

@@ -1,4 +1,24 @@
-"""``DrapeReport``: quality measurements of a simulated garment and the gates a usable drape must pass."""
+"""``DrapeReport``: quality measurements of a simulated garment and the gates a usable drape must pass.
+
+Every gate is a measurement that a bad drape makes fail (``tests/test_report.py`` feeds the report drapes known to
+be bad, one defect each):
+
+- ``penetration`` / ``deep_penetration``: how deep cloth vertices sit inside the body (the sign comes from the
+  winding number, so no search radius can hide a deep vertex).
+- ``seam_gap``: the largest seam-pair gap that physics left, measured *before* the weld engages (a seam still open
+  then is not welded and stays open) and again at the end.
+- ``strain`` / ``stretch_tail`` / ``torn_edge``: the 95th and the 99.9th percentile of edge stretch, and the worst
+  edge (the tail is where a torn hem corner or a caught edge shows; no fabric stretches 40 % under gravity).
+- ``body_crossing`` / ``self_intersection``: cloth edges through the body with both ends outside it (a limb poking
+  through the cloth between vertices) and cloth edges through the cloth, per 1,000 edges. GarmentCodeData rejects a
+  drape above 35 body-crossing edges or 300 self-intersections on its 1 cm meshes (``default_sim_props.yaml``:
+  ``max_body_collisions``, ``max_self_collisions``); our T-shirt meshed at 1 cm has 29,004 edges, so the limits
+  are 1.2 and 10.3 per 1,000 edges at any resolution.
+- ``placement``: each panel ends near the body part its label (or, for a GarmentCode file without labels, its
+  name) names: torso panels around the torso, sleeves around their arm, legs around their leg, a hood behind the
+  head.
+- ``inside_out``: no panel faces the body with its outside.
+"""
 
 from __future__ import annotations
 
@@ -11,15 +31,64 @@ import warp as wp
 
 from . import kernels as K
 
-#: Default gates: name -> (report field, maximum allowed). The issue's gates (penetration p99 <= 2 mm, seam gap
-#: <= 3 mm, stretch p95 <= 5 %, no NaN) plus one that catches a garment caught inside a limb: no cloth vertex deeper
-#: than 10 mm in the body (the 99th percentile alone misses a single stuck vertex).
+#: Default gates: name -> (report field, maximum allowed).
 GATES = {
     "penetration": ("penetration_p99_mm", 2.0),
+    "deep_penetration": ("penetration_max_mm", 10.0),
     "seam_gap": ("seam_gap_max_mm", 3.0),
     "strain": ("stretch_p95", 0.05),
-    "deep_penetration": ("penetration_max_mm", 10.0),
+    "stretch_tail": ("stretch_p999", 0.20),
+    "torn_edge": ("stretch_max", 0.40),
+    "body_crossing": ("body_crossing_per_kedge", 1.2),
+    "self_intersection": ("self_intersections_per_kedge", 10.3),
+    "placement": ("misplaced_panel_count", 0),
+    "inside_out": ("inside_out_panel_count", 0),
 }
+#: An edge stretched above this counts in :attr:`DrapeReport.overstretched_edges`.
+OVERSTRETCH = 0.20
+
+#: Body parts (``garmentsim.body.PART_NAMES``) a panel of each region may lie nearest to, and the parts of which at
+#: least :data:`OWN_PART_FRACTION` of a limb panel's vertices must lie nearest to (its own limb, not the torso).
+REGION_PARTS = {
+    "torso": ("torso", "upperarm.L", "upperarm.R", "thigh.L", "thigh.R"),
+    "arm.L": ("upperarm.L", "forearm.L", "hand.L", "torso"),
+    "arm.R": ("upperarm.R", "forearm.R", "hand.R", "torso"),
+    "leg.L": ("thigh.L", "shin.L", "foot.L", "torso"),
+    "leg.R": ("thigh.R", "shin.R", "foot.R", "torso"),
+    "lower": ("torso", "thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R"),
+    "head": ("head", "torso"),
+}
+REGION_OWN = {"arm.L": ("upperarm.L", "forearm.L", "hand.L"), "arm.R": ("upperarm.R", "forearm.R", "hand.R"),
+              "leg.L": ("thigh.L", "shin.L", "foot.L"), "leg.R": ("thigh.R", "shin.R", "foot.R"), "head": ("head",)}
+#: A panel is placed when at least this fraction of its vertices lie nearest its region's parts ...
+REGION_FRACTION = 0.6
+#: ... and (limbs, hoods) this fraction nearest its own limb.
+OWN_PART_FRACTION = 0.2
+#: A panel is inside out when fewer than this fraction of its faces (by area) face away from the body.
+OUTWARD_FRACTION = 0.5
+
+
+def panel_region(name: str, label: str | None) -> str | None:
+    """The body region a panel is made for, from its label (``torso``, ``arm.L``, ``leg.R``, ...) or, for a
+    GarmentCode file without labels, its name (``left_sleeve_f`` -> ``arm.L``, ``hood_right`` -> ``head``,
+    ``skirt_front`` -> ``lower``); ``None`` when neither says (the panel is not checked)."""
+    lab = (label or "").strip()
+    if lab in REGION_PARTS:
+        return lab
+    n = name.lower()
+    side = "L" if ("left" in n or n.endswith("_l") or "_l_" in n) else "R" if (
+        "right" in n or n.endswith("_r") or "_r_" in n) else None
+    if "hood" in n or "collar" in n:
+        return "head" if "hood" in n else "torso"
+    if any(k in n for k in ("sleeve", "cuff", "arm")):
+        return f"arm.{side}" if side else None
+    if any(k in n for k in ("pant", "leg", "trouser", "short")):
+        return f"leg.{side}" if side else "lower"
+    if any(k in n for k in ("skirt", "wb", "waistband")):
+        return "lower"
+    if any(k in n for k in ("torso", "bodice", "front", "back", "top", "shirt")):
+        return "torso"
+    return None
 
 
 @dataclass
@@ -28,13 +97,21 @@ class DrapeReport:
 
     Attributes:
         penetration_max_mm, penetration_p99_mm: depth of cloth vertices inside the body.
-        body_crossing_edges: cloth edges whose segment passes through the body surface.
+        body_crossing_edges: cloth edges with both ends outside the body whose segment passes through it.
         self_intersections: cloth edges crossing a non-adjacent cloth triangle.
-        seam_gap_max_mm: largest distance between seam partners.
-        stretch_p50, stretch_p95, stretch_max: edge stretch ``max(|e| / |e_rest| - 1, 0)`` over mesh edges (the
-            strain gate); compression shows up as buckling, which real fabric does too.
-        strain_p50, strain_p95, strain_max: absolute edge strain ``| |e| / |e_rest| - 1 |`` (stretch and
-            compression).
+        edge_count: mesh edges (the per-1,000-edge rates below divide by it).
+        body_crossing_per_kedge, self_intersections_per_kedge: the two counts per 1,000 edges (the gated values).
+        seam_gap_max_mm: largest gap between seam partners, before the weld engaged or at the end (whichever is
+            larger). seam_gap_at_weld_mm: the largest gap when the weld engaged (``nan``: not measured).
+        open_seam_pairs: seam pairs whose gap was above the seam gate when the weld engaged (left unwelded).
+        stretch_p50, stretch_p95, stretch_p999, stretch_max: edge stretch ``max(|e| / |e_rest| - 1, 0)``
+            (compression shows up as buckling, which real fabric does too).
+        overstretched_edges: edges stretched above :data:`OVERSTRETCH`.
+        strain_p50, strain_p95, strain_max: absolute edge strain ``| |e| / |e_rest| - 1 |``.
+        panels: per panel: its region, the fraction of its vertices nearest the region's parts (``on_region``) and
+            nearest its own limb (``on_own``), and the area fraction of its faces facing away from the body
+            (``outward``).
+        misplaced_panels, inside_out_panels: names of the panels failing those checks (and their counts, gated).
         finite: no NaN or inf in the positions.
         frames, wall_time_s: per phase (dress, pose, settle).
         static: per phase, whether it ended static (True) or at its frame cap.
@@ -45,13 +122,25 @@ class DrapeReport:
     penetration_p99_mm: float = 0.0
     body_crossing_edges: int = 0
     self_intersections: int = 0
+    edge_count: int = 0
+    body_crossing_per_kedge: float = 0.0
+    self_intersections_per_kedge: float = 0.0
     seam_gap_max_mm: float = 0.0
+    seam_gap_at_weld_mm: float = math.nan
+    open_seam_pairs: int = 0
     stretch_p50: float = 0.0
     stretch_p95: float = 0.0
+    stretch_p999: float = 0.0
     stretch_max: float = 0.0
+    overstretched_edges: int = 0
     strain_p50: float = 0.0
     strain_p95: float = 0.0
     strain_max: float = 0.0
+    panels: dict = field(default_factory=dict)
+    misplaced_panels: list = field(default_factory=list)
+    inside_out_panels: list = field(default_factory=list)
+    misplaced_panel_count: int = 0
+    inside_out_panel_count: int = 0
     finite: bool = True
     frames: dict = field(default_factory=dict)
     wall_time_s: dict = field(default_factory=dict)
@@ -70,51 +159,178 @@ class DrapeReport:
 
     @classmethod
     def from_dict(cls, d: dict) -> DrapeReport:
-        return cls(**d)
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in d.items() if k in known})  # reports saved before a field was added load
 
     def summary(self) -> str:
         s = (f"penetration p99 {self.penetration_p99_mm:.2f} mm (max {self.penetration_max_mm:.1f}), "
-             f"seam gap {self.seam_gap_max_mm:.2f} mm, stretch p95 {self.stretch_p95 * 100:.2f} % "
-             f"(max {self.stretch_max * 100:.1f} %), |strain| p95 {self.strain_p95 * 100:.2f} %, "
-             f"body-crossing edges {self.body_crossing_edges}, self-intersections {self.self_intersections}")
+             f"seam gap {self.seam_gap_max_mm:.2f} mm ({self.open_seam_pairs} open), stretch p95 "
+             f"{self.stretch_p95 * 100:.2f} % p99.9 {self.stretch_p999 * 100:.1f} % (max {self.stretch_max * 100:.1f} "
+             f"%, {self.overstretched_edges} edges > {OVERSTRETCH * 100:.0f} %), body-crossing edges "
+             f"{self.body_crossing_edges}, self-intersections {self.self_intersections} (of {self.edge_count} edges)")
+        if self.misplaced_panels:
+            s += f", misplaced: {', '.join(self.misplaced_panels)}"
+        if self.inside_out_panels:
+            s += f", inside out: {', '.join(self.inside_out_panels)}"
         return s + (f"; FAILED: {', '.join(self.failed)}" if self.failed else "; passes the gates")
 
 
-def measure_drape(q: np.ndarray, model, body_mesh, *, gates: dict | None = None) -> DrapeReport:
-    """Measure a drape: cloth positions ``q`` (V, 3) against the body's closed ``wp.Mesh`` at its current pose."""
+def seam_gaps(q: np.ndarray, seam_pairs: np.ndarray) -> np.ndarray:
+    """(S,) distances [m] between the seam partners ``seam_pairs`` (S, 2) of positions ``q`` (V, 3)."""
+    if len(seam_pairs) == 0:
+        return np.zeros(0)
+    return np.linalg.norm(q[seam_pairs[:, 0]] - q[seam_pairs[:, 1]], axis=1)
+
+
+def face_normals(q: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (F, 3) and areas (F,) [m^2] of triangles ``faces`` (F, 3) of positions ``q`` (V, 3)."""
+    import trimesh
+
+    tri = q[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    return trimesh.util.unitize(n), area
+
+
+def check_panels(q: np.ndarray, pattern_mesh, faces: np.ndarray, vertex_part: np.ndarray, face_closest: np.ndarray,
+                 part_names) -> dict:
+    """Per panel: region, fraction of vertices nearest its region's and its own limb's parts, outward area fraction.
+
+    Args:
+        q: (V, 3) cloth positions [m]. pattern_mesh: its :class:`patterns.PatternMesh` (panels, labels).
+        faces: (F, 3) cloth triangles. vertex_part: (V,) index into ``part_names`` of each vertex's nearest body
+            part (-1: none). face_closest: (F, 3) closest body point of each face centroid [m]. part_names: the
+            body's part names.
+    """
+    normals, area = face_normals(q, faces)
+    away = np.einsum("ij,ij->i", normals, q[faces].mean(1) - face_closest) > 0
+    face_panel = pattern_mesh.vertex_panel[faces[:, 0]]
+    idx = {n: i for i, n in enumerate(part_names)}
+    out = {}
+    for pid, name in enumerate(pattern_mesh.panel_names):
+        sel = pattern_mesh.vertex_panel == pid
+        fsel = face_panel == pid
+        region = panel_region(name, pattern_mesh.pattern.panels[name].label)
+        a = area[fsel]
+        rec = {"region": region, "outward": float((a * away[fsel]).sum() / max(a.sum(), 1e-12))}
+        if region is not None and sel.any():
+            parts = vertex_part[sel]
+            rec["on_region"] = float(np.isin(parts, [idx[p] for p in REGION_PARTS[region]]).mean())
+            if region in REGION_OWN:
+                rec["on_own"] = float(np.isin(parts, [idx[p] for p in REGION_OWN[region]]).mean())
+        out[name] = rec
+    return out
+
+
+def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray | None = None,
+                  weld_gaps: np.ndarray | None = None, gates: dict | None = None) -> DrapeReport:
+    """Measure a drape against its gates.
+
+    Args:
+        q: (V, 3) cloth positions [m].
+        model: The :class:`ClothModel` (edges, rest lengths, seams, faces, its pattern mesh).
+        body_mesh: The body's closed ``wp.Mesh`` at its current pose.
+        body_face_part: (F_body,) index into ``garmentsim.body.PART_NAMES`` of each body face; without it the
+            placement gate is not measured (a static mesh body has no parts).
+        weld_gaps: (S,) seam-pair gaps [m] when the weld engaged (:func:`seam_gaps`), if the drape welded.
+        gates: Gate limits (default :data:`GATES`).
+    """
+    from ..body.body import PART_NAMES
+
+    gates = GATES if gates is None else gates
     dev = model.device
     rep = DrapeReport()
     rep.finite = bool(np.all(np.isfinite(q)))
+    rep.edge_count = int(len(model.edges))
     if not rep.finite:
-        rep.failed = ["nan"] + list((gates or GATES).keys())
-        rep.penetration_max_mm = rep.penetration_p99_mm = rep.seam_gap_max_mm = math.inf
-        rep.strain_p50 = rep.strain_p95 = rep.strain_max = math.inf
-        rep.stretch_p50 = rep.stretch_p95 = rep.stretch_max = math.inf
+        rep.failed = ["nan"] + list(gates.keys())
+        for f in ("penetration_max_mm", "penetration_p99_mm", "seam_gap_max_mm", "strain_p50", "strain_p95",
+                  "strain_max", "stretch_p50", "stretch_p95", "stretch_p999", "stretch_max"):
+            setattr(rep, f, math.inf)
         return rep
+    n = len(q)
     qa = wp.array(q.astype(np.float32), dtype=wp.vec3, device=dev)
-    sd = wp.zeros(len(q), dtype=wp.float32, device=dev)
-    wp.launch(K.body_signed_distance, dim=len(q), inputs=[qa, body_mesh.id, 0.1], outputs=[sd], device=dev)
-    depth = np.maximum(-sd.numpy(), 0.0) * 1000.0
+    sd = wp.zeros(n, dtype=wp.float32, device=dev)
+    face = wp.zeros(n, dtype=wp.int32, device=dev)
+    wp.launch(K.query_body_surface, dim=n, inputs=[qa, body_mesh.id], outputs=[sd, face, wp.zeros_like(qa)],
+              device=dev)
+    sd_np = sd.numpy()
+    depth = np.maximum(-sd_np, 0.0) * 1000.0
     rep.penetration_max_mm = float(depth.max())
     rep.penetration_p99_mm = float(np.percentile(depth, 99))
-    edges = wp.array(model.edges.astype(np.int32), dtype=wp.int32, device=dev)
-    hits = wp.zeros(len(model.edges), dtype=wp.int32, device=dev)
+    # edges through the body with both ends outside it (an end inside is the penetration gates' business)
+    e = model.edges
+    edges = wp.array(e.astype(np.int32), dtype=wp.int32, device=dev)
+    hits = wp.zeros(len(e), dtype=wp.int32, device=dev)
     none = wp.full((1, 3), -1, dtype=wp.int32, device=dev)
-    wp.launch(K.count_segment_hits, dim=len(model.edges), inputs=[qa, edges, body_mesh.id, none], outputs=[hits],
-              device=dev)
-    rep.body_crossing_edges = int(hits.numpy().sum())
+    wp.launch(K.count_segment_hits, dim=len(e), inputs=[qa, edges, body_mesh.id, none], outputs=[hits], device=dev)
+    outside = sd_np > 0.0
+    rep.body_crossing_edges = int((hits.numpy().astype(bool) & outside[e[:, 0]] & outside[e[:, 1]]).sum())
     cloth = wp.Mesh(points=qa, indices=wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev))
-    wp.launch(K.count_segment_hits, dim=len(model.edges), inputs=[qa, edges, cloth.id, model.tri_indices],
+    wp.launch(K.count_segment_hits, dim=len(e), inputs=[qa, edges, cloth.id, model.tri_indices],
               outputs=[hits], device=dev)
     rep.self_intersections = int(hits.numpy().sum())
+    k = max(rep.edge_count, 1) / 1000.0
+    rep.body_crossing_per_kedge = rep.body_crossing_edges / k
+    rep.self_intersections_per_kedge = rep.self_intersections / k
+    # seams: what physics left before the weld, and at the end
     sp = model.seam_pairs_np
-    if len(sp):
-        rep.seam_gap_max_mm = float(np.linalg.norm(q[sp[:, 0]] - q[sp[:, 1]], axis=1).max() * 1000.0)
-    e = model.edges
+    final = seam_gaps(q, sp)
+    gap = float(final.max()) if len(final) else 0.0
+    if weld_gaps is not None and len(weld_gaps):
+        rep.seam_gap_at_weld_mm = float(np.max(weld_gaps) * 1000.0)
+        rep.open_seam_pairs = int((weld_gaps * 1000.0 > gates.get("seam_gap", ("", 3.0))[1]).sum())
+        gap = max(gap, float(np.max(weld_gaps)))
+    rep.seam_gap_max_mm = gap * 1000.0
+    # stretch and its tail
     signed = np.linalg.norm(q[e[:, 0]] - q[e[:, 1]], axis=1) / model.edge_rest - 1.0
     for prefix, v in (("strain", np.abs(signed)), ("stretch", np.maximum(signed, 0.0))):
         setattr(rep, f"{prefix}_p50", float(np.percentile(v, 50)))
         setattr(rep, f"{prefix}_p95", float(np.percentile(v, 95)))
         setattr(rep, f"{prefix}_max", float(v.max()))
-    rep.failed = [name for name, (attr, limit) in (gates or GATES).items() if getattr(rep, attr) > limit]
+    rep.stretch_p999 = float(np.percentile(np.maximum(signed, 0.0), 99.9))
+    rep.overstretched_edges = int((signed > OVERSTRETCH).sum())
+    # worn as designed: each panel near its body part, its outside away from the body
+    faces = model.faces
+    fq = wp.array(q[faces].mean(1).astype(np.float32), dtype=wp.vec3, device=dev)
+    fsd = wp.zeros(len(faces), dtype=wp.float32, device=dev)
+    fface = wp.zeros(len(faces), dtype=wp.int32, device=dev)
+    fcp = wp.zeros(len(faces), dtype=wp.vec3, device=dev)
+    wp.launch(K.query_body_surface, dim=len(faces), inputs=[fq, body_mesh.id], outputs=[fsd, fface, fcp], device=dev)
+    face_np = face.numpy()
+    vpart = np.full(n, -1, np.int64)
+    if body_face_part is not None:
+        ok = face_np >= 0
+        vpart[ok] = np.asarray(body_face_part)[face_np[ok]]
+    pm = model.pattern_mesh
+    rep.panels = check_panels(q, pm, faces, vpart, fcp.numpy().astype(np.float64), PART_NAMES)
+    for name, rec in rep.panels.items():
+        if body_face_part is not None and "on_region" in rec:
+            bad = rec["on_region"] < REGION_FRACTION or rec.get("on_own", 1.0) < OWN_PART_FRACTION
+            if rec["region"] == "head" and not bad:  # a hood hangs behind the head (the body faces -y)
+                head = np.asarray(body_face_part) == PART_NAMES.index("head")
+                sel = pm.vertex_panel == pm.panel_names.index(name)
+                bad = bool(head.any()) and q[sel, 1].mean() < _head_center_y(body_mesh, head)
+            if bad:
+                rep.misplaced_panels.append(name)
+        if rec["outward"] < OUTWARD_FRACTION:
+            rep.inside_out_panels.append(name)
+    rep.misplaced_panel_count = len(rep.misplaced_panels)
+    rep.inside_out_panel_count = len(rep.inside_out_panels)
+    rep.failed = [name for name, (attr, limit) in gates.items() if getattr(rep, attr) > limit]
     return rep
+
+
+def _head_center_y(body_mesh, head_faces: np.ndarray) -> float:
+    pts = body_mesh.points.numpy()
+    idx = body_mesh.indices.numpy().reshape(-1, 3)[head_faces]
+    return float(pts[idx.ravel(), 1].mean())
+
+
+def body_face_parts(body) -> np.ndarray | None:
+    """(F,) part index of each body face (its first vertex's part), or ``None`` for a body without a part
+    segmentation (a static mesh: every vertex is "torso")."""
+    parts = getattr(body, "parts", None)
+    if parts is None or len(np.unique(parts)) < 2:
+        return None
+    return np.asarray(parts)[np.asarray(body.faces)[:, 0]].astype(np.int64)

@@ -66,6 +66,19 @@ class BodyCollider:
 METHODS = ("gauss-seidel", "jacobi")
 
 
+#: [m] the tightest body curvature a garment edge spans: an upper arm near the armpit
+LIMB_RADIUS = 0.035
+
+
+def body_offset(model: ClothModel) -> float:
+    """How far [m] particles stay off the body: the material's thickness, or, if larger, 1.25 x the sagitta
+    ``L^2 / (8 r)`` of the mesh's long edges (99th percentile ``L``) over a limb of radius :data:`LIMB_RADIUS`.
+    Collisions act on vertices, so an edge whose two ends rest at the offset from a limb bows through it when its
+    sagitta is larger (a 3.4 cm edge: 4.1 mm); the report counts such edges as body crossings."""
+    long_edge = float(np.percentile(model.edge_rest, 99)) if len(model.edge_rest) else 0.0
+    return max(float(model.material.thickness), 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS))
+
+
 class ClothSolver:
     """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`.
 
@@ -100,14 +113,17 @@ class ClothSolver:
             cycle; twice per frame it comes to rest.
         max_speed: Velocity clamp [m/s] (safety against blow-ups).
         use_graph: Capture each frame in a graph (CUDA or Warp CPU) and replay it.
+        body_thickness: Distance [m] particles are kept from the body surface (default :func:`body_offset`: the
+            material's thickness, or more on a mesh too coarse to follow the arms' curvature).
     """
 
     def __init__(self, model: ClothModel, *, method: str = "auto", substeps: int = 20, iterations: int | None = None,
                  relaxation: float = 1.5,
                  chebyshev_rho: float = 0.9, gravity=(0.0, 0.0, -9.81), self_collision: bool = True,
                  contact_margin: float = 0.006, max_candidates: int = 4, body_contact_every: int = 10,
-                 max_speed: float = 5.0, use_graph: bool = True):
+                 max_speed: float = 5.0, use_graph: bool = True, body_thickness: float | None = None):
         self.model = model
+        self.body_thickness = float(body_offset(model) if body_thickness is None else body_thickness)
         dev = model.device
         if method == "auto":
             method = "jacobi" if dev.is_cuda else "gauss-seidel"
@@ -124,12 +140,14 @@ class ClothSolver:
         self.gravity = wp.vec3(*gravity)
         self.self_collision = bool(self_collision)
         self.max_speed = float(max_speed)
-        self.body_query_dist = 0.03  # m: body contacts are searched this far from each particle, once per frame
+        self.body_query_dist = 0.03  # m: each body-contact search (every body_contact_every substeps) looks this far
         self.contact_margin = float(contact_margin)
         self.body_contact_every = max(int(body_contact_every), 1)
         self.device = dev
         n = model.particle_count
         self.x = wp.zeros(n, dtype=wp.vec3, device=dev)
+        #: (V,) int32 the seam group each particle welds with (-1: none); :meth:`weld_seams` can leave groups out
+        self.weld_group = wp.clone(model.weld_group)
         self.y = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.z = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.w = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -198,8 +216,18 @@ class ClothSolver:
         """Velocity damping rate [1/s] (the material's by default)."""
         self._set(K.CTRL_DAMPING, rate)
 
-    def weld_seams(self, on: bool = True) -> None:
-        """Once the seams have closed, weld them: seam groups move as one (their gap stays exactly 0)."""
+    def weld_seams(self, on: bool = True, *, refuse: np.ndarray | None = None) -> None:
+        """Once the seams have closed, weld them: seam groups move as one (their gap stays exactly 0).
+
+        Args:
+            on: Weld (True) or release (False).
+            refuse: Optional (V,) bool: particles that must not weld (a seam still open when the weld engages
+                stays open, and the report says so). Kept until the next call that passes ``refuse``.
+        """
+        if refuse is not None:
+            g = self.model.weld_group.numpy().copy()
+            g[np.asarray(refuse, bool)] = -1
+            self.weld_group.assign(g)  # in place: a captured graph sees it
         self._set(K.CTRL_WELD, 1.0 if on and self.model.weld_members.shape[0] > 0 else 0.0)
 
     def hold_attachments(self, on: bool = True) -> None:
@@ -306,8 +334,9 @@ class ClothSolver:
                     older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, m.tri_indices, self.candidates, mat.thickness,
-                              self.contact_point, self.contact_normal, self.contact_disp, mat.thickness, self.ctrl],
+                              self.contact_point, self.contact_normal, self.contact_disp, self.body_thickness,
+                              self.ctrl],
                       outputs=[self.z], device=dev)
             wp.launch(K.finish_substep, dim=n,
-                      inputs=[self.z, self.q_prev, m.weld_group, m.weld_offsets, m.weld_members, m.particle_hold_z,
+                      inputs=[self.z, self.q_prev, self.weld_group, m.weld_offsets, m.weld_members, m.particle_hold_z,
                               self.ctrl, h, self.max_speed], outputs=[self.x, self.qd], device=dev)
