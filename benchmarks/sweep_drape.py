@@ -3,7 +3,8 @@
     python benchmarks/sweep_drape.py --garment tshirt --n 50 --out docs/sweeps/tshirt.jsonl [--device cpu]
 
 Each line of the output is one sample: seed, pose, report. Rerunning skips the seeds already recorded. The summary
-(pass rate per gate, timing) is printed at the end.
+(pass rate per gate, timing) is printed at the end. With ``--pictures DIR`` every failing sample is drawn (front,
+back, side; panels coloured) to ``DIR/<garment>_seed<N>.png`` with its failed gates in the file's index.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--method", default="auto", help="solver method (auto, gauss-seidel, jacobi)")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--pictures", default=None, help="folder for pictures of the failing samples")
     args = ap.parse_args()
     wp.config.log_level = wp.LOG_ERROR
     from garmentsim import Body, sample_pose, simulate
@@ -52,10 +54,25 @@ def main():
         with open(out, "a") as fh:
             fh.write(json.dumps(rec) + "\n")
         print(f"seed {seed}: {d.report.summary()} ({rec['wall_s']:.1f} s)", flush=True)
+        if args.pictures and d.report.failed:
+            from garmentsim.cloth.cli import drape_image
+            from garmentsim.viz import save_image
+
+            Path(args.pictures).mkdir(parents=True, exist_ok=True)
+            save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)),
+                       Path(args.pictures) / f"{args.garment}_seed{seed}.png")
     recs = [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
     passed = [not r["report"]["failed"] for r in recs]
     print(f"{args.garment}: {sum(passed)}/{len(recs)} pass ({100 * np.mean(passed):.0f} %), "
           f"median {np.median([r['wall_s'] for r in recs]):.1f} s per sample")
+    from collections import Counter
+
+    fails = Counter(g for r in recs for g in r["report"]["failed"])
+    print("failed gates:", dict(fails) or "none")
+    for key in ("stretch_p95", "stretch_p999", "stretch_max", "overstretched_edges", "body_crossing_edges",
+                "self_intersections", "penetration_max_mm", "seam_gap_max_mm"):
+        v = [r["report"].get(key, float("nan")) for r in recs]
+        print(f"  {key}: median {np.median(v):.4g}, worst {np.max(v):.4g}")
 
 
 if __name__ == "__main__":

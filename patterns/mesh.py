@@ -30,6 +30,12 @@ def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, 
     return counts
 
 
+def _signed_area(poly: np.ndarray) -> float:
+    """Shoelace area [m^2] of a closed 2D polygon (N, 2): positive counter-clockwise."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
 def triangulate_polygon(boundary: np.ndarray, max_area: float,
                         min_angle: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
     """Quality constrained Delaunay triangulation of a simple closed polygon (libigl's Triangle).
@@ -165,6 +171,8 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
         bnd = np.concatenate(loop)
         nb = len(bnd)
         v, f = triangulate_polygon(bnd, max_area, min_angle)
+        if _signed_area(bnd) < 0:  # a clockwise outline (GarmentCode's back panels) is seen from its outside
+            f = f[:, ::-1]  # from local -z: its triangles face that way
         for k in range(len(p.edges)):
             n = counts[(p.name, k)]
             idx = (starts[k] + np.arange(n + 1)) % nb

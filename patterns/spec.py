@@ -117,8 +117,11 @@ class Panel:
 
     @property
     def normal(self) -> np.ndarray:
-        """World-space normal (3,) of the panel's front side (local +z)."""
-        return self.rotation[:, 2].copy()
+        """World-space normal (3,) of the panel's outside: local +z for a counter-clockwise outline, local -z for a
+        clockwise one (GarmentCode draws back panels mirrored instead of rotating them)."""
+        v = self.vertices
+        area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+        return self.rotation[:, 2] * (1.0 if area >= 0 else -1.0)
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,12 @@ class Stitch:
     a: StitchSide
     b: StitchSide
     right_wrong: bool = False
+
+
+#: Longest ratio of the two edge lengths of one stitch. A stitch of unequal edges is a gather (or ease): both edges
+#: get the same vertex count, each keeps its own rest lengths, and the seam gathers the longer side; beyond this
+#: ratio the edges are taken for a mistake, not a gather.
+MAX_GATHER = 3.0
 
 
 @dataclass
@@ -227,10 +236,10 @@ class Pattern:
                 used[key] = s_id
             la = self.panels[s.a.panel].edge_length(s.a.edge)
             lb = self.panels[s.b.panel].edge_length(s.b.edge)
-            if abs(la - lb) > 0.10 * max(la, lb):
+            if max(la, lb) > MAX_GATHER * min(la, lb):
                 raise PatternError(f"stitch {s_id} joins edges of different lengths: {la * 100:.1f} cm vs "
-                                   f"'{s.b.panel}' edge {s.b.edge} {lb * 100:.1f} cm (more than 10 %)",
-                                   file=f, panel=s.a.panel, edge=s.a.edge)
+                                   f"'{s.b.panel}' edge {s.b.edge} {lb * 100:.1f} cm (a gather of more than "
+                                   f"{MAX_GATHER:g}x)", file=f, panel=s.a.panel, edge=s.a.edge)
 
     # ------------------------------------------------------------------ I/O
     def to_spec(self) -> dict:

@@ -258,8 +258,22 @@ def test_bad_edge_stitched_twice(tmp_path):
 
 def test_bad_length_mismatch(tmp_path):
     s = _square_spec()
-    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [40, 0], [40, 30], [0, 30]]
-    _expect(tmp_path, s, "panel 'a'", "edge 1", "different lengths")
+    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [40, 0], [40, 12], [0, 12]]  # 40 cm gathered onto 12
+    _expect(tmp_path, s, "panel 'a'", "edge 1", "gather of more than 3x")
+
+
+def test_gathered_stitch_meshes_with_own_rest_lengths(tmp_path):
+    # 40 cm of 'a' gathered onto 25 cm of 'b' (a skirt onto a waistband): same vertex count, each side its own
+    # spacing; the drape closes the seam and gathers the longer side (buckling, not stretching)
+    s = _square_spec()
+    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [40, 0], [40, 25], [0, 25]]
+    p = patterns.load(_write(tmp_path, s))
+    m = patterns.mesh_pattern(p, 0.03)
+    ia, ib = m.edge_vertices[("a", 1)], m.edge_vertices[("b", 3)]
+    assert len(ia) == len(ib)
+    la = np.linalg.norm(np.diff(m.rest_2d[ia], axis=0), axis=1).sum()
+    lb = np.linalg.norm(np.diff(m.rest_2d[ib], axis=0), axis=1).sum()
+    assert la == pytest.approx(0.40, rel=1e-6) and lb == pytest.approx(0.25, rel=1e-6)
 
 
 def test_bad_degenerate_edge(tmp_path):

@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
+from .conftest import coarse_gates
+
 ray = pytest.importorskip("ray")  # the test extra installs it; skipped only where the cluster extra is absent
 
-KW = dict(poses=4, views=1, res=32, resolution=0.05, supersample=1, ao_rays=0, seed=3)
+KW = dict(poses=4, views=1, res=32, resolution=0.05, supersample=1, ao_rays=0, seed=3, gates=coarse_gates())
 
 
 def _samples(path):

@@ -12,6 +12,7 @@ from garmentsim.render import Scene, render_correspondence, render_textured
 from garmentsim.render.dataset import CorrespondenceDataset, generate, split_of
 from garmentsim.render.textures import checkerboard
 
+from .conftest import coarse_gates
 from .warp_devices import add_device_tests
 
 FAR_BODY = (np.array([[0, 0, -50.0], [1, 0, -50], [0, 1, -50]]), np.array([[0, 1, 2]]))
@@ -97,7 +98,8 @@ def test_render_textured_composites(body, drape):
 
 def test_dataset_generate_resume_shards(body, tmp_path):
     out = tmp_path / "ds"
-    kw = dict(poses=3, views=2, res=48, resolution=0.05, body=body, sim_config=FAST, shard_size=2, ao_rays=0)
+    kw = dict(poses=3, views=2, res=48, resolution=0.05, body=body, sim_config=FAST, shard_size=2, ao_rays=0,
+              gates=coarse_gates())
     s1 = generate("tshirt", out, stop_after=2, **kw)  # "killed" after 2 poses: the last shard buffer is lost
     rows1 = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
     assert s1.poses_done + s1.failed == 2
@@ -124,7 +126,7 @@ def test_dataset_generate_resume_shards(body, tmp_path):
 
 
 def test_dataset_shards_are_disjoint(body, tmp_path):
-    kw = dict(poses=4, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, ao_rays=0)
+    kw = dict(poses=4, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, ao_rays=0, gates=coarse_gates())
     generate("tshirt", tmp_path / "a", shard=(0, 2), **kw)
     generate("tshirt", tmp_path / "b", shard=(1, 2), **kw)
 
@@ -172,6 +174,7 @@ def test_dataset_show_cli(body, tmp_path):
     from unwarp.cli import main
 
     generate("tshirt", tmp_path / "ds", poses=1, views=2, res=40, resolution=0.05, body=body, sim_config=FAST,
+             gates=coarse_gates(),
              ao_rays=0)
     assert main(["dataset", "show", str(tmp_path / "ds"), "--n", "4", "--out", str(tmp_path / "g.png")]) == 0
     from PIL import Image

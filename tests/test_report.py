@@ -128,7 +128,7 @@ def test_limb_poking_through_the_sleeve_fails_body_crossing(good):
         c = cp[v] + t2 * shift
         corners = np.array([c + sa * 0.04 * t1 + sb * 0.0005 * t2 + h * n
                             for h in (-0.01, sd[v] + 0.015) for sa in (-1, 1) for sb in (-1, 1)])
-        if not (np.abs(((q - c) @ t2)) < 0.001).any():
+        if not (np.abs((q - c) @ t2) < 0.001).any():
             break
     box = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
                     [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])

@@ -14,13 +14,15 @@ class Material:
     Attributes:
         name: Preset name.
         density: Areal density [kg/m^2].
-        stretch_stiffness: In-plane (stretch and shear) stiffness of the sheet [N/m]; edge springs get
-            ``k_e = stretch_stiffness`` (per unit of strain), turned into XPBD compliance ``1 / k_e``.
+        stretch_stiffness: In-plane (stretch and shear) stiffness of the sheet [N/m]; each mesh edge is a spring of
+            ``k_e = stretch_stiffness * A_e / L_e^2`` [N/m] (``A_e``: the rest area it stands for, a third of each
+            triangle beside it; ``L_e``: its rest length), solved as the XPBD compliance ``1 / k_e`` [m/N].
         bend_stiffness: Stiffness of the bending springs [N/m]: one spring across every interior edge, between the
             two vertices opposite it, resisting the fold of the two triangles.
         friction: Coulomb friction coefficient against the body.
         damping: Velocity damping rate [1/s].
-        thickness: Collision offset from the body and between cloth layers [m].
+        thickness: Collision offset between cloth layers, and the least offset from the body [m] (a coarse mesh
+            keeps more: :func:`garmentsim.cloth.solver.body_offset`).
     """
 
     name: str

@@ -72,11 +72,13 @@ LIMB_RADIUS = 0.035
 
 def body_offset(model: ClothModel) -> float:
     """How far [m] particles stay off the body: the material's thickness, or, if larger, 1.25 x the sagitta
-    ``L^2 / (8 r)`` of the mesh's long edges (99th percentile ``L``) over a limb of radius :data:`LIMB_RADIUS`.
-    Collisions act on vertices, so an edge whose two ends rest at the offset from a limb bows through it when its
-    sagitta is larger (a 3.4 cm edge: 4.1 mm); the report counts such edges as body crossings."""
+    ``L^2 / (8 r)`` of the mesh's long edges (99th percentile ``L``) over a limb of radius :data:`LIMB_RADIUS`,
+    up to 1.5 x the thickness. Collisions act on vertices, so an edge whose two ends rest at the offset from a limb
+    bows through it when its sagitta is larger (a 3.4 cm edge: 4.1 mm); the report counts such edges as body
+    crossings. Beyond 1.5 x (edges over ~4 cm) a larger offset would make the garment a size too small."""
+    t = float(model.material.thickness)
     long_edge = float(np.percentile(model.edge_rest, 99)) if len(model.edge_rest) else 0.0
-    return max(float(model.material.thickness), 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS))
+    return min(max(t, 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS)), 1.5 * t)
 
 
 class ClothSolver:
@@ -101,8 +103,8 @@ class ClothSolver:
         method: ``"auto"``, ``"gauss-seidel"`` or ``"jacobi"``.
         substeps: Substeps per :meth:`step`.
         iterations: Constraint sweeps per substep (default: 4 Gauss-Seidel, 8 Jacobi).
-        relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / G_i``, where
-            ``G_i`` is the share of its constraints' corrections it takes (see :meth:`_update_relaxation`).
+        relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / max(G_i, 1)``,
+            where ``G_i`` is the share of its constraints' corrections it takes (see :meth:`_update_relaxation`).
         chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the Jacobi sweeps (0: off).
         gravity: (3,) [m/s^2].
         self_collision: Enable cloth-cloth repulsion.
@@ -249,7 +251,9 @@ class ClothSolver:
         if self.self_collision:  # the cloth BVH on the frame's start positions, outside the graph
             self.cloth_mesh.refit()
         if self.use_graph:
-            key = (float(dt), id(body))
+            # keyed on the collider object itself (the cache holds it): a graph records its arrays' addresses, and
+            # an id() could be reused by a new collider after the old one is freed
+            key = (float(dt), body)
             graph = self._graphs.get(key)
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as cap:
@@ -271,11 +275,12 @@ class ClothSolver:
         return int(c[0]), int(c[1])
 
     def _update_relaxation(self, h: float) -> None:
-        """Per-particle Jacobi relaxation ``relaxation / G_i`` with ``G_i = sum_c w_i / (w_i + w_j + alpha_c)``, the
-        share of its constraints' corrections a particle takes. Where neighbors move against each other (the
-        checkerboard mode), plain Jacobi moves a particle by about ``G_i`` times its error: up to ~5x for a stiff
-        fabric, which diverges. Scaling by ``1 / G_i`` bounds that gain by ``relaxation`` (stable below 2), whatever
-        the stiffness, mass ratio or number of constraints at the particle."""
+        """Per-particle Jacobi relaxation ``relaxation / max(G_i, 1)`` with
+        ``G_i = sum_c w_i / (w_i + w_j + alpha_c)``, the share of its constraints' corrections a particle takes.
+        Where neighbors move against each other (the checkerboard mode), plain Jacobi moves a particle by about
+        ``G_i`` times its error: up to ~5x for a stiff fabric, which diverges. Scaling by ``1 / G_i`` bounds that gain
+        by ``relaxation`` (stable below 2), whatever the stiffness, mass ratio or number of constraints at the
+        particle (a particle with ``G_i < 1`` keeps ``relaxation``)."""
         if self._relax_h == h:
             return
         m = self.model

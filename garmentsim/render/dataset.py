@@ -128,7 +128,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
              seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
              shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
-             start: int = 0) -> GenerateSummary:
+             start: int = 0, gates: dict | None = None) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -143,6 +143,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         start: First pose id (ids ``start .. poses - 1``), to grow a dataset made elsewhere without overlap.
         splits: Only simulate the poses of these splits (e.g. ``("train", "val")`` for a training set whose test
             poses are simulated elsewhere, at another resolution); None: all.
+        gates: The drape gates a pose must pass to be kept (default ``garmentsim.cloth.GATES``).
     """
     from tqdm.auto import tqdm
 
@@ -197,7 +198,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             break
         rng = np.random.default_rng(pose_seed(seed, pose_id))
         pose = sample_pose(rng, spread=spread, body=body)
-        drape = simulate(pattern, body, pose, resolution=resolution, device=device, seed=pose_id, config=sim_config)
+        drape = simulate(pattern, body, pose, resolution=resolution, device=device, seed=pose_id, config=sim_config,
+                         gates=gates)
         n_new += 1
         bar.update(1)
         if not drape.report.passed:

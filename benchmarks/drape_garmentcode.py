@@ -1,0 +1,57 @@
+"""Drape GarmentCode's own specification files on the default body and record their reports and pictures.
+
+    python benchmarks/drape_garmentcode.py GC/assets/Patterns/*_specification.json --out docs/images/garmentcode \
+        --jsonl docs/sweeps/garmentcode.jsonl
+
+GarmentCode's files (https://github.com/maria-korosteleva/GarmentCode, MIT, ``assets/Patterns``) are not shipped
+here; point this at a checkout. Each garment is fitted to our body (``garmentsim.cloth.fit``), dressed in the rest
+pose and, with ``--pose``, posed; one picture (front, back, side; panels coloured) and one JSON line per garment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("specs", nargs="+")
+    ap.add_argument("--out", required=True, help="folder for the pictures")
+    ap.add_argument("--jsonl", required=True, help="reports, one line per garment (appended)")
+    ap.add_argument("--resolution", type=float, default=0.02)
+    ap.add_argument("--pose", default=None)
+    ap.add_argument("--device", default="cpu")
+    a = ap.parse_args()
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_ERROR
+    from garmentsim import Body, simulate
+    from garmentsim.cloth.cli import drape_image
+    from garmentsim.viz import save_image
+    from patterns.errors import DeepironError
+
+    body = Body.default()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for spec in a.specs:
+        name = Path(spec).name.replace("_specification.json", "").replace(".json", "")
+        t = time.perf_counter()
+        try:
+            d = simulate(spec, body, a.pose, resolution=a.resolution, device=a.device)
+        except DeepironError as e:
+            rec = {"garment": name, "error": " ".join(str(e).split())}
+            print(f"{name}: {rec['error']}", flush=True)
+        else:
+            rec = {"garment": name, "resolution": a.resolution, "pose": a.pose, "vertices": len(d.vertices),
+                   "wall_s": time.perf_counter() - t, "report": d.report.to_dict()}
+            save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)), out / f"{name}.png")
+            print(f"{name} ({len(d.vertices)} vertices, {rec['wall_s']:.0f} s): {d.report.summary()}", flush=True)
+        with open(a.jsonl, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+
+
+if __name__ == "__main__":
+    main()
