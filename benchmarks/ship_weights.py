@@ -2,9 +2,12 @@
 ``manifest.json`` (file, sha256, size, run, steps, device, commit, and the eval numbers of ``deepiron eval`` result
 files), ranking each garment's methods by their procedural-row SSIM.
 
-    python benchmarks/ship_weights.py --weights tshirt:hybrid=runs/gpu/tshirt_staged_hybrid.pt \
-        pants:unet=runs/gpu/pants_unet_unet.pt \
-        --results tshirt:unwarper=results/tshirt_gpu1/tshirt_results.json#staged+finetune ...
+    python benchmarks/ship_weights.py --weights tshirt:unet=runs/gpu2/tshirt_unet_unet.pt \
+        tshirt:hybrid=runs/gpu2/tshirt_staged_hybrid.pt pants:unet=runs/gpu2/pants_unet_unet.pt \
+        pants:unwarper=runs/gpu2/pants_staged_mapper.pt --also tshirt:unwarper=hybrid \
+        --results tshirt:unet=results/tshirt_gpu2/tshirt_results.json#unet ... --note "..."
+
+(the whole command of the shipped files is in docs/results.md).
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ def main():
         path, _, row = ref.partition("#")
         d = json.loads(Path(path).read_text())
         man["methods"][garment][method]["eval"] = {
-            "command": d["command"], "rows": {r: {k: round(v, 4) for k, v in m.items()}
+            "command": d["command"], "rows": {r: {k: round(v, 6) for k, v in m.items()}
                                               for r, m in d["results"][row].items()}}
     for garment, ms in man["methods"].items():
         man["ranking"][garment] = sorted(ms, key=lambda m: -ms[m].get("eval", {}).get("rows", {})

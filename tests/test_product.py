@@ -96,10 +96,9 @@ def test_shipped_weights_predict_deterministic_atlases(garment):
         assert a.std() > 1.0  # not a constant image
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped weights (minutes of training) do not beat the mean-color "
-                   "floor on rendered front views; docs/results.md has the numbers. Remove this mark when they do.")
 @pytest.mark.parametrize("garment", ["tshirt", "pants"])
 def test_shipped_weights_beat_the_mean_texture(garment):
+    # the best shipped method (the manifest's first) beats the mean-colour floor on rendered views of test textures
     import torch
 
     import patterns

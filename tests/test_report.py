@@ -191,3 +191,15 @@ def test_count_segment_hits_and_exclusions():
     ("pant_l_front", None, "leg.L"), ("wb_back", None, "lower"), ("mystery", None, None)])
 def test_panel_region_from_label_or_name(name, label, region):
     assert panel_region(name, label) == region
+
+
+def test_garment_that_slid_down_while_dressing_fails_slid(good):
+    d, m, fp = good
+    mesh = _mesh(d.body_vertices, d.body_faces)
+    ok = {n: 0.01 for n in d.pattern_mesh.panel_names}
+    assert measure_drape(d.vertices, m, mesh, body_face_part=fp, dress_drops=ok).passed
+    fell = dict(ok, back=0.15)  # the back panel sank 15 cm while the garment was put on
+    r = measure_drape(d.vertices, m, mesh, body_face_part=fp, dress_drops=fell)
+    assert set(r.failed) == {"slid"} and r.dress_drop_max_mm == pytest.approx(150.0), r.summary()
+    # simulate measures it: the good drape sank by its slack only
+    assert d.report.dress_drop_mm and d.report.dress_drop_max_mm < 30.0

@@ -13,13 +13,15 @@ import torch
 import patterns
 from unwarp.errors import UnwarpError
 
+from .conftest import coarse_gates
+
 
 @pytest.fixture(scope="session")
 def tiny_testset(tmp_path_factory):
     from unwarp.protocol import build_testset
 
     out = tmp_path_factory.mktemp("ts") / "tshirt"
-    build_testset("tshirt", out, n_poses=2, res=64, reference_resolution=0.04, progress=False)
+    build_testset("tshirt", out, n_poses=2, res=64, reference_resolution=0.04, progress=False, gates=coarse_gates())
     return out
 
 
@@ -276,7 +278,8 @@ def test_testset_build_resumes_and_refuses_other_settings(tiny_testset):
     from unwarp.protocol import build_testset, read_cases
 
     before = read_cases(tiny_testset)
-    build_testset("tshirt", tiny_testset, n_poses=2, res=64, reference_resolution=0.04, progress=False)  # no-op
+    build_testset("tshirt", tiny_testset, n_poses=2, res=64, reference_resolution=0.04, progress=False,
+                  gates=coarse_gates())  # no-op
     assert read_cases(tiny_testset) == before
     with pytest.raises(UnwarpError, match="other settings"):
         build_testset("tshirt", tiny_testset, n_poses=2, res=96, reference_resolution=0.04, progress=False)

@@ -116,7 +116,7 @@ def test_pose_ids(n: int, *, seed: int = 0, limit: int = 100_000) -> list[int]:
 
 def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, seed: int = 0, res: int | None = None,
                   reference_resolution: float | None = None, progress: bool = True, body=None,
-                  sim_config=None) -> Path:
+                  sim_config=None, gates: dict | None = None) -> Path:
     """Simulate (or resume) the reference drapes and test views of ``n_poses`` test poses. See the module docstring.
 
     Args:
@@ -124,6 +124,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         out: Test-set folder.
         n_poses: Test poses. seed: Dataset seed (poses and their split). res: Test image size (default 256).
         reference_resolution: Reference mesh edge [m] (default 1 cm; tests use coarser ones).
+        gates: The drape gates a reference drape must pass (default ``garmentsim.cloth.GATES``).
     """
     from tqdm.auto import tqdm
 
@@ -157,7 +158,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         for attempt in range(4):
             material = perturb_material(base_material, prng)
             drape = simulate(pattern, body, pose, resolution=ref_res, material=material,
-                             seed=10_000_019 + pose_id * 7 + attempt, config=sim_config)
+                             seed=10_000_019 + pose_id * 7 + attempt, config=sim_config, gates=gates)
             if drape.report.passed:
                 break
         else:

@@ -267,11 +267,15 @@ class Trainer:
             from .models import FusionConfig, HybridUnwarper
 
             h = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
-            src = next((s for s in ("finetune", "mapper") if self.ckpt_path(s).is_file()
-                        and self.done(s)), None)
-            if src is None:
+            done = [s for s in ("finetune", "mapper") if self.ckpt_path(s).is_file() and self.done(s)]
+            if not done:
                 raise UnwarpError(f"stage 'hybrid' needs the staged unwarper finished first (in {self.out})")
-            ck = load_checkpoint(self.ckpt_path(src))
+            cks = {s: load_checkpoint(self.ckpt_path(s)) for s in done}
+            # the ablation decides: the fine-tuned unwarper only if its final training SSIM is not below the
+            # mapper's (at lr 1e-3 fine-tuning diverged on the GPU runs of docs/results.md)
+            src = max(done, key=lambda s: (cks[s]["metrics"].get("ssim", 0.0), s == "finetune"))
+            ck = cks[src]
+            self.hybrid_base = src
             h.unwarper.load_state_dict({k: v.float() for k, v in ck["model"].items()})
             return h
         m = TextureUnwarper(self.mcfg)
@@ -437,6 +441,8 @@ class Trainer:
                        device=str(self.device), model=model.state_dict(),
                        optimizer=opt.state_dict() if step < total else None,
                        scheduler=sched.state_dict() if step < total else None, ranks=self.dist.world)
+        if stage == HYBRID:
+            payload["hybrid_base"] = getattr(self, "hybrid_base", None)  # which unwarper stage it fuses
         save_checkpoint(path, payload)
         self._barrier()
 

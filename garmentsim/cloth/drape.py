@@ -140,6 +140,17 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False, unit="frame")
 
 
+def panel_drops(placed: np.ndarray, dressed: np.ndarray, pattern_mesh) -> dict[str, float]:
+    """Per panel, how far [m] it sank while dressing: the median of ``placed z - dressed z`` over its vertices
+    (positions (V, 3) [m] before and after the dress phase, in the rest pose). A garment that is worn sinks by its
+    slack; one that slides off the shoulders or falls off the waist sinks by tens of centimeters."""
+    out = {}
+    for pid, name in enumerate(pattern_mesh.panel_names):
+        sel = pattern_mesh.vertex_panel == pid
+        out[name] = float(np.median(placed[sel, 2] - dressed[sel, 2])) if sel.any() else 0.0
+    return out
+
+
 def open_seam_particles(model, seam_pairs: np.ndarray, gaps: np.ndarray, limit: float) -> np.ndarray:
     """(V,) bool: the particles of every seam group with a pair more than ``limit`` [m] apart (``gaps`` (S,) [m]):
     such a seam did not close, and welding it would hide that (the weld would snap it shut)."""
@@ -245,6 +256,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(seam) else 0.0)
     dress_max = max(cfg.dress_max_s, dress_min)
     run_phase("dress", int(round(dress_max * cfg.fps)), int(round(dress_min * cfg.fps)), dress_frame)
+    drops = panel_drops(positions, state.particle_q.numpy(), pm)  # did it stay where it was put on?
     solver.hold_attachments(False)
     solver.set_friction(model.material.friction)
     solver.rebuild_cloth_bvh(state)  # the dressed shape is far from the flat placement the BVH was built on
@@ -278,7 +290,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     body_v = collider.points.numpy().astype(np.float64)
     t0 = time.perf_counter()
     rep = measure_drape(q, model, collider.full, body_face_part=body_face_parts(body), weld_gaps=weld["gaps"],
-                        gates=gates)
+                        dress_drops=drops, gates=gates)
     rep.frames, rep.wall_time_s, rep.static = report.frames, report.wall_time_s, report.static
     rep.wall_time_s["report"] = time.perf_counter() - t0
     from .. import __version__

@@ -18,6 +18,8 @@ be bad, one defect each):
   name) names: torso panels around the torso, sleeves around their arm, legs around their leg, a hood behind the
   head.
 - ``inside_out``: no panel faces the body with its outside.
+- ``slid``: no panel sank more than 8 cm while the garment was put on in the rest pose (a top sliding off the
+  shoulders, a hood falling onto a shoulder, a skirt falling off the waist).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ GATES = {
     "self_intersection": ("self_intersections_per_kedge", 10.3),
     "placement": ("misplaced_panel_count", 0),
     "inside_out": ("inside_out_panel_count", 0),
+    "slid": ("dress_drop_max_mm", 80.0),
 }
 #: An edge stretched above this counts in :attr:`DrapeReport.overstretched_edges`.
 OVERSTRETCH = 0.20
@@ -112,6 +115,8 @@ class DrapeReport:
             nearest its own limb (``on_own``), and the area fraction of its faces facing away from the body
             (``outward``).
         misplaced_panels, inside_out_panels: names of the panels failing those checks (and their counts, gated).
+        dress_drop_mm: per panel, how far it sank while dressing (median over its vertices; ``nan``: not
+            measured). dress_drop_max_mm: the largest of them (gated).
         finite: no NaN or inf in the positions.
         frames, wall_time_s: per phase (dress, pose, settle).
         static: per phase, whether it ended static (True) or at its frame cap.
@@ -141,6 +146,8 @@ class DrapeReport:
     inside_out_panels: list = field(default_factory=list)
     misplaced_panel_count: int = 0
     inside_out_panel_count: int = 0
+    dress_drop_mm: dict = field(default_factory=dict)
+    dress_drop_max_mm: float = 0.0
     finite: bool = True
     frames: dict = field(default_factory=dict)
     wall_time_s: dict = field(default_factory=dict)
@@ -172,6 +179,9 @@ class DrapeReport:
             s += f", misplaced: {', '.join(self.misplaced_panels)}"
         if self.inside_out_panels:
             s += f", inside out: {', '.join(self.inside_out_panels)}"
+        if self.dress_drop_mm:
+            worst = max(self.dress_drop_mm, key=self.dress_drop_mm.get)
+            s += f", sank {self.dress_drop_max_mm / 10:.1f} cm dressing ({worst})"
         return s + (f"; FAILED: {', '.join(self.failed)}" if self.failed else "; passes the gates")
 
 
@@ -223,7 +233,8 @@ def check_panels(q: np.ndarray, pattern_mesh, faces: np.ndarray, vertex_part: np
 
 
 def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray | None = None,
-                  weld_gaps: np.ndarray | None = None, gates: dict | None = None) -> DrapeReport:
+                  weld_gaps: np.ndarray | None = None, dress_drops: dict | None = None,
+                  gates: dict | None = None) -> DrapeReport:
     """Measure a drape against its gates.
 
     Args:
@@ -233,6 +244,7 @@ def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray
         body_face_part: (F_body,) index into ``garmentsim.body.PART_NAMES`` of each body face; without it the
             placement gate is not measured (a static mesh body has no parts).
         weld_gaps: (S,) seam-pair gaps [m] when the weld engaged (:func:`seam_gaps`), if the drape welded.
+        dress_drops: Per panel, how far [m] it sank while dressing (``garmentsim.cloth.drape.panel_drops``).
         gates: Gate limits (default :data:`GATES`).
     """
     from ..body.body import PART_NAMES
@@ -315,6 +327,9 @@ def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray
                 rep.misplaced_panels.append(name)
         if rec["outward"] < OUTWARD_FRACTION:
             rep.inside_out_panels.append(name)
+    if dress_drops:
+        rep.dress_drop_mm = {k: v * 1000.0 for k, v in dress_drops.items()}
+        rep.dress_drop_max_mm = max(rep.dress_drop_mm.values())
     rep.misplaced_panel_count = len(rep.misplaced_panels)
     rep.inside_out_panel_count = len(rep.inside_out_panels)
     rep.failed = [name for name, (attr, limit) in gates.items() if getattr(rep, attr) > limit]
