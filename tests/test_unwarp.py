@@ -215,6 +215,11 @@ def test_smoke_training_lowers_loss_and_resumes_exactly(tiny_dataset, tmp_path):
     # the later stages run from the finished one
     full.run(["image", "mapper", "finetune"])
     assert full.done("finetune")
+    # the hybrid fuses whichever unwarper ended with the better training SSIM, and says which
+    full.run(["hybrid"])
+    hy = load_checkpoint(full.ckpt_path("hybrid"))
+    ssim = {s: load_checkpoint(full.ckpt_path(s))["metrics"]["ssim"] for s in ("mapper", "finetune")}
+    assert hy["hybrid_base"] == max(ssim, key=lambda s: (ssim[s], s == "finetune"))
     # shipped-style fp16 weights predict through the CLI: an RGBA image (alpha = garment) -> atlas PNG
     from PIL import Image
 
