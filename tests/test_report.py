@@ -54,6 +54,7 @@ def test_good_drape_passes_every_gate(good):
     r = _measure(good)
     assert r.passed, r.summary()
     assert r.edge_count == len(good[1].edges) and not r.misplaced_panels and not r.inside_out_panels
+    assert r.body_crossing_edges == 0  # the body offset covers the 3 cm edges' sagitta (docs/drape.md)
     assert set(r.panels) == set(good[0].pattern_mesh.panel_names)
 
 
@@ -203,3 +204,17 @@ def test_garment_that_slid_down_while_dressing_fails_slid(good):
     assert set(r.failed) == {"slid"} and r.dress_drop_max_mm == pytest.approx(150.0), r.summary()
     # simulate measures it: the good drape sank by its slack only
     assert d.report.dress_drop_mm and d.report.dress_drop_max_mm < 30.0
+
+
+def test_body_offset_covers_the_edge_sagitta():
+    # 4 mm (the fabric) at 2 cm edges and finer, more on coarser meshes, capped at 1.5 x the thickness
+    from garmentsim.cloth.solver import body_offset
+
+    body = Body.default()
+    import patterns
+
+    off = {}
+    for res in (0.02, 0.03, 0.05):
+        pm = patterns.mesh_pattern(patterns.load("tshirt"), res)
+        off[res] = body_offset(GarmentBuilder(pm, body).finalize("cpu"))
+    assert off[0.02] == pytest.approx(0.004) and 0.0045 < off[0.03] < 0.0058 and off[0.05] == pytest.approx(0.006)
