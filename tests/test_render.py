@@ -159,10 +159,13 @@ def test_export_obj_glb_and_cli(drape, tmp_path, capsys):
     assert [p.suffix for p in outs] == [".obj", ".mtl", ".png", ".obj"]
     assert "map_Kd shirt.png" in (tmp_path / "shirt.mtl").read_text()
     m = trimesh.load(tmp_path / "shirt.obj", process=False)
-    assert hasattr(m.visual, "uv") and len(m.visual.uv) > 0
+    # the file's UVs are the drape's (the atlas = pattern coordinates), vertex for vertex, v up as OBJ has it
+    np.testing.assert_allclose(m.visual.uv, drape.uv, atol=1e-6)
+    np.testing.assert_allclose(m.vertices, drape.vertices, atol=1e-6)
     export(drape, tmp_path / "shirt.glb")
-    g = trimesh.load(tmp_path / "shirt.glb", force="mesh")
+    g = trimesh.load(tmp_path / "shirt.glb", force="mesh", process=False)
     assert len(g.faces) == len(drape.faces)
+    np.testing.assert_allclose(g.visual.uv, drape.uv, atol=1e-6)  # trimesh flips glTF's top-left v back
     f = drape.save(tmp_path / "d.npz")
     assert main(["render", str(f), "--out", str(tmp_path / "r.png"), "--res", "64", "--texture", "stripes"]) == 0
     assert main(["export", str(f), "--out", str(tmp_path / "shirt.obj")]) == 2  # exists, no --force
