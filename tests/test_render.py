@@ -34,6 +34,29 @@ def _quad_uv_exact(device):
     assert np.isnan(c.uv[~inside]).all()
 
 
+def _seam_pixels_never_blend_panels(device):
+    # two panels meeting along x = 0 with disjoint UV ranges (u in [0, 0.4] and [0.6, 1]); with 3x3 supersampling
+    # the pixels on the seam see both: each must take one panel's UV, never a blend of the two
+    left = np.array([[-0.5, -0.5, 0], [0.0, -0.5, 0], [0.0, 0.5, 0], [-0.5, 0.5, 0.0]])
+    right = left + [0.5, 0.0, 0.0]
+    v = np.concatenate([left, right])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    uv = np.concatenate([np.c_[(left[:, 0] + 0.5) * 0.8, left[:, 1] + 0.5], np.c_[0.6 + right[:, 0] * 0.8,
+                                                                                  right[:, 1] + 0.5]])
+    scene = Scene(*FAR_BODY, [(v, f, uv, np.repeat([0, 1], 4))], device=device)
+    cam = Camera((0.0067, 0.0, 2.0), (0.0067, 0.0, 0.0), (0, 1, 0), 35.0, 63, 47)  # the seam crosses pixel interiors
+    c = render_correspondence(scene, cam, supersample=3, ao_rays=0)
+    u = c.uv[c.garment_mask][:, 0]
+    assert len(u) > 500
+    assert not ((u > 0.4 + 1e-5) & (u < 0.6 - 1e-5)).any(), np.sort(u[(u > 0.4) & (u < 0.6)])[:5]
+    # the seam really crosses pixels: some covered pixels have their centre within half a pixel of x = 0
+    d = cam.pixel_rays()
+    hit_x = cam.eye[0] + (-2.0 / d[..., 2]) * d[..., 0]
+    half_px = 2.0 * np.tan(np.deg2rad(35.0) / 2) / 47
+    straddle = c.garment_mask & (np.abs(hit_x) < half_px * 0.9)
+    assert straddle.sum() >= 20
+
+
 def _sphere_mask_depth_analytic(device):
     import trimesh
 
@@ -57,7 +80,7 @@ def _sphere_mask_depth_analytic(device):
     assert not c.garment_mask.any()
 
 
-for _f in (_quad_uv_exact, _sphere_mask_depth_analytic):
+for _f in (_quad_uv_exact, _seam_pixels_never_blend_panels, _sphere_mask_depth_analytic):
     add_device_tests(globals(), _f, "test" + _f.__name__)
 
 
