@@ -185,8 +185,21 @@ def _sphere_drop(device, tmp_path):
     assert q[:, 2].min() < q[center, 2] - 0.1  # the rest drapes down around it
 
 
+def _simulate_default_protocol(device):
+    # the whole protocol (dress, pose, settle, report) on the device, with the default SimConfig: the dress phase
+    # stops between its 1 s minimum and 3 s cap (60-180 frames), and before the cap only once it is static; on a
+    # GPU machine the _cuda_0 variant runs the whole drape with graph capture
+    d = simulate("tshirt", Body.default(), "walk", resolution=0.05, device=device)
+    r = d.report  # a 5 cm mesh is too coarse for the strain gates in "walk": they are not this test's subject
+    assert r.finite and r.penetration_max_mm < 10.0 and r.seam_gap_max_mm < 3.0, r.summary()
+    assert 60 <= r.frames["dress"] <= 180
+    assert r.static["dress"] or r.frames["dress"] == 180
+    cfg = SimConfig()
+    assert r.frames["pose"] == round(cfg.pose_s * cfg.fps) and d.meta["device"] == str(wp.get_device(device))
+
+
 for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_body_push_out, _kernel_cloth_contacts,
-           _kernel_finish_substep, _kernel_count_moving, _sphere_drop):
+           _kernel_finish_substep, _kernel_count_moving, _sphere_drop, _simulate_default_protocol):
     add_device_tests(globals(), _f, "test" + _f.__name__)
 
 
