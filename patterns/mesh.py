@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import PatternError
+from .geometry import polygon_area
 from .spec import Pattern
 
 DEFAULT_RESOLUTION = 0.015  # m, target edge length
@@ -28,12 +29,6 @@ def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, 
         ka, kb = (s.a.panel, s.a.edge), (s.b.panel, s.b.edge)
         counts[ka] = counts[kb] = max(counts[ka], counts[kb])
     return counts
-
-
-def _signed_area(poly: np.ndarray) -> float:
-    """Shoelace area [m^2] of a closed 2D polygon (N, 2): positive counter-clockwise."""
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def triangulate_polygon(boundary: np.ndarray, max_area: float,
@@ -171,7 +166,7 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
         bnd = np.concatenate(loop)
         nb = len(bnd)
         v, f = triangulate_polygon(bnd, max_area, min_angle)
-        if _signed_area(bnd) < 0:  # a clockwise outline (GarmentCode's back panels) is seen from its outside
+        if polygon_area(bnd) < 0:  # a clockwise outline (GarmentCode's back panels) is seen from its outside
             f = f[:, ::-1]  # from local -z: its triangles face that way
         for k in range(len(p.edges)):
             n = counts[(p.name, k)]

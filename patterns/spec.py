@@ -119,9 +119,7 @@ class Panel:
     def normal(self) -> np.ndarray:
         """World-space normal (3,) of the panel's outside: local +z for a counter-clockwise outline, local -z for a
         clockwise one (GarmentCode draws back panels mirrored instead of rotating them)."""
-        v = self.vertices
-        area = 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
-        return self.rotation[:, 2] * (1.0 if area >= 0 else -1.0)
+        return self.rotation[:, 2] * (1.0 if geometry.polygon_area(self.vertices) >= 0 else -1.0)
 
 
 @dataclass(frozen=True)

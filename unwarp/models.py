@@ -296,13 +296,10 @@ class DirectUNet(nn.Module):
 
 
 def unwarper_config(image_res: int = 128, atlas_res: int = 128, *, widths=(16, 32, 64, 128), latent_ch: int = 32,
-                    flat_dim: int = 0, mapper_width: int = 256, mapper_depth: int = 4,
-                    chroma_gain: float = 1.0) -> UnwarperConfig:
+                    flat_dim: int = 0, mapper_width: int = 256, mapper_depth: int = 4) -> UnwarperConfig:
     """A consistent config: both autoencoders, and a mapper between their latents."""
-    img = AEConfig(in_ch=4, out_ch=3, res=image_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim,
-                   chroma_gain=chroma_gain)
-    tex = AEConfig(in_ch=3, out_ch=3, res=atlas_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim,
-                   chroma_gain=chroma_gain)
+    img = AEConfig(in_ch=4, out_ch=3, res=image_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim)
+    tex = AEConfig(in_ch=3, out_ch=3, res=atlas_res, widths=tuple(widths), latent_ch=latent_ch, flat_dim=flat_dim)
     mp = MapperConfig(in_ch=latent_ch, out_ch=latent_ch, in_res=img.latent_res, out_res=tex.latent_res,
                       width=mapper_width, depth=mapper_depth, flat_in=flat_dim, flat_out=flat_dim)
     return UnwarperConfig(img, tex, mp)

@@ -63,7 +63,6 @@ class TrainConfig:
         texture_pool: Textures generated once and reused (0: a new texture for every pair); see
             :class:`unwarp.data.PairSynthesizer`.
         amp: bf16 autocast of the models' forward passes on CUDA (the losses stay fp32); ignored on the CPU.
-        chroma_gain: The models' colour gain (:class:`unwarp.models.AEConfig`).
     """
 
     image_res: int = 128
@@ -82,12 +81,10 @@ class TrainConfig:
     hybrid_steps: int = 400
     texture_pool: int = 0
     amp: bool = False
-    chroma_gain: float = 1.0
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
-                               flat_dim=self.flat_dim, mapper_width=self.mapper_width, mapper_depth=self.mapper_depth,
-                               chroma_gain=self.chroma_gain)
+                               flat_dim=self.flat_dim, mapper_width=self.mapper_width, mapper_depth=self.mapper_depth)
 
     def stage_steps(self, stage: str) -> int:
         if stage == HYBRID:
@@ -603,14 +600,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="plan the step counts to fill this much device time (timed here; kept in plan.json)")
     p.add_argument("--pool", type=int, default=None, help="override the recipe's texture pool (0: fresh textures)")
-    p.add_argument("--chroma-gain", type=float, default=None, help="override the models' colour gain (1: plain RGB)")
 
 
 def run_from_args(a) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
-                         chroma_gain=a.chroma_gain, **parse_steps(a.steps, "smoke" if a.smoke else a.config))
+                         **parse_steps(a.steps, "smoke" if a.smoke else a.config))
     dist, device = init_distributed(a.device)
     tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist)
     if a.budget_minutes:

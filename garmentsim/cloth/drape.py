@@ -243,10 +243,11 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         solver.set_gravity(0.0 if closing else 1.0)
         if len(seam):
             solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
+            refuse = None
             if not closing and weld["gaps"] is None:  # the weld engages: what did physics achieve?
-                weld["gaps"] = gaps = seam_gaps(state.particle_q.numpy(), seam)
-                solver.weld_seams(True, refuse=open_seam_particles(model, seam, gaps, gap_limit))
-            solver.weld_seams(not closing)
+                weld["gaps"] = seam_gaps(state.particle_q.numpy(), seam)
+                refuse = open_seam_particles(model, seam, weld["gaps"], gap_limit)
+            solver.weld_seams(not closing, refuse=refuse)
         solver.hold_attachments(t < cfg.hold_s)
         solver.set_friction(cfg.dress_friction if closing else model.material.friction)
         collider.hold_still()
