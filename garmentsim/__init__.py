@@ -8,8 +8,8 @@ __version__ = "0.1.0"
 
 from . import render  # noqa: E402 (garmentsim.render.photo / export)
 from .body import Body, Pose, named_pose, sample_pose  # noqa: E402
-from .cloth import Drape, DrapeReport, simulate  # noqa: E402
+from .cloth import Drape, DrapeReport, simulate, simulate_many  # noqa: E402
 from .errors import BodyError, SimulationError  # noqa: E402
 
 __all__ = ["Body", "BodyError", "Drape", "DrapeReport", "Pose", "SimulationError", "__version__", "named_pose",
-           "render", "sample_pose", "simulate"]
+           "render", "sample_pose", "simulate", "simulate_many"]

@@ -70,10 +70,11 @@ def _kernel_distance_constraint(device):
     rest = wp.array(np.array([0.2], np.float32), dtype=wp.float32, device=device)
     comp = wp.zeros(1, dtype=wp.float32, device=device)
     seam = wp.zeros(1, dtype=wp.int32, device=device)
-    ctrl = wp.ones(K.CTRL_SIZE, dtype=wp.float32, device=device)
+    ctrl = wp.ones((1, K.CTRL_SIZE), dtype=wp.float32, device=device)
+    smp = wp.zeros(2, dtype=wp.int32, device=device)
     lam = wp.zeros(1, dtype=wp.float32, device=device)
     corr = wp.zeros(1, dtype=wp.vec3, device=device)
-    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, ctrl, 1, 1e-3],
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
               outputs=[lam, corr], device=device)
     off = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
     adj = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
@@ -85,8 +86,10 @@ def _kernel_distance_constraint(device):
     np.testing.assert_allclose(x.mean(0), [0.15, 0, 0], atol=1e-6)  # equal masses move equally
     # a seam constraint's rest length (its initial gap) is scaled by the control value
     seam.fill_(1)
-    ctrl.assign(np.array([1, 0.5, 0, 0, 0, 0, 0, 0], np.float32))
-    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, ctrl, 1, 1e-3],
+    c = np.zeros((1, K.CTRL_SIZE), np.float32)
+    c[0, K.CTRL_GRAVITY], c[0, K.CTRL_SEAM] = 1, 0.5
+    ctrl.assign(c)
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
               outputs=[lam, corr], device=device)
     wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, wp.ones(2, dtype=wp.float32, device=device),
                                                              off, adj, corr, 1.0], outputs=[out], device=device)
@@ -102,16 +105,18 @@ def _kernel_body_push_out(device, tmp_path):
     w = wp.ones(3, dtype=wp.float32, device=device)
     g = wp.zeros(3, dtype=wp.int32, device=device)
     cp, cn, cd = (wp.zeros(3, dtype=wp.vec3, device=device) for _ in range(3))
-    wp.launch(K.find_body_contacts, dim=3, inputs=[q, w, g, col.mesh_ids, col.disp, 0.05], outputs=[cp, cn, cd],
+    wp.launch(K.find_body_contacts, dim=3, inputs=[q, w, g, g, col.mesh_ids, col.disp, 0.05], outputs=[cp, cn, cd],
               device=device)
     n = cn.numpy()
     assert np.linalg.norm(n[1]) == 0.0  # nothing within the search radius
     np.testing.assert_allclose(n[0], [0, 0, 1], atol=0.05)  # outward normal of the point inside
     cand = wp.full((3, 2), -1, dtype=wp.int32, device=device)
-    ctrl = wp.zeros(K.CTRL_SIZE, dtype=wp.float32, device=device)
+    c = np.zeros((1, K.CTRL_SIZE), np.float32)
+    c[0, K.CTRL_THICKNESS] = c[0, K.CTRL_BODY_OFFSET] = 0.004
+    ctrl = wp.array(c, dtype=wp.float32, device=device)
     out = wp.zeros_like(q)
     tri = wp.zeros((1, 3), dtype=wp.int32, device=device)
-    wp.launch(K.resolve_contacts, dim=3, inputs=[q, q, w, tri, cand, 0.004, cp, cn, cd, 0.004, ctrl],
+    wp.launch(K.resolve_contacts, dim=3, inputs=[q, q, w, g, tri, cand, cp, cn, cd, ctrl],
               outputs=[out], device=device)
     r = np.linalg.norm(out.numpy(), axis=1)
     assert r[0] >= 0.25 - 0.002 + 0.004 - 1e-3 and r[2] >= 0.25 - 0.002 + 0.004 - 1e-3  # pushed out (+thickness)
@@ -130,13 +135,19 @@ def _kernel_cloth_contacts(device):
     off = wp.zeros(6, dtype=wp.int32, device=device)  # no exclusions
     ex = wp.zeros(1, dtype=wp.int32, device=device)
     cand = wp.zeros((5, 3), dtype=wp.int32, device=device)
-    wp.launch(K.find_cloth_contacts, dim=5, inputs=[q, w, mid, tri, off, ex, 0.01], outputs=[cand], device=device)
+    smp = wp.zeros(5, dtype=wp.int32, device=device)
+    c = np.zeros((1, K.CTRL_SIZE), np.float32)
+    c[0, K.CTRL_CLOTH_RADIUS] = 0.01
+    c[0, K.CTRL_THICKNESS] = c[0, K.CTRL_BODY_OFFSET] = 0.004
+    ctrl = wp.array(c, dtype=wp.float32, device=device)
+    f0 = wp.zeros(1, dtype=wp.int32, device=device)
+    wp.launch(K.find_cloth_contacts, dim=5, inputs=[q, w, smp, mid, f0, tri, off, ex, ctrl], outputs=[cand],
+              device=device)
     c = cand.numpy()
     assert c[3].tolist() == [0, -1, -1] and (c[4] == -1).all() and (c[0] == -1).all()  # own triangle skipped
     zero = wp.zeros(5, dtype=wp.vec3, device=device)
     out = wp.zeros_like(q)
-    ctrl = wp.zeros(K.CTRL_SIZE, dtype=wp.float32, device=device)
-    wp.launch(K.resolve_contacts, dim=5, inputs=[q, q, w, tri, cand, 0.004, zero, zero, zero, 0.004, ctrl],
+    wp.launch(K.resolve_contacts, dim=5, inputs=[q, q, w, smp, tri, cand, zero, zero, zero, ctrl],
               outputs=[out], device=device)
     assert out.numpy()[3, 2] == pytest.approx(0.0035, abs=1e-6)
 
@@ -147,23 +158,37 @@ def _kernel_finish_substep(device):
     off = wp.array(np.array([0, 3], np.int32), dtype=wp.int32, device=device)
     mem = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
     hold = wp.array(np.array([np.nan, np.nan, np.nan, 4.0], np.float32), dtype=wp.float32, device=device)
-    ctrl = wp.array(np.array([0, 0, 1, 1, 0, 0, 0, 0], np.float32), dtype=wp.float32, device=device)  # weld, hold
+    c = np.zeros((2, K.CTRL_SIZE), np.float32)
+    c[:, [K.CTRL_WELD, K.CTRL_HOLD, K.CTRL_ACTIVE]] = 1  # weld, hold, active
+    ctrl = wp.array(c, dtype=wp.float32, device=device)
+    smp = wp.zeros(4, dtype=wp.int32, device=device)
     prev = wp.zeros_like(q)
     out, vel = wp.zeros_like(q), wp.zeros_like(q)
-    wp.launch(K.finish_substep, dim=4, inputs=[q, prev, grp, off, mem, hold, ctrl, 0.5, 100.0], outputs=[out, vel],
-              device=device)
+    wp.launch(K.finish_substep, dim=4, inputs=[q, prev, smp, grp, off, mem, hold, ctrl, 0.5, 100.0],
+              outputs=[out, vel], device=device)
     x = out.numpy()
     np.testing.assert_allclose(x[:3], np.tile([1 / 3, 2 / 3, 0], (3, 1)), atol=1e-6)
     np.testing.assert_allclose(x[3], [5, 5, 4])
     np.testing.assert_allclose(vel.numpy(), x / 0.5, atol=1e-5)
+    # a frozen sample (particles 2 and 3 in sample 1) goes back to its substep start, at rest; sample 0 moves on
+    smp.assign(np.array([0, 0, 1, 1], np.int32))
+    c[1, K.CTRL_ACTIVE] = 0
+    ctrl.assign(c)
+    prev.assign(np.array([[0, 0, 1], [1, 0, 1], [0, 2, 1], [5, 5, 1]], np.float32))
+    wp.launch(K.finish_substep, dim=4, inputs=[q, prev, smp, grp, off, mem, hold, ctrl, 0.5, 100.0],
+              outputs=[out, vel], device=device)
+    np.testing.assert_array_equal(out.numpy()[2:], prev.numpy()[2:])
+    np.testing.assert_array_equal(vel.numpy()[2:], 0)
+    assert np.abs(out.numpy()[:2] - prev.numpy()[:2]).max() > 0.5
 
 
 def _kernel_count_moving(device):
     q = wp.array(np.array([[0, 0, 0], [1, 0, 0], [np.nan, 0, 0]], np.float32), dtype=wp.vec3, device=device)
     ref = wp.array(np.array([[0, 0, 0.002], [1, 0, 0], [0, 0, 0]], np.float32), dtype=wp.vec3, device=device)
-    counts = wp.zeros(2, dtype=wp.int32, device=device)
-    wp.launch(K.count_moving, dim=3, inputs=[q, ref, 1e-3], outputs=[counts], device=device)
-    assert counts.numpy().tolist() == [2, 1]  # the moved one and the NaN one; one NaN
+    counts = wp.zeros((2, 2), dtype=wp.int32, device=device)
+    smp = wp.array(np.array([0, 1, 1], np.int32), dtype=wp.int32, device=device)
+    wp.launch(K.count_moving, dim=3, inputs=[q, ref, smp, 1e-3], outputs=[counts], device=device)
+    assert counts.numpy().tolist() == [[1, 0], [1, 1]]  # per sample: the moved one; the NaN one (moved, non-finite)
     assert np.array_equal(ref.numpy()[:2], q.numpy()[:2])
 
 

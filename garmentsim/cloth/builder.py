@@ -9,7 +9,7 @@ import warp as wp
 
 from ..errors import SimulationError
 from .materials import Material, get_material
-from .model import BEND, SEAM, STRETCH, ClothModel
+from .model import BEND, SEAM, STRETCH, ClothModel, constraint_adjacency
 
 SEAM_COMPLIANCE = 1.0e-6  # m/N: seams are nearly rigid once closed
 
@@ -153,13 +153,7 @@ class GarmentBuilder:
         order = np.lexsort((np.arange(len(ci)), colors))
         ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
         color_offsets = [0] + [int(o) for o in np.flatnonzero(np.diff(colors)) + 1] + [len(ci)]
-        # particle -> constraint adjacency for the Jacobi gather: 2c (first particle) or 2c + 1 (second)
-        ends = np.concatenate([ci, cj])
-        code = np.concatenate([2 * np.arange(len(ci)), 2 * np.arange(len(ci)) + 1])
-        order = np.lexsort((code, ends))
-        adj = code[order]
-        con_count = np.bincount(ends, minlength=n)
-        adj_off = np.concatenate([[0], np.cumsum(con_count)])
+        adj_off, adj = constraint_adjacency(ci, cj, n)  # the Jacobi gather: 2c (first particle) or 2c + 1 (second)
         groups, group_names = collision_groups(pm)
         ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
         weld, w_off, w_mem = seam_groups(seams, n)
@@ -187,6 +181,9 @@ class GarmentBuilder:
             excl_offsets=arr(ex_off, wp.int32), excl_faces=arr(ex_f, wp.int32),
             attachment=arr(att, wp.int32),
             weld_group=arr(weld, wp.int32), weld_offsets=arr(w_off, wp.int32), weld_members=arr(w_mem, wp.int32),
+            particle_sample=arr(np.zeros(n, np.int32), wp.int32),
+            sample_face_offset=arr(np.zeros(1, np.int32), wp.int32),
+            sample_particles=[0, n], sample_faces=[0, len(faces)], sample_materials=[mat],
             color_offsets=color_offsets,
             group_names=group_names, edges=edges, edge_rest=e_rest, faces=faces, seam_pairs_np=seams,
             attachment_np=att.astype(np.int64),

@@ -17,6 +17,7 @@ from ..body.pose import as_pose
 from ..errors import SimulationError
 from .builder import GarmentBuilder
 from .materials import Material
+from .model import concatenate_models
 from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
 from .solver import BodyCollider, ClothSolver
 
@@ -182,124 +183,225 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         progress: Show a tqdm bar per phase.
 
     Returns:
-        The drape; ``drape.report.failed`` names the failed gates (never silently bad).
+        The drape; ``drape.report.failed`` names the failed gates (never silently bad). It is the same, bit for bit,
+        as this sample's drape in any batch of :func:`simulate_many` on the same device.
     """
-    import patterns
+    return simulate_many([dict(garment=garment, pose=pose, seed=seed, material=material)], body,
+                         resolution=resolution, device=device, config=config, gates=gates, progress=progress)[0]
 
+
+class _Sample:
+    """One garment of a batch and its own protocol: dress, pose, settle, each phase ending on its own frame (static,
+    or its length); the batch steps every sample at once and asks each what to set before the next frame."""
+
+    PHASES = ("dress", "pose", "settle")
+
+    def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig, cache: dict):
+        import patterns
+
+        from .fit import fit_placement
+
+        self.index, self.body, self.cfg = index, body, cfg
+        self.pose = as_pose(job.get("pose", "walk")).clamped()
+        self.seed = int(job.get("seed", 0))
+        self.pattern = patterns.load(job.get("garment", "tshirt"))
+        key = (self.pattern.content_hash(), float(resolution), id(body))
+        if key not in cache:  # meshing and the fit are the same for every pose of a garment on a body
+            pm = patterns.mesh_pattern(self.pattern, resolution)
+            cache[key] = (pm, fit_placement(pm, body))
+        self.pm, placed = cache[key]
+        rng = np.random.default_rng(self.seed)
+        self.positions = placed + rng.normal(scale=1e-4, size=placed.shape)
+        self.model = GarmentBuilder(self.pm, body, material=job.get("material"), positions=self.positions).finalize(dev)
+        self.seam = self.model.seam_pairs_np
+        self.report = DrapeReport()
+        self.weld_gaps = None
+        self.drops = None
+        self.phase = -1
+        self.done = False
+        n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and self.pose.joints else 0
+        self.n_pose = n_pose
+        if n_pose:  # every frame's rotations and bone transforms in one batched call
+            from ..body.pose import slerp_rotations
+
+            fractions = [_smoothstep((k + 1) / n_pose) for k in range(n_pose)]
+            self.pose_rots = slerp_rotations(body.joint_rotations(None), body.joint_rotations(self.pose),
+                                             np.asarray(fractions))
+            self.pose_transforms = body.bone_transforms(self.pose_rots)
+            self.skinner = body.skinner(dev)
+        self.dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(self.seam) else 0.0)
+        self.dress_max = max(cfg.dress_max_s, self.dress_min)
+
+    def bind(self, batch) -> None:
+        self.batch = batch
+        self.a, self.b = batch.model.sample_particles[self.index], batch.model.sample_particles[self.index + 1]
+
+    def q(self) -> np.ndarray:
+        """(V, 3) float32 current positions [m] (a copy of this sample's slice only)."""
+        return self.batch.state.particle_q[self.a:self.b].numpy()
+
+    # ------------------------------------------------------------ phases
+    def start(self, phase: int) -> None:
+        """Settings at the start of a phase (after the previous phase's last frame)."""
+        cfg, solver, s = self.cfg, self.batch.solver, self.index
+        mat = self.model.material
+        self.phase, self.k, self.calm, self.t0 = phase, 0, 0, time.perf_counter()
+        name = self.PHASES[phase]
+        if name == "dress":
+            self.limits = (int(round(self.dress_max * cfg.fps)), int(round(self.dress_min * cfg.fps)))
+            solver.set_damping(cfg.settle_damping, sample=s)
+        elif name == "pose":
+            self.limits = (self.n_pose, self.n_pose)
+            solver.set_damping(mat.damping, sample=s)
+        else:
+            self.limits = (int(round(cfg.settle_max_s * cfg.fps)), 1)
+            solver.set_damping(cfg.settle_damping, sample=s)
+            self.batch.collider.hold_still(s)
+        self.bar = _progress(self.limits[0], f"{self.pattern.name} #{s}: {name}", self.batch.progress)
+
+    def before_frame(self) -> None:
+        cfg, solver, s, k = self.cfg, self.batch.solver, self.index, self.k
+        name = self.PHASES[self.phase]
+        if name == "dress":
+            dt = 1.0 / cfg.fps
+            t = (k + 1) * dt
+            closing = len(self.seam) and t < cfg.seam_close_s + cfg.weld_after_s
+            solver.set_gravity(0.0 if closing else 1.0, sample=s)
+            if len(self.seam):
+                solver.set_seam_scale(1.0 - t / cfg.seam_close_s, sample=s)
+                refuse = None
+                if not closing and self.weld_gaps is None:  # the weld engages: what did physics achieve?
+                    self.weld_gaps = seam_gaps(self.q(), self.seam)
+                    refuse = open_seam_particles(self.model, self.seam, self.weld_gaps, self.batch.gap_limit)
+                solver.weld_seams(not closing, refuse=refuse, sample=s)
+            solver.hold_attachments(t < cfg.hold_s, sample=s)
+            solver.set_friction(cfg.dress_friction if closing else self.model.material.friction, sample=s)
+            self.batch.collider.hold_still(s)
+        elif name == "pose":
+            verts = self.skinner.skin(self.pose_transforms[k], rotations=self.pose_rots[k])
+            self.batch.collider.move_to(verts, cfg.substeps, sample=s)
+
+    def after_frame(self, moving: int, bad: int) -> None:
+        """Count the frame; end the phase when it is static (past its minimum) or at its length, or on a blow-up."""
+        self.k += 1
+        self.bar.update(1)
+        max_frames, min_frames = self.limits
+        allowed = int(0.01 * self.model.particle_count)  # "static": 99th percentile of displacement below tol
+        static = False
+        if not bad:
+            self.calm = self.calm + 1 if moving <= allowed else 0
+            static = self.k >= min_frames and self.calm >= self.cfg.static_frames
+        if bad or static or self.k >= max_frames:
+            self.finish_phase(static)
+
+    def finish_phase(self, static: bool) -> None:
+        name = self.PHASES[self.phase]
+        self.bar.close()
+        self.report.frames[name] = self.k
+        self.report.wall_time_s[name] = time.perf_counter() - self.t0
+        self.report.static[name] = static
+        solver, s = self.batch.solver, self.index
+        if name == "dress":
+            self.drops = panel_drops(self.positions, self.q(), self.pm)  # did it stay where it was put on?
+            solver.hold_attachments(False, sample=s)
+            solver.set_friction(self.model.material.friction, sample=s)
+            solver.rebuild_cloth_bvh(sample=s)  # the dressed shape is far from the flat placement
+            self.start(1 if self.n_pose else 2)
+        elif name == "pose":
+            solver.rebuild_cloth_bvh(sample=s)
+            self.start(2)
+        else:
+            self.done = True
+            solver.set_active(False, sample=s)  # frozen: the others go on without moving it
+            self.final_q = self.q().astype(np.float64)
+            self.final_body = self.batch.collider.sample_points(s).astype(np.float64)
+
+    def drape(self, gates: dict, dev) -> Drape:
+        t0 = time.perf_counter()
+        rep = measure_drape(self.final_q, self.model, self.batch.collider.full_mesh(self.index),
+                            body_face_part=body_face_parts(self.body), weld_gaps=self.weld_gaps,
+                            dress_drops=self.drops, gates=gates)
+        rep.frames, rep.wall_time_s, rep.static = self.report.frames, self.report.wall_time_s, self.report.static
+        rep.wall_time_s["report"] = time.perf_counter() - t0
+        from .. import __version__
+
+        solver = self.batch.solver
+        meta = dict(garment=self.pattern.name, pattern_hash=self.pattern.content_hash(), device=str(dev),
+                    seed=self.seed, solver=f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps",
+                    resolution=float(self.batch.resolution), material=self.model.material.to_dict(),
+                    body=self.body.name, code_version=__version__, batch=self.batch.model.sample_count)
+        pm = self.pm
+        return Drape(vertices=self.final_q, faces=pm.faces.copy(), uv=pm.uv.copy(),
+                     vertex_panel=pm.vertex_panel.copy(), body_vertices=self.final_body,
+                     body_faces=self.body.faces.copy(), pose=self.pose, report=rep, pattern_mesh=pm, meta=meta)
+
+
+class _Batch:
+    """The shared solver, collider and state of :func:`simulate_many`."""
+
+    def __init__(self, samples: list[_Sample], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict,
+                 progress: bool):
+        self.samples, self.resolution, self.progress = samples, resolution, progress
+        self.model = concatenate_models([x.model for x in samples], dev)
+        self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
+                                  self_collision=cfg.self_collision)
+        self.collider = BodyCollider([x.body for x in samples], self.model.group_names, dev)
+        self.state = self.model.state()
+        self.gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
+        for x in samples:
+            x.bind(self)
+
+    def run(self, cfg: SimConfig) -> None:
+        dt = 1.0 / cfg.fps
+        for x in self.samples:
+            x.start(0)
+        self.solver.sample_motion(self.state, cfg.static_tol)  # reference positions for the first frame
+        while True:
+            live = [x for x in self.samples if not x.done]
+            if not live:
+                break
+            for x in live:
+                x.before_frame()
+            self.solver.step(self.state, self.state, self.collider, dt)
+            counts = self.solver.sample_motion(self.state, cfg.static_tol)
+            for x in live:
+                x.after_frame(int(counts[x.index, 0]), int(counts[x.index, 1]))
+
+
+def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: float = DEFAULT_RESOLUTION,
+                  device: str = "cpu", config: SimConfig | None = None, gates: dict | None = None,
+                  batch_size: int | None = None, progress: bool = False) -> list[Drape]:
+    """Simulate several garments at once: every sample runs the protocol of :func:`simulate` (dress, pose, settle,
+    each phase ending when that sample is static), all of them stepped together in the same kernel launches. On a GPU,
+    where a frame's cost hardly grows with the number of particles, a batch of N costs about one sample's time.
+    Each drape is bit for bit the one :func:`simulate` gives for its job on the same device.
+
+    Args:
+        jobs: One dict per sample: ``garment`` (as in :func:`simulate`, default ``"tshirt"``), ``pose`` (default
+            ``"walk"``), ``seed`` (default 0), ``material`` (default by garment). Garments may differ.
+        body: The body every sample wears its garment on (default: anny female).
+        resolution: Mesh edge length [m].
+        device: Warp device.
+        config: Protocol settings (:class:`SimConfig`).
+        gates: Gate limits (default :data:`report.GATES`).
+        batch_size: Samples stepped together (default: all); larger lists run in consecutive batches.
+        progress: tqdm bars per sample and phase.
+
+    Returns:
+        The drapes, in the order of ``jobs``.
+    """
     cfg = config or SimConfig()
     body = Body.default() if body is None else body
-    pose = as_pose(pose).clamped()
-    pattern = patterns.load(garment)
-    pm = patterns.mesh_pattern(pattern, resolution)
-    from .fit import fit_placement
-
-    positions = fit_placement(pm, body)
-    rng = np.random.default_rng(seed)
-    positions = positions + rng.normal(scale=1e-4, size=positions.shape)
-    dev = wp.get_device(device)
-    builder = GarmentBuilder(pm, body, material=material, positions=positions)
-    model = builder.finalize(dev)
-    solver = ClothSolver(model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
-                         self_collision=cfg.self_collision)
-    collider = BodyCollider(body, model.group_names, dev, vertices=body.rest_vertices)
-    state = model.state()
-    dt = 1.0 / cfg.fps
-    report = DrapeReport()
-    seam = model.seam_pairs_np
-
-    def run_phase(name: str, max_frames: int, min_frames: int, before_frame) -> None:
-        t0 = time.perf_counter()
-        solver.motion(state, cfg.static_tol)  # reference positions for the first frame
-        allowed = int(0.01 * model.particle_count)  # "static": the 99th percentile of displacement below static_tol
-        calm = 0
-        done_static = False
-        bar = _progress(max_frames, f"{pattern.name}: {name}", progress)
-        k = 0
-        for k in range(max_frames):
-            before_frame(k)
-            solver.step(state, state, collider, dt)
-            moving, bad = solver.motion(state, cfg.static_tol)
-            bar.update(1)
-            if bad:
-                break
-            calm = calm + 1 if moving <= allowed else 0
-            if k + 1 >= min_frames and calm >= cfg.static_frames:
-                done_static = True
-                break
-        bar.close()
-        wp.synchronize_device(dev)
-        report.frames[name] = k + 1
-        report.wall_time_s[name] = time.perf_counter() - t0
-        report.static[name] = done_static
-
     gates = GATES if gates is None else gates
-    gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
-    weld = {"gaps": None}
-
-    # 1. dress in the rest pose: seams close over seam_close_s, attachments held for hold_s
-    def dress_frame(k):
-        t = (k + 1) * dt
-        closing = len(seam) and t < cfg.seam_close_s + cfg.weld_after_s
-        solver.set_gravity(0.0 if closing else 1.0)
-        if len(seam):
-            solver.set_seam_scale(1.0 - t / cfg.seam_close_s)
-            refuse = None
-            if not closing and weld["gaps"] is None:  # the weld engages: what did physics achieve?
-                weld["gaps"] = seam_gaps(state.particle_q.numpy(), seam)
-                refuse = open_seam_particles(model, seam, weld["gaps"], gap_limit)
-            solver.weld_seams(not closing, refuse=refuse)
-        solver.hold_attachments(t < cfg.hold_s)
-        solver.set_friction(cfg.dress_friction if closing else model.material.friction)
-        collider.hold_still()
-
-    solver.set_damping(cfg.settle_damping)
-    # never stop dressing before the seams have closed and welded
-    dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(seam) else 0.0)
-    dress_max = max(cfg.dress_max_s, dress_min)
-    run_phase("dress", int(round(dress_max * cfg.fps)), int(round(dress_min * cfg.fps)), dress_frame)
-    drops = panel_drops(positions, state.particle_q.numpy(), pm)  # did it stay where it was put on?
-    solver.hold_attachments(False)
-    solver.set_friction(model.material.friction)
-    solver.rebuild_cloth_bvh(state)  # the dressed shape is far from the flat placement the BVH was built on
-    # 2. pose: per-joint slerp from rest to the target over pose_s
-    target_rot = body.joint_rotations(pose)
-    rest_rot = body.joint_rotations(None)
-    n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and pose.joints else 0
-    skinner = body.skinner(dev) if n_pose else None
-
-    if n_pose:  # every frame's rotations and bone transforms in one batched call
-        from ..body.pose import slerp_rotations
-
-        fractions = [_smoothstep((k + 1) / n_pose) for k in range(n_pose)]
-        pose_rots = slerp_rotations(rest_rot, target_rot, np.asarray(fractions))
-        pose_transforms = body.bone_transforms(pose_rots)
-
-    def pose_frame(k):
-        verts = skinner.skin(pose_transforms[k], rotations=pose_rots[k])
-        collider.move_to(verts, cfg.substeps)
-
-    if n_pose:
-        solver.set_damping(model.material.damping)
-        run_phase("pose", n_pose, n_pose, pose_frame)
-    # 3. settle
-    solver.set_damping(cfg.settle_damping)
-    collider.hold_still()
-    if n_pose:
-        solver.rebuild_cloth_bvh(state)
-    run_phase("settle", int(round(cfg.settle_max_s * cfg.fps)), 1, lambda k: None)
-    q = state.particle_q.numpy().astype(np.float64)
-    body_v = collider.points.numpy().astype(np.float64)
-    t0 = time.perf_counter()
-    rep = measure_drape(q, model, collider.full, body_face_part=body_face_parts(body), weld_gaps=weld["gaps"],
-                        dress_drops=drops, gates=gates)
-    rep.frames, rep.wall_time_s, rep.static = report.frames, report.wall_time_s, report.static
-    rep.wall_time_s["report"] = time.perf_counter() - t0
-    from .. import __version__
-
-    meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), device=str(dev), seed=int(seed),
-                solver=f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps",
-                resolution=float(resolution), material=model.material.to_dict(), body=body.name,
-                code_version=__version__)
-    return Drape(vertices=q, faces=pm.faces.copy(), uv=pm.uv.copy(), vertex_panel=pm.vertex_panel.copy(),
-                 body_vertices=body_v, body_faces=body.faces.copy(), pose=pose, report=rep, pattern_mesh=pm,
-                 meta=meta)
+    dev = wp.get_device(device)
+    size = len(jobs) if not batch_size else max(int(batch_size), 1)
+    cache: dict = {}
+    out: list[Drape] = []
+    for first in range(0, len(jobs), max(size, 1)):
+        samples = [_Sample(k, job, body, resolution, dev, cfg, cache)
+                   for k, job in enumerate(jobs[first:first + size])]
+        batch = _Batch(samples, body, resolution, dev, cfg, gates, progress)
+        batch.run(cfg)
+        wp.synchronize_device(dev)
+        out += [x.drape(gates, dev) for x in samples]
+    return out

@@ -7,8 +7,10 @@ device (the one atomic, in :func:`count_moving`, adds integers). Per frame: :fun
 (:func:`solve_distance_constraints_colored` once per color, or :func:`solve_distance_constraints` +
 :func:`apply_constraint_corrections`), :func:`resolve_contacts`, :func:`finish_substep`.
 
-Run-time switches live in a small ``ctrl`` array (see the ``CTRL_*`` indices) so that one captured CUDA graph serves
-every phase of a simulation.
+A model may hold several independent garments (samples) in the same arrays: ``sample[i]`` is particle i's sample,
+and each sample has its own row of run-time switches in the ``(N, CTRL_SIZE)`` array ``ctrl`` (see the ``CTRL_*``
+indices), its own body meshes and its own cloth BVH, so that one captured graph steps every sample through its own
+phases, and each sample's result is the same as when it is stepped alone.
 """
 
 from __future__ import annotations
@@ -21,7 +23,11 @@ CTRL_WELD = wp.constant(2)  #: 1: seam groups move as one
 CTRL_HOLD = wp.constant(3)  #: 1: attachment vertices are held at their height
 CTRL_FRICTION = wp.constant(4)  #: body friction coefficient
 CTRL_DAMPING = wp.constant(5)  #: velocity damping rate [1/s]
-CTRL_SIZE = 8
+CTRL_ACTIVE = wp.constant(6)  #: 0: the sample is frozen (finished; its particles keep their positions)
+CTRL_THICKNESS = wp.constant(7)  #: cloth layer separation [m]
+CTRL_BODY_OFFSET = wp.constant(8)  #: distance kept from the body surface [m]
+CTRL_CLOTH_RADIUS = wp.constant(9)  #: cloth-contact search radius [m] (thickness + the frame's motion margin)
+CTRL_SIZE = 10
 MAX_CANDIDATES = wp.constant(8)  #: most cloth-contact candidates a particle keeps
 
 
@@ -31,8 +37,9 @@ def integrate_particles(
     q: wp.array(dtype=wp.vec3),
     qd: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
     gravity: wp.vec3,
-    ctrl: wp.array(dtype=wp.float32),
+    ctrl: wp.array2d(dtype=wp.float32),
     dt: float,
     q_prev: wp.array(dtype=wp.vec3),
     q_pred: wp.array(dtype=wp.vec3),
@@ -41,8 +48,9 @@ def integrate_particles(
 
     Args:
         q: (V,) positions [m]. qd: (V,) velocities [m/s]. inv_mass: (V,) [1/kg]; 0 pins a particle.
-        gravity: [m/s^2], scaled by ``ctrl[CTRL_GRAVITY]``. ctrl: (CTRL_SIZE,) run-time switches (gravity scale,
-            damping rate ``ctrl[CTRL_DAMPING]`` [1/s]). dt: substep [s].
+        sample: (V,) each particle's sample. gravity: [m/s^2], scaled by ``ctrl[s, CTRL_GRAVITY]``.
+        ctrl: (N, CTRL_SIZE) run-time switches per sample (gravity scale, damping rate ``ctrl[s, CTRL_DAMPING]``
+            [1/s]). dt: substep [s].
         q_prev: (V,) out, positions at the substep start. q_pred: (V,) out, predicted positions (may alias ``q``).
     """
     i = wp.tid()
@@ -51,7 +59,8 @@ def integrate_particles(
     if inv_mass[i] == 0.0:
         q_pred[i] = x
         return
-    v = (qd[i] + gravity * (ctrl[CTRL_GRAVITY] * dt)) * wp.max(0.0, 1.0 - ctrl[CTRL_DAMPING] * dt)
+    s = sample[i]
+    v = (qd[i] + gravity * (ctrl[s, CTRL_GRAVITY] * dt)) * wp.max(0.0, 1.0 - ctrl[s, CTRL_DAMPING] * dt)
     q_pred[i] = x + v * dt
 
 
@@ -64,7 +73,8 @@ def constraint_step(
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
     is_seam: wp.array(dtype=wp.int32),
-    ctrl: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
     c: int,
     first: int,
     dt: float,
@@ -87,7 +97,7 @@ def constraint_step(
     r = rest[c]
     alpha = compliance[c] / (dt * dt)
     if is_seam[c] != 0:
-        r = r * ctrl[CTRL_SEAM]
+        r = r * ctrl[sample[i], CTRL_SEAM]
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
     lam[c] = lc + dl
     return d * (dl / length)
@@ -102,7 +112,8 @@ def solve_distance_constraints(
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
     is_seam: wp.array(dtype=wp.int32),
-    ctrl: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
     first: int,
     dt: float,
     lam: wp.array(dtype=wp.float32),
@@ -114,13 +125,14 @@ def solve_distance_constraints(
     Args:
         q: (V,) positions [m]. inv_mass: (V,) [1/kg].
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
-        ctrl: run-time switches. first: 1 on the first sweep of a substep (multipliers start at 0). dt: substep [s].
+            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+        sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
+            of a substep (multipliers start at 0). dt: substep [s].
         lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
     c = wp.tid()
-    corr[c] = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, ctrl, c, first, dt, lam)
+    corr[c] = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
 
 
 @wp.kernel
@@ -132,7 +144,8 @@ def solve_distance_constraints_colored(
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
     is_seam: wp.array(dtype=wp.int32),
-    ctrl: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
     offset: int,
     first: int,
     dt: float,
@@ -141,7 +154,7 @@ def solve_distance_constraints_colored(
     """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle), updating both particles
     in place. Arguments as :func:`solve_distance_constraints`; ``offset`` is the color's first constraint."""
     c = wp.tid() + offset
-    n = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, ctrl, c, first, dt, lam)
+    n = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
     i = con_i[c]
     j = con_j[c]
     q[i] = q[i] + inv_mass[i] * n
@@ -241,8 +254,9 @@ def is_excluded(offsets: wp.array(dtype=wp.int32), faces: wp.array(dtype=wp.int3
 def find_body_contacts(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
     group: wp.array(dtype=wp.int32),
-    meshes: wp.array(dtype=wp.uint64),
+    meshes: wp.array2d(dtype=wp.uint64),
     body_disp: wp.array(dtype=wp.vec3),
     query_dist: float,
     contact_point: wp.array(dtype=wp.vec3),
@@ -253,8 +267,9 @@ def find_body_contacts(
     frame) becomes a contact plane that :func:`resolve_contacts` enforces every substep.
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,). group: (V,) collision group. meshes: (G,) body mesh ids per group.
-        body_disp: (Vb,) body vertex displacement per substep during this frame [m].
+        q: (V,) positions [m]. inv_mass: (V,). sample: (V,) each particle's sample. group: (V,) collision group.
+        meshes: (N, G) body mesh ids per sample and group.
+        body_disp: (Vb,) body vertex displacement per substep during this frame [m] (all samples' bodies).
         query_dist: search radius [m].
         contact_point: (V,) out, closest body point [m]. contact_normal: (V,) out, outward unit normal, zero where
             there is no body within ``query_dist``. contact_disp: (V,) out, body displacement per substep at the
@@ -268,7 +283,7 @@ def find_body_contacts(
     if inv_mass[i] == 0.0:
         return
     x = q[i]
-    mesh = meshes[group[i]]
+    mesh = meshes[sample[i], group[i]]
     query = wp.mesh_query_point_sign_normal(mesh, x, query_dist)
     if not query.result:
         return
@@ -292,20 +307,26 @@ def find_body_contacts(
 def find_cloth_contacts(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
-    cloth_mesh_id: wp.array(dtype=wp.uint64),
+    sample: wp.array(dtype=wp.int32),
+    cloth_mesh_ids: wp.array(dtype=wp.uint64),
+    face_offset: wp.array(dtype=wp.int32),
     tri: wp.array2d(dtype=wp.int32),
     excl_offsets: wp.array(dtype=wp.int32),
     excl_faces: wp.array(dtype=wp.int32),
-    radius: float,
+    ctrl: wp.array2d(dtype=wp.float32),
     candidates: wp.array2d(dtype=wp.int32),
 ):
-    """Once per frame: each particle's nearest non-neighboring cloth triangles within ``radius`` (the layer
-    thickness plus the motion a frame may bring), nearest first, for :func:`resolve_contacts`.
+    """Once per frame: each particle's nearest non-neighboring cloth triangles of its own sample within the radius
+    ``ctrl[s, CTRL_CLOTH_RADIUS]`` (the layer thickness plus the motion a frame may bring), nearest first (ties:
+    lower triangle index first), for :func:`resolve_contacts`. The list depends on the geometry alone, not on the
+    BVH's shape, so rebuilding a tree never changes a result.
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,). cloth_mesh_id: (1,) id of the BVH of the cloth triangles (built or
-            refit on ``q``). tri: (F, 3) triangles. excl_offsets, excl_faces: CSR of the triangles each particle
-            ignores (its seam-aware ring neighborhood). radius: search radius [m].
+        q: (V,) positions [m]. inv_mass: (V,). sample: (V,) each particle's sample. cloth_mesh_ids: (N,) per
+            sample, the id of the BVH of its cloth triangles (built or refit on ``q``). face_offset: (N,) each
+            sample's first triangle (its BVH numbers its own triangles from 0). tri: (F, 3) triangles.
+            excl_offsets, excl_faces: CSR of the triangles each particle ignores (its seam-aware ring neighborhood).
+            ctrl: (N, CTRL_SIZE) run-time switches (the search radius [m]).
         candidates: (V, K) out (K <= MAX_CANDIDATES), triangle indices, -1 where there are fewer than K.
     """
     i = wp.tid()
@@ -317,12 +338,16 @@ def find_cloth_contacts(
             candidates[i, k] = -1
         return
     x = q[i]
+    radius = ctrl[sample[i], CTRL_CLOTH_RADIUS]
     r = wp.vec3(radius, radius, radius)
-    query = wp.mesh_query_aabb(cloth_mesh_id[0], x - r, x + r)
+    query = wp.mesh_query_aabb(cloth_mesh_ids[sample[i]], x - r, x + r)
+    f0 = face_offset[sample[i]]
+    local = int(0)
     f = int(0)
     found = int(0)
     worst = float(0.0)  # distance of the farthest kept candidate
-    while wp.mesh_query_aabb_next(query, f):
+    while wp.mesh_query_aabb_next(query, local):
+        f = local + f0
         ta = tri[f, 0]
         tb = tri[f, 1]
         tc = tri[f, 2]
@@ -335,7 +360,10 @@ def find_cloth_contacts(
         if inside and x[2] <= hi[2] and ta != i and tb != i and tc != i:
             if not is_excluded(excl_offsets, excl_faces, i, f):
                 dist = wp.length(x - closest_on_triangle(x, a, b, c))
-                if dist < radius and (found < kmax or dist < worst):
+                keep = found < kmax  # a full list takes f only if it sorts before the last kept candidate
+                if not keep:
+                    keep = dist < worst or (dist == worst and f < ids[kmax - 1])
+                if dist < radius and keep:
                     # insert f, keeping the list sorted by distance (ties: lower triangle index first)
                     slot = wp.min(found, kmax - 1)
                     while slot > 0 and (dists[slot - 1] > dist or (dists[slot - 1] == dist and ids[slot - 1] > f)):
@@ -357,25 +385,25 @@ def resolve_contacts(
     q: wp.array(dtype=wp.vec3),
     q_prev: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    sample: wp.array(dtype=wp.int32),
     tri: wp.array2d(dtype=wp.int32),
     candidates: wp.array2d(dtype=wp.int32),
-    cloth_thickness: float,
     contact_point: wp.array(dtype=wp.vec3),
     contact_normal: wp.array(dtype=wp.vec3),
     contact_disp: wp.array(dtype=wp.vec3),
-    body_thickness: float,
-    ctrl: wp.array(dtype=wp.float32),
+    ctrl: wp.array2d(dtype=wp.float32),
     q_out: wp.array(dtype=wp.vec3),
 ):
     """Every substep: cloth-cloth repulsion against the candidate triangles (each particle moves away from a
-    triangle closer than ``cloth_thickness`` by half the overlap, averaged), then the body contact plane: the
-    particle is pushed to ``body_thickness`` above it, with Coulomb friction against the body's own motion.
+    triangle closer than the layer thickness ``ctrl[s, CTRL_THICKNESS]`` by half the overlap, averaged), then the
+    body contact plane: the particle is pushed to ``ctrl[s, CTRL_BODY_OFFSET]`` above it, with Coulomb friction
+    against the body's own motion.
 
     Args:
         q: (V,) positions after the constraint sweeps [m]. q_prev: (V,) substep start [m]. inv_mass: (V,).
-        tri: (F, 3). candidates: (V, K) from :func:`find_cloth_contacts`. cloth_thickness: layer separation [m].
+        sample: (V,) each particle's sample. tri: (F, 3). candidates: (V, K) from :func:`find_cloth_contacts`.
         contact_point, contact_normal, contact_disp: (V,) from :func:`find_body_contacts`.
-        body_thickness: offset from the body surface [m]. ctrl: run-time switches (friction).
+        ctrl: (N, CTRL_SIZE) run-time switches (layer thickness, body offset [m], friction).
         q_out: (V,) out, corrected positions.
     """
     i = wp.tid()
@@ -383,6 +411,9 @@ def resolve_contacts(
     if inv_mass[i] == 0.0:
         q_out[i] = x
         return
+    s = sample[i]
+    cloth_thickness = ctrl[s, CTRL_THICKNESS]
+    body_thickness = ctrl[s, CTRL_BODY_OFFSET]
     push = wp.vec3(0.0, 0.0, 0.0)
     count = float(0.0)
     for k in range(candidates.shape[1]):
@@ -412,7 +443,7 @@ def resolve_contacts(
             tang = rel - wp.dot(rel, n) * n
             tl = wp.length(tang)
             if tl > 1.0e-9:
-                x = x - tang * wp.min(1.0, ctrl[CTRL_FRICTION] * depth / tl)
+                x = x - tang * wp.min(1.0, ctrl[s, CTRL_FRICTION] * depth / tl)
     q_out[i] = x
 
 
@@ -420,38 +451,46 @@ def resolve_contacts(
 def finish_substep(
     q: wp.array(dtype=wp.vec3),
     q_prev: wp.array(dtype=wp.vec3),
+    sample: wp.array(dtype=wp.int32),
     weld_group: wp.array(dtype=wp.int32),
     weld_offsets: wp.array(dtype=wp.int32),
     weld_members: wp.array(dtype=wp.int32),
     hold_z: wp.array(dtype=wp.float32),
-    ctrl: wp.array(dtype=wp.float32),
+    ctrl: wp.array2d(dtype=wp.float32),
     dt: float,
     max_speed: float,
     q_out: wp.array(dtype=wp.vec3),
     qd_out: wp.array(dtype=wp.vec3),
 ):
     """End of a substep: welded seam groups move to their mean position, held attachment particles keep their
-    height, and velocities become ``(x - x_prev) / dt`` (clamped to ``max_speed``).
+    height, and velocities become ``(x - x_prev) / dt`` (clamped to ``max_speed``). The particles of a frozen
+    sample (``ctrl[s, CTRL_ACTIVE]`` 0) go back to the substep start, at rest.
 
     Args:
-        q: (V,) positions [m]. q_prev: (V,) substep start [m].
+        q: (V,) positions [m]. q_prev: (V,) substep start [m]. sample: (V,) each particle's sample.
         weld_group: (V,) seam group or -1. weld_offsets: (G+1,) CSR offsets. weld_members: (M,) particles.
-        hold_z: (V,) held height [m] of attachment particles, NaN for the others. ctrl: run-time switches.
+        hold_z: (V,) held height [m] of attachment particles, NaN for the others. ctrl: (N, CTRL_SIZE) run-time
+            switches (weld, hold, active).
         dt: substep [s]. max_speed: [m/s].
         q_out: (V,) out, positions [m]. qd_out: (V,) out, velocities [m/s].
     """
     i = wp.tid()
+    s = sample[i]
+    if ctrl[s, CTRL_ACTIVE] == 0.0:
+        q_out[i] = q_prev[i]
+        qd_out[i] = wp.vec3(0.0, 0.0, 0.0)
+        return
     x = q[i]
     g = weld_group[i]
-    if g >= 0 and ctrl[CTRL_WELD] > 0.0:
-        s = wp.vec3(0.0, 0.0, 0.0)
+    if g >= 0 and ctrl[s, CTRL_WELD] > 0.0:
+        total = wp.vec3(0.0, 0.0, 0.0)
         a = weld_offsets[g]
         b = weld_offsets[g + 1]
         for k in range(a, b):
-            s = s + q[weld_members[k]]
-        x = s / float(b - a)
+            total = total + q[weld_members[k]]
+        x = total / float(b - a)
     hz = hold_z[i]
-    if ctrl[CTRL_HOLD] > 0.0 and not wp.isnan(hz):
+    if ctrl[s, CTRL_HOLD] > 0.0 and not wp.isnan(hz):
         x = wp.vec3(x[0], x[1], hz)
     q_out[i] = x
     v = (x - q_prev[i]) / dt
@@ -465,19 +504,21 @@ def finish_substep(
 def count_moving(
     q: wp.array(dtype=wp.vec3),
     q_ref: wp.array(dtype=wp.vec3),
+    sample: wp.array(dtype=wp.int32),
     tol: float,
-    counts: wp.array(dtype=wp.int32),
+    counts: wp.array2d(dtype=wp.int32),
 ):
-    """Per-frame motion statistics without a host copy: ``counts[0]`` += particles that moved more than ``tol``
-    [m] since ``q_ref``, ``counts[1]`` += particles with a non-finite position; then ``q_ref = q``.
-    (Integer atomics: the totals are exact and deterministic.)"""
+    """Per-frame motion statistics per sample without a host copy of the positions: ``counts[s, 0]`` += particles
+    of sample s that moved more than ``tol`` [m] since ``q_ref``, ``counts[s, 1]`` += those with a non-finite
+    position; then ``q_ref = q``. (Integer atomics: the totals are exact and deterministic.)"""
     i = wp.tid()
     x = q[i]
+    s = sample[i]
     if not (wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(x[2])):
-        wp.atomic_add(counts, 1, 1)
-        wp.atomic_add(counts, 0, 1)
+        wp.atomic_add(counts, s, 1, 1)
+        wp.atomic_add(counts, s, 0, 1)
     elif wp.length(x - q_ref[i]) > tol:
-        wp.atomic_add(counts, 0, 1)
+        wp.atomic_add(counts, s, 0, 1)
     q_ref[i] = x
 
 

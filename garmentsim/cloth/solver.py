@@ -13,54 +13,111 @@ from .model import ClothModel, ClothState
 
 
 class BodyCollider:
-    """The body as a moving collision object: one ``wp.Mesh`` per collision group (the body-part filter) over one
-    shared, refittable points array.
+    """The bodies of one or more samples as moving collision objects: per sample, one ``wp.Mesh`` per collision
+    group (the body-part filter) over one shared, refittable points array that holds every sample's body.
+
+    Args:
+        bodies: A :class:`Body`, or one per sample.
+        group_names: Each collision group's excluded body parts (:attr:`ClothModel.group_names`).
+        device: Warp device.
+        vertices: Optional (Vb, 3) positions [m] (one array, or one per sample; default: each body at rest).
 
     Attributes:
-        points: (Vb,) vec3 body positions the meshes are built on [m].
-        meshes: per group ``wp.Mesh`` (triangles of the parts that group may touch).
-        mesh_ids: (G,) uint64 mesh ids for kernels.
-        disp: (Vb,) vec3 body displacement per substep [m] (for friction).
-        full: ``wp.Mesh`` of the whole (closed) body, for reports.
+        points: (sum Vb,) vec3 body positions of all samples [m]; sample s owns ``offsets[s]:offsets[s + 1]``.
+        meshes: ``meshes[s][g]``, the ``wp.Mesh`` of sample s's body triangles that group g may touch (indices
+            into :attr:`points`).
+        mesh_ids: (N, G) uint64 mesh ids for kernels.
+        disp: (sum Vb,) vec3 body displacement per substep [m] (for friction).
     """
 
-    def __init__(self, body, group_names: list[tuple[str, ...]], device, vertices: np.ndarray | None = None):
-        self.body = body
+    def __init__(self, bodies, group_names: list[tuple[str, ...]], device, vertices=None):
+        self.bodies = list(bodies) if isinstance(bodies, (list, tuple)) else [bodies]
+        self.body = self.bodies[0]
         self.device = wp.get_device(device)
-        v = body.rest_vertices if vertices is None else vertices
-        self.points = wp.array(np.asarray(v, np.float32), dtype=wp.vec3, device=self.device)
+        n = len(self.bodies)
+        if vertices is None:
+            vertices = [b.rest_vertices for b in self.bodies]
+        elif not isinstance(vertices, (list, tuple)):
+            vertices = [vertices] * n
+        if len(vertices) != n:
+            raise SimulationError(f"{len(vertices)} body vertex arrays for {n} bodies")
+        self.offsets = [0] + [int(x) for x in np.cumsum([len(v) for v in vertices])]
+        self.points = wp.array(np.concatenate([np.asarray(v, np.float32) for v in vertices]), dtype=wp.vec3,
+                               device=self.device)
         self.disp = wp.zeros_like(self.points)
         self._next = wp.zeros_like(self.points)
-        faces = body.faces
+        self.group_names = list(group_names)
         self.meshes = []
-        for excluded in group_names:
-            keep = np.ones(len(faces), bool)
-            if excluded:
-                bad = body.part_mask(*excluded)
-                keep = ~bad[faces].any(axis=1)
-            idx = wp.array(faces[keep].astype(np.int32).ravel(), dtype=wp.int32, device=self.device)
-            self.meshes.append(wp.Mesh(points=self.points, indices=idx))
-        self.full = self.meshes[0] if not group_names[0] else wp.Mesh(
-            points=self.points, indices=wp.array(faces.astype(np.int32).ravel(), dtype=wp.int32, device=self.device))
-        self.mesh_ids = wp.array([m.id for m in self.meshes], dtype=wp.uint64, device=self.device)
+        for s, body in enumerate(self.bodies):
+            faces = body.faces.astype(np.int64) + self.offsets[s]
+            row = []
+            for excluded in self.group_names:
+                keep = np.ones(len(faces), bool)
+                if excluded:
+                    keep = ~body.part_mask(*excluded)[body.faces].any(axis=1)
+                row.append(self._mesh(faces[keep]))
+            self.meshes.append(row)
+        self._full = {}
+        self.mesh_ids = wp.array(np.array([[m.id for m in row] for row in self.meshes], np.uint64).reshape(n, -1),
+                                 dtype=wp.uint64, device=self.device)
 
-    def move_to(self, vertices, substeps: int = 1) -> None:
-        """Move the body to new positions ((Vb, 3) numpy or a vec3 Warp array) and refit; ``disp`` becomes the
-        per-substep displacement."""
+    def _mesh(self, faces: np.ndarray):
+        idx = wp.array(faces.astype(np.int32).ravel(), dtype=wp.int32, device=self.device)
+        return wp.Mesh(points=self.points, indices=idx)
+
+    @property
+    def sample_count(self) -> int:
+        return len(self.bodies)
+
+    def full_mesh(self, sample: int = 0):
+        """A ``wp.Mesh`` of sample ``sample``'s whole (closed) body, for reports (refit along with the others)."""
+        if not self.group_names[0]:
+            return self.meshes[sample][0]
+        if sample not in self._full:
+            self._full[sample] = self._mesh(self.bodies[sample].faces.astype(np.int64) + self.offsets[sample])
+        return self._full[sample]
+
+    @property
+    def full(self):
+        """The whole body of sample 0 (see :meth:`full_mesh`)."""
+        return self.full_mesh(0)
+
+    def sample_points(self, sample: int = 0) -> np.ndarray:
+        """(Vb, 3) float32 current body positions of one sample [m]."""
+        return self.points[self.offsets[sample]:self.offsets[sample + 1]].numpy()
+
+    def move_to(self, vertices, substeps: int = 1, *, sample: int | None = None) -> None:
+        """Move a body to new positions ((Vb, 3) numpy or a vec3 Warp array) and refit its meshes; its ``disp``
+        becomes the per-substep displacement. ``sample``: which sample's body (None: sample 0 of a single-sample
+        collider, or every sample when ``vertices`` holds all of them)."""
+        if sample is None:
+            if len(vertices) == len(self.points):
+                for s in range(self.sample_count):
+                    part = vertices[self.offsets[s]:self.offsets[s + 1]]
+                    self.move_to(part, substeps, sample=s)
+                return
+            sample = 0
+        a, b = self.offsets[sample], self.offsets[sample + 1]
+        nxt, pts, disp = self._next[a:b], self.points[a:b], self.disp[a:b]
         if isinstance(vertices, wp.array):
-            wp.copy(self._next, vertices)
+            wp.copy(nxt, vertices)
         else:
-            self._next.assign(np.asarray(vertices, np.float32))
-        wp.launch(K.sub_points, dim=len(self.points), inputs=[self._next, self.points, 1.0 / max(substeps, 1)],
-                  outputs=[self.disp], device=self.device)
-        wp.copy(self.points, self._next)
-        for m in self.meshes:
+            nxt.assign(np.asarray(vertices, np.float32))
+        wp.launch(K.sub_points, dim=b - a, inputs=[nxt, pts, 1.0 / max(substeps, 1)], outputs=[disp],
+                  device=self.device)
+        wp.copy(pts, nxt)
+        for m in self.meshes[sample]:
             m.refit()
-        if self.full not in self.meshes:
-            self.full.refit()
+        full = self._full.get(sample)
+        if full is not None:
+            full.refit()
 
-    def hold_still(self) -> None:
-        self.disp.zero_()
+    def hold_still(self, sample: int | None = None) -> None:
+        """The body (of ``sample``, or every body) stops moving: its per-substep displacement becomes 0."""
+        if sample is None:
+            self.disp.zero_()
+        else:
+            self.disp[self.offsets[sample]:self.offsets[sample + 1]].zero_()
 
 
 METHODS = ("gauss-seidel", "jacobi")
@@ -70,19 +127,27 @@ METHODS = ("gauss-seidel", "jacobi")
 LIMB_RADIUS = 0.035
 
 
-def body_offset(model: ClothModel) -> float:
+def body_offset(model: ClothModel, sample: int = 0) -> float:
     """How far [m] particles stay off the body: the material's thickness, or, if larger, 1.25 x the sagitta
     ``L^2 / (8 r)`` of the mesh's long edges (99th percentile ``L``) over a limb of radius :data:`LIMB_RADIUS`,
     up to 1.5 x the thickness. Collisions act on vertices, so an edge whose two ends rest at the offset from a limb
     bows through it when its sagitta is larger (a 3.4 cm edge: 4.1 mm); the report counts such edges as body
-    crossings. Beyond 1.5 x (edges over ~4 cm) a larger offset would make the garment a size too small."""
-    t = float(model.material.thickness)
-    long_edge = float(np.percentile(model.edge_rest, 99)) if len(model.edge_rest) else 0.0
+    crossings. Beyond 1.5 x (edges over ~4 cm) a larger offset would make the garment a size too small. In a
+    batched model, of sample ``sample`` (its own material and edges)."""
+    mats = model.sample_materials or [model.material]
+    t = float(mats[sample].thickness)
+    rest = model.edge_rest
+    if model.sample_count > 1:
+        a, b = model.sample_particles[sample], model.sample_particles[sample + 1]
+        rest = rest[(model.edges[:, 0] >= a) & (model.edges[:, 0] < b)]
+    long_edge = float(np.percentile(rest, 99)) if len(rest) else 0.0
     return min(max(t, 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS)), 1.5 * t)
 
 
 class ClothSolver:
-    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel`.
+    """Small-step XPBD (Macklin et al. 2019) for a :class:`ClothModel` of one or more samples (garments stepped in
+    the same launches, see :func:`concatenate_models`; each has its own switches, body meshes and cloth BVH, and
+    the ``set_*`` controls take ``sample=`` (default: every sample)).
 
     Two constraint solvers share everything else:
 
@@ -115,8 +180,9 @@ class ClothSolver:
             cycle; twice per frame it comes to rest.
         max_speed: Velocity clamp [m/s] (safety against blow-ups).
         use_graph: Capture each frame in a graph (CUDA or Warp CPU) and replay it.
-        body_thickness: Distance [m] particles are kept from the body surface (default :func:`body_offset`: the
-            material's thickness, or more on a mesh too coarse to follow the arms' curvature).
+        body_thickness: Distance [m] particles are kept from the body surface (default per sample
+            :func:`body_offset`: the material's thickness, or more on a mesh too coarse to follow the arms'
+            curvature).
     """
 
     def __init__(self, model: ClothModel, *, method: str = "auto", substeps: int = 20, iterations: int | None = None,
@@ -125,7 +191,11 @@ class ClothSolver:
                  contact_margin: float = 0.006, max_candidates: int = 4, body_contact_every: int = 10,
                  max_speed: float = 5.0, use_graph: bool = True, body_thickness: float | None = None):
         self.model = model
-        self.body_thickness = float(body_offset(model) if body_thickness is None else body_thickness)
+        n_samples = model.sample_count
+        #: per sample, the distance [m] particles keep from the body
+        self.body_offsets = [float(body_offset(model, s) if body_thickness is None else body_thickness)
+                             for s in range(n_samples)]
+        self.body_thickness = self.body_offsets[0]
         dev = model.device
         if method == "auto":
             method = "jacobi" if dev.is_cuda else "gauss-seidel"
@@ -172,75 +242,101 @@ class ClothSolver:
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_disp = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.candidates = wp.full((n, int(max_candidates)), -1, dtype=wp.int32, device=dev)
-        self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
-        self._ctrl_np = np.zeros(K.CTRL_SIZE, np.float32)
-        self._ctrl_np[[K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING]] = (
-            1.0, 1.0, model.material.friction, model.material.damping)
+        self.counts = wp.zeros((n_samples, 2), dtype=wp.int32, device=dev)
+        self._ctrl_np = np.zeros((n_samples, K.CTRL_SIZE), np.float32)
+        for s, mat in enumerate(model.sample_materials or [model.material]):
+            self._ctrl_np[s, [K.CTRL_GRAVITY, K.CTRL_SEAM, K.CTRL_FRICTION, K.CTRL_DAMPING, K.CTRL_ACTIVE]] = (
+                1.0, 1.0, mat.friction, mat.damping, 1.0)
+            self._ctrl_np[s, K.CTRL_THICKNESS] = mat.thickness
+            self._ctrl_np[s, K.CTRL_BODY_OFFSET] = self.body_offsets[s]
+            self._ctrl_np[s, K.CTRL_CLOTH_RADIUS] = mat.thickness + self.contact_margin
         self.ctrl = wp.array(self._ctrl_np, dtype=wp.float32, device=dev)
         self._ctrl_dirty = False
-        self._cloth_indices = wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev)
+        self._cloth_indices = [wp.array(model.faces[model.sample_faces[s]:model.sample_faces[s + 1]].astype(np.int32)
+                                        .ravel(), dtype=wp.int32, device=dev) for s in range(n_samples)]
         self._graphs: dict = {}
         wp.copy(self.x, model.particle_q0)  # a BVH built on zeros would stay degenerate through every refit
-        self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices)
-        self.cloth_mesh_id = wp.array([self.cloth_mesh.id], dtype=wp.uint64, device=dev)
+        #: per sample, the BVH of its cloth triangles (indices into the shared positions)
+        self.cloth_meshes = [wp.Mesh(points=self.x, indices=idx) for idx in self._cloth_indices]
+        self.cloth_mesh_ids = wp.array([m.id for m in self.cloth_meshes], dtype=wp.uint64, device=dev)
         self.use_graph = use_graph
 
     # ------------------------------------------------------------------ controls
-    def rebuild_cloth_bvh(self, state: ClothState | None = None) -> None:
-        """Build the cloth BVH anew (on ``state``'s positions, else the solver's): after the garment has changed
-        shape a lot (dressed, posed), a refit of the old tree would query slowly. Kernels read the mesh id from a
-        device array, so captured graphs stay valid."""
+    def _rows(self, sample: int | None):
+        return slice(None) if sample is None else slice(int(sample), int(sample) + 1)
+
+    def rebuild_cloth_bvh(self, state: ClothState | None = None, *, sample: int | None = None) -> None:
+        """Build the cloth BVH of ``sample`` (default: every sample) anew, on ``state``'s positions, else the
+        solver's: after the garment has changed shape a lot (dressed, posed), a refit of the old tree would query
+        slowly. Contact results do not depend on a tree's shape. Kernels read the mesh ids from a device array, so
+        captured graphs stay valid."""
         if state is not None:
             wp.copy(self.x, state.particle_q)
-        self.cloth_mesh = wp.Mesh(points=self.x, indices=self._cloth_indices,
-                                  bvh_constructor="lbvh" if self.device.is_cuda else None)
-        self.cloth_mesh_id.assign(np.array([self.cloth_mesh.id], dtype=np.uint64))
+        todo = range(self.model.sample_count) if sample is None else [int(sample)]
+        for s in todo:
+            self.cloth_meshes[s] = wp.Mesh(points=self.x, indices=self._cloth_indices[s],
+                                           bvh_constructor="lbvh" if self.device.is_cuda else None)
+        self.cloth_mesh_ids.assign(np.array([m.id for m in self.cloth_meshes], dtype=np.uint64))
 
-    def _set(self, index: int, value: float) -> None:
+    def _set(self, index: int, value: float, sample: int | None = None) -> None:
         value = np.float32(value)
-        if self._ctrl_np[index] != value:
-            self._ctrl_np[index] = value
+        rows = self._ctrl_np[self._rows(sample), index]
+        if (rows != value).any():
+            self._ctrl_np[self._rows(sample), index] = value
             self._ctrl_dirty = True
 
-    def set_seam_scale(self, scale: float) -> None:
+    def set_seam_scale(self, scale: float, *, sample: int | None = None) -> None:
         """Scale the seam constraints' rest lengths (their initial gaps): 1 -> 0 closes the seams gradually."""
-        self._set(K.CTRL_SEAM, max(float(scale), 0.0))
+        self._set(K.CTRL_SEAM, max(float(scale), 0.0), sample)
 
-    def set_gravity(self, scale: float) -> None:
+    def set_gravity(self, scale: float, *, sample: int | None = None) -> None:
         """Scale gravity (0 while the seams close, so panels do not fall through the limbs they wrap)."""
-        self._set(K.CTRL_GRAVITY, scale)
+        self._set(K.CTRL_GRAVITY, scale, sample)
 
-    def set_friction(self, mu: float) -> None:
+    def set_friction(self, mu: float, *, sample: int | None = None) -> None:
         """Body friction coefficient (the material's by default)."""
-        self._set(K.CTRL_FRICTION, mu)
+        self._set(K.CTRL_FRICTION, mu, sample)
 
-    def set_damping(self, rate: float) -> None:
+    def set_damping(self, rate: float, *, sample: int | None = None) -> None:
         """Velocity damping rate [1/s] (the material's by default)."""
-        self._set(K.CTRL_DAMPING, rate)
+        self._set(K.CTRL_DAMPING, rate, sample)
 
-    def weld_seams(self, on: bool = True, *, refuse: np.ndarray | None = None) -> None:
+    def set_active(self, on: bool, *, sample: int | None = None) -> None:
+        """Freeze a sample (``on=False``: its particles keep their positions, at rest, while the others go on) or
+        let it move again."""
+        self._set(K.CTRL_ACTIVE, 1.0 if on else 0.0, sample)
+
+    def weld_seams(self, on: bool = True, *, refuse: np.ndarray | None = None, sample: int | None = None) -> None:
         """Once the seams have closed, weld them: seam groups move as one (their gap stays exactly 0).
 
         Args:
             on: Weld (True) or release (False).
-            refuse: Optional (V,) bool: particles that must not weld (a seam still open when the weld engages
-                stays open, and the report says so). Kept until the next call that passes ``refuse``.
+            refuse: Optional bool mask of particles that must not weld, (V,) of the whole model, or of the one
+                sample named (a seam still open when the weld engages stays open, and the report says so). Kept
+                until the next call that passes ``refuse``.
+            sample: Which sample (default: every sample).
         """
+        m = self.model
+        a, b = (0, m.particle_count) if sample is None else (m.sample_particles[sample], m.sample_particles[sample + 1])
         if refuse is not None:
-            g = self.model.weld_group.numpy().copy()
+            g = m.weld_group[a:b].numpy().copy()
             g[np.asarray(refuse, bool)] = -1
-            self.weld_group.assign(g)  # in place: a captured graph sees it
-        self._set(K.CTRL_WELD, 1.0 if on and self.model.weld_members.shape[0] > 0 else 0.0)
+            self.weld_group[a:b].assign(g)  # in place: a captured graph sees it
+        has_seams = bool((m.weld_group[a:b].numpy() >= 0).any()) if on else False
+        self._set(K.CTRL_WELD, 1.0 if on and has_seams else 0.0, sample)
 
-    def hold_attachments(self, on: bool = True) -> None:
+    def hold_attachments(self, on: bool = True, *, sample: int | None = None) -> None:
         """Hold the attachment particles (neckline, waistband) at their initial height (z), or release them."""
-        self._set(K.CTRL_HOLD, 1.0 if on else 0.0)
+        self._set(K.CTRL_HOLD, 1.0 if on else 0.0, sample)
 
     # ------------------------------------------------------------------ stepping
     def step(self, state_in: ClothState, state_out: ClothState, body: BodyCollider, dt: float) -> None:
         """Advance one frame of ``dt`` seconds from ``state_in`` into ``state_out`` (they may be the same).
 
-        ``body`` is where the body is at the end of the frame (:meth:`BodyCollider.move_to`)."""
+        ``body`` is where the bodies are at the end of the frame (:meth:`BodyCollider.move_to`)."""
+        if body.sample_count != self.model.sample_count:
+            raise SimulationError(f"the collider has {body.sample_count} bodies for {self.model.sample_count} "
+                                  "samples")
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
         if self.method == "jacobi":
@@ -248,8 +344,9 @@ class ClothSolver:
         if self._ctrl_dirty:
             self.ctrl.assign(self._ctrl_np)
             self._ctrl_dirty = False
-        if self.self_collision:  # the cloth BVH on the frame's start positions, outside the graph
-            self.cloth_mesh.refit()
+        if self.self_collision:  # the cloth BVHs on the frame's start positions, outside the graph
+            for mesh in self.cloth_meshes:
+                mesh.refit()
         if self.use_graph:
             # keyed on the collider object itself (the cache holds it): a graph records its arrays' addresses, and
             # an id() could be reused by a new collider after the old one is freed
@@ -265,13 +362,19 @@ class ClothSolver:
         wp.copy(state_out.particle_q, self.x)
         wp.copy(state_out.particle_qd, self.qd)
 
-    def motion(self, state: ClothState, tol: float) -> tuple[int, int]:
-        """Particles that moved more than ``tol`` [m] since the previous call, and non-finite particles (a short
-        device-side count; the positions are not copied to the host)."""
+    def sample_motion(self, state: ClothState, tol: float) -> np.ndarray:
+        """(N, 2) int: per sample, the particles that moved more than ``tol`` [m] since the previous call, and the
+        non-finite ones (a short device-side count; the positions are not copied to the host)."""
         self.counts.zero_()
-        wp.launch(K.count_moving, dim=self.model.particle_count, inputs=[state.particle_q, self.q_ref, float(tol)],
+        wp.launch(K.count_moving, dim=self.model.particle_count,
+                  inputs=[state.particle_q, self.q_ref, self.model.particle_sample, float(tol)],
                   outputs=[self.counts], device=self.device)
-        c = self.counts.numpy()
+        return self.counts.numpy()
+
+    def motion(self, state: ClothState, tol: float) -> tuple[int, int]:
+        """Particles that moved more than ``tol`` [m] since the previous call, and non-finite particles, over all
+        samples (see :meth:`sample_motion`)."""
+        c = self.sample_motion(state, tol).sum(axis=0)
         return int(c[0]), int(c[1])
 
     def _update_relaxation(self, h: float) -> None:
@@ -296,14 +399,14 @@ class ClothSolver:
 
     def _frame(self, body: BodyCollider, dt: float) -> None:
         m = self.model
-        mat = m.material
         h = dt / self.substeps
         n = m.particle_count
         dev = self.device
+        smp = m.particle_sample
         if self.self_collision:
             wp.launch(K.find_cloth_contacts, dim=n,
-                      inputs=[self.x, m.particle_inv_mass, self.cloth_mesh_id, m.tri_indices, m.excl_offsets,
-                              m.excl_faces, mat.thickness + self.contact_margin], outputs=[self.candidates],
+                      inputs=[self.x, m.particle_inv_mass, smp, self.cloth_mesh_ids, m.sample_face_offset,
+                              m.tri_indices, m.excl_offsets, m.excl_faces, self.ctrl], outputs=[self.candidates],
                       device=dev)
         else:
             self.candidates.fill_(-1)
@@ -311,11 +414,11 @@ class ClothSolver:
         for s in range(self.substeps):
             if s % self.body_contact_every == 0:
                 wp.launch(K.find_body_contacts, dim=n,
-                          inputs=[self.x, m.particle_inv_mass, m.vertex_group, body.mesh_ids, body.disp,
+                          inputs=[self.x, m.particle_inv_mass, smp, m.vertex_group, body.mesh_ids, body.disp,
                                   self.body_query_dist],
                           outputs=[self.contact_point, self.contact_normal, self.contact_disp], device=dev)
             wp.launch(K.integrate_particles, dim=n,
-                      inputs=[self.x, self.qd, m.particle_inv_mass, self.gravity, self.ctrl, h],
+                      inputs=[self.x, self.qd, m.particle_inv_mass, smp, self.gravity, self.ctrl, h],
                       outputs=[self.q_prev, self.x], device=dev)
             if self.method == "gauss-seidel":
                 offs = m.color_offsets
@@ -323,25 +426,24 @@ class ClothSolver:
                     for c in range(len(offs) - 1):
                         wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
                                   inputs=[self.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest,
-                                          m.con_compliance, m.con_is_seam, self.ctrl, offs[c], 1 if it == 0 else 0,
-                                          h], outputs=[self.lam], device=dev)
+                                          m.con_compliance, m.con_is_seam, smp, self.ctrl, offs[c],
+                                          1 if it == 0 else 0, h], outputs=[self.lam], device=dev)
                 cur = self.x
             else:
                 older, cur, nxt = self.w, self.x, self.y
                 for it in range(self.iterations):
                     wp.launch(K.solve_distance_constraints, dim=n_con,
                               inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                      m.con_is_seam, self.ctrl, 1 if it == 0 else 0, h],
+                                      m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
                               outputs=[self.lam, self.corr], device=dev)
                     wp.launch(K.apply_constraint_corrections, dim=n,
                               inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
                                       m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
-                      inputs=[cur, self.q_prev, m.particle_inv_mass, m.tri_indices, self.candidates, mat.thickness,
-                              self.contact_point, self.contact_normal, self.contact_disp, self.body_thickness,
-                              self.ctrl],
+                      inputs=[cur, self.q_prev, m.particle_inv_mass, smp, m.tri_indices, self.candidates,
+                              self.contact_point, self.contact_normal, self.contact_disp, self.ctrl],
                       outputs=[self.z], device=dev)
             wp.launch(K.finish_substep, dim=n,
-                      inputs=[self.z, self.q_prev, self.weld_group, m.weld_offsets, m.weld_members, m.particle_hold_z,
-                              self.ctrl, h, self.max_speed], outputs=[self.x, self.qd], device=dev)
+                      inputs=[self.z, self.q_prev, smp, self.weld_group, m.weld_offsets, m.weld_members,
+                              m.particle_hold_z, self.ctrl, h, self.max_speed], outputs=[self.x, self.qd], device=dev)

@@ -67,6 +67,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--resolution", type=float, default=0.02, help="garment mesh edge length [m]")
     g.add_argument("--start", type=int, default=0, help="first pose id (default 0)")
     g.add_argument("--splits", default=None, help="comma-separated splits to simulate (e.g. train,val); default all")
+    g.add_argument("--batch", type=int, default=None,
+                   help="poses simulated together in one batched solver (default: 16 on a GPU, 1 on the CPU)")
     g.add_argument("--ray", action="store_true", help="one Ray task per pose shard (pip install '.[cluster]')")
     g.add_argument("--address", default=None, help="Ray cluster address with --ray ('auto': a running cluster)")
     g.add_argument("--jobs", type=int, default=None, help="shards with --ray (default: the cluster's CPUs)")
@@ -148,11 +150,13 @@ def _generate(args) -> None:
         print(generate_ray(args.garment, args.out, poses=args.poses, jobs=args.jobs, address=args.address,
                            gpus_per_job=args.gpus_per_job, views=args.views, res=args.res,
                            device=_device(args.device), seed=args.seed, resolution=args.resolution,
-                           splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start))
+                           splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
+                           batch_size=args.batch))
         return
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res,
                        device=_device(args.device), seed=args.seed, shard=(i, n), resolution=args.resolution,
-                       progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start)
+                       progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
+                       batch_size=args.batch)
     print(summary)
 
 

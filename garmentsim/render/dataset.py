@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import warp as wp
 
 from patterns.io_utils import atomic_write, claim_folder
 
@@ -128,7 +129,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
              seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
              shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
-             start: int = 0, gates: dict | None = None) -> GenerateSummary:
+             start: int = 0, gates: dict | None = None, batch_size: int | None = None) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -144,13 +145,16 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         splits: Only simulate the poses of these splits (e.g. ``("train", "val")`` for a training set whose test
             poses are simulated elsewhere, at another resolution); None: all.
         gates: The drape gates a pose must pass to be kept (default ``garmentsim.cloth.GATES``).
+        batch_size: Poses simulated together in one batched solver (:func:`garmentsim.cloth.simulate_many`; each
+            drape is bit for bit the one simulated alone). Default: 16 on a GPU, where a batch costs about one
+            pose's time, 1 on the CPU, where it gains nothing.
     """
     from tqdm.auto import tqdm
 
     import patterns
 
     from ..body import Body, sample_pose
-    from ..cloth import simulate
+    from ..cloth.drape import simulate_many
 
     i_job, n_jobs = shard
     if not (n_jobs >= 1 and 0 <= i_job < n_jobs):
@@ -193,20 +197,12 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         next_shard += 1
         buf = []
 
-    for pose_id in todo:
-        if stop_after is not None and n_new >= stop_after:
-            break
-        rng = np.random.default_rng(pose_seed(seed, pose_id))
-        pose = sample_pose(rng, spread=spread, body=body)
-        drape = simulate(pattern, body, pose, resolution=resolution, device=device, seed=pose_id, config=sim_config,
-                         gates=gates)
-        n_new += 1
-        bar.update(1)
+    def _keep(drape, pose_id: int, rng, pose) -> tuple[int, int]:
+        """Index a failed pose, or render a passed one's views into the buffer; -> (samples added, failures)."""
         if not drape.report.passed:
-            n_failed += 1
             _append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
                                        "report": drape.report.to_dict(), "pose": pose.to_dict()}])
-            continue
+            return 0, 1
         scene = Scene.from_drapes([drape], device)
         for view in range(views):
             cam = sample_camera(body, drape.body_vertices, pattern.name, rng, res, view, views)
@@ -219,15 +215,31 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                    "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
                    "code_version": drape.meta["code_version"], "seed": seed}
             buf.append((pack_sample(corr), row))
-            n_samples += 1
         # a pose's views always share a shard, so a pose is either fully indexed or not at all
         if len(buf) >= shard_size:
             flush()
+        return views, 0
+
+    size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
+    limit = len(todo) if stop_after is None else min(len(todo), stop_after)
+    for first in range(0, limit, size):
+        ids = todo[first:min(first + size, limit)]
+        rngs = [np.random.default_rng(pose_seed(seed, p)) for p in ids]  # each pose's own stream: pose, cameras
+        poses_ = [sample_pose(r, spread=spread, body=body) for r in rngs]
+        drapes = simulate_many([dict(garment=pattern, pose=p, seed=i) for p, i in zip(poses_, ids, strict=True)],
+                               body, resolution=resolution, device=device, config=sim_config, gates=gates)
+        for pose_id, rng, pose, drape in zip(ids, rngs, poses_, drapes, strict=True):
+            n_new += 1
+            bar.update(1)
+            n_samples_new, n_failed_new = _keep(drape, pose_id, rng, pose)
+            n_samples += n_samples_new
+            n_failed += n_failed_new
     if stop_after is None or n_new < stop_after:
         flush()
     bar.close()
     return GenerateSummary(poses_done=n_new - n_failed, poses_skipped=len(mine) - len(todo), samples=n_samples,
                            failed=n_failed, seconds=time.perf_counter() - t0)
+
 
 
 class CorrespondenceDataset:

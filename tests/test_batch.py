@@ -1,0 +1,135 @@
+"""The batched solver: several garments stepped in the same launches give each the drape it gets alone, bit for
+bit, on the same device (the dataset generator relies on it)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import patterns
+from garmentsim import SimulationError
+from garmentsim.body import Body
+from garmentsim.cloth import simulate
+from garmentsim.cloth.builder import GarmentBuilder
+from garmentsim.cloth.drape import simulate_many
+from garmentsim.cloth.model import concatenate_models
+from garmentsim.cloth.solver import BodyCollider, ClothSolver
+
+from .conftest import coarse_gates
+from .warp_devices import add_device_tests
+
+RES = 0.05
+
+# a T-shirt in a pose, the pants (another garment, material, group filter and phase length), a T-shirt left at rest
+JOBS = [dict(garment="tshirt", pose="walk", seed=3), dict(garment="pants", pose="walk", seed=0),
+        dict(garment="tshirt", pose=None, seed=1)]
+
+
+@pytest.fixture(scope="module")
+def body():
+    return Body.default()
+
+
+def _metrics(d):
+    r = d.report.to_dict()
+    r.pop("wall_time_s", None)
+    return r
+
+
+def _batch_equals_alone(device, body):
+    many = simulate_many(JOBS, body, resolution=RES, device=device, gates=coarse_gates())
+    for job, d in zip(JOBS, many, strict=True):
+        alone = simulate(job["garment"], body, job["pose"], resolution=RES, seed=job["seed"], device=device,
+                         gates=coarse_gates())
+        assert np.array_equal(alone.vertices, d.vertices), job
+        assert np.array_equal(alone.body_vertices, d.body_vertices), job
+        assert _metrics(alone) == _metrics(d), job
+        assert d.meta["batch"] == len(JOBS) and alone.meta["batch"] == 1
+    # the phases really differ between samples (the batch had to run them apart), and the pose moved the body
+    assert many[0].report.frames != many[1].report.frames
+    assert "pose" not in many[2].report.frames
+    assert not np.array_equal(many[0].body_vertices, many[2].body_vertices)
+    # in another order and batch size, the same drapes
+    again = simulate_many(JOBS[::-1], body, resolution=RES, device=device, gates=coarse_gates(), batch_size=2)
+    for d, e in zip(many, again[::-1], strict=True):
+        assert np.array_equal(d.vertices, e.vertices)
+
+
+add_device_tests(globals(), _batch_equals_alone, "test_batch_equals_alone")
+
+
+def test_concatenated_model_keeps_each_sample(body):
+    pm_t = patterns.mesh_pattern(patterns.load("tshirt"), RES)
+    pm_p = patterns.mesh_pattern(patterns.load("pants"), RES)
+    mt = GarmentBuilder(pm_t, body).finalize("cpu")
+    mp = GarmentBuilder(pm_p, body).finalize("cpu")
+    m = concatenate_models([mt, mp, mt])
+    nv, nt = mt.particle_count, mt.tri_count
+    assert m.sample_count == 3 and m.sample_particles == [0, nv, nv + mp.particle_count, 2 * nv + mp.particle_count]
+    assert m.particle_sample.numpy().tolist() == [0] * nv + [1] * mp.particle_count + [2] * nv
+    tri = m.tri_indices.numpy()
+    np.testing.assert_array_equal(tri[m.sample_faces[2]:], mt.tri_indices.numpy() + nv + mp.particle_count)
+    assert m.sample_faces[1] == nt
+    # each color shares no particle, across samples too; every constraint of every sample is there once
+    ci, cj = m.con_i.numpy(), m.con_j.numpy()
+    for a, b in zip(m.color_offsets[:-1], m.color_offsets[1:], strict=True):
+        ends = np.concatenate([ci[a:b], cj[a:b]])
+        assert len(np.unique(ends)) == len(ends)
+    assert len(ci) == 2 * mt.con_i.shape[0] + mp.con_i.shape[0]
+    # a sample's particles see their constraints in their own model's order (the Jacobi gather sums the same way)
+    off, adj = m.particle_con_offsets.numpy(), m.particle_cons.numpy()
+    o1, a1 = mp.particle_con_offsets.numpy(), mp.particle_cons.numpy()
+    p, q = 5, 5 + nv  # particle 5 of the pants
+    rest_b = m.con_rest.numpy()[adj[off[q]:off[q + 1]] >> 1]
+    rest_1 = mp.con_rest.numpy()[a1[o1[p]:o1[p + 1]] >> 1]
+    np.testing.assert_array_equal(rest_b, rest_1)
+    # weld groups and the body-part filter stay the sample's own
+    wg = m.weld_group.numpy()[nv:nv + mp.particle_count]
+    w1 = mp.weld_group.numpy()
+    assert np.array_equal(wg >= 0, w1 >= 0)
+    assert len(np.unique(wg[wg >= 0])) == len(np.unique(w1[w1 >= 0]))
+    groups = [m.group_names[g] for g in m.vertex_group.numpy()[nv:nv + mp.particle_count]]
+    assert groups == [mp.group_names[g] for g in mp.vertex_group.numpy()]
+
+
+def test_frozen_sample_stays_while_the_other_moves(body):
+    pm = patterns.mesh_pattern(patterns.load("tshirt"), RES)
+    m1 = GarmentBuilder(pm, body).finalize("cpu")
+    m = concatenate_models([m1, m1])
+    solver = ClothSolver(m, substeps=4)
+    col = BodyCollider([body, body], m.group_names, "cpu")
+    state = m.state()
+    solver.set_active(False, sample=1)
+    solver.sample_motion(state, 1e-6)  # reference positions
+    for _ in range(3):
+        solver.step(state, state, col, 1 / 60)
+    q = state.particle_q.numpy()
+    q0 = m.particle_q0.numpy()
+    n = m1.particle_count
+    assert np.array_equal(q[n:], q0[n:])  # frozen, under the same gravity
+    assert np.abs(q[:n] - q0[:n]).max() > 1e-3
+    moving = solver.sample_motion(state, 1e-6)
+    assert moving[1].tolist() == [0, 0] and moving[0, 0] > 0
+    with pytest.raises(SimulationError, match="bodies for 2 samples"):
+        solver.step(state, state, BodyCollider(body, m.group_names, "cpu"), 1 / 60)
+
+
+def test_dataset_batched_equals_one_by_one(tmp_path, body):
+    from garmentsim.render.dataset import generate
+
+    kw = dict(poses=3, views=1, res=32, resolution=RES, supersample=1, ao_rays=0, gates=coarse_gates(), body=body)
+    a = generate("tshirt", tmp_path / "one", batch_size=1, **kw)
+    b = generate("tshirt", tmp_path / "three", batch_size=3, **kw)
+    assert (a.poses_done, a.failed, a.samples) == (b.poses_done, b.failed, b.samples) and a.samples > 0
+    rows_a = [json.loads(x) for x in (tmp_path / "one" / "index.jsonl").read_text().splitlines()]
+    rows_b = [json.loads(x) for x in (tmp_path / "three" / "index.jsonl").read_text().splitlines()]
+    for r in rows_a + rows_b:
+        r["report"].pop("wall_time_s")
+    assert rows_a == rows_b  # the same poses, cameras, lights and reports
+    for name in {r["shard"] for r in rows_a}:
+        with np.load(tmp_path / "one" / "shards" / name) as za, np.load(tmp_path / "three" / "shards" / name) as zb:
+            assert za.files == zb.files
+            for k in za.files:
+                assert np.array_equal(za[k], zb[k]), k
