@@ -99,6 +99,64 @@ def collision_groups(pattern_mesh) -> tuple[np.ndarray, list[tuple[str, ...]]]:
     return np.asarray(per_panel, np.int32)[pattern_mesh.vertex_panel], groups
 
 
+_TOPOLOGY: dict = {}  # (id(pattern mesh), material) -> (pattern mesh, arrays); the mesh is kept to check identity
+
+
+def _topology(pm, mat: Material) -> dict:
+    """Everything of a model that the placement does not change (masses, constraints in color order, adjacency,
+    collision groups, self-collision exclusions, seam groups), computed once per pattern mesh and material: every
+    pose of a dataset reuses it."""
+    key = (id(pm), repr(sorted(mat.to_dict().items())))
+    hit = _TOPOLOGY.get(key)
+    if hit is not None and hit[0] is pm:
+        return hit[1]
+    n = pm.n_vertices
+    faces = pm.faces.astype(np.int64)
+    rest = pm.rest_2d
+    area = pm.face_areas
+    mass = np.zeros(n)
+    np.add.at(mass, faces.ravel(), np.repeat(area * mat.density / 3.0, 3))
+    if (mass <= 0).any():
+        raise SimulationError("pattern mesh has vertices without triangles")
+    # stretch: mesh edges, with the area each edge represents
+    edges = pm.edges
+    e_rest = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    e_area = np.zeros(len(edges))
+    fe = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    fe_k = np.searchsorted(edges[:, 0] * n + edges[:, 1], fe[:, 0] * n + fe[:, 1])  # edges are sorted
+    np.add.at(e_area, fe_k, np.tile(area / 3.0, 3))
+    stretch_c = e_rest**2 / (mat.stretch_stiffness * e_area)
+    bend = interior_edges(faces)
+    b_rest = np.linalg.norm(rest[bend[:, 2]] - rest[bend[:, 3]], axis=1)
+    bend_c = np.full(len(bend), 1.0 / mat.bend_stiffness)
+    seams = pm.seam_pairs.astype(np.int64)
+    ci = np.concatenate([edges[:, 0], bend[:, 2], seams[:, 0]])
+    cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])
+    c_rest = np.concatenate([e_rest, b_rest, np.zeros(len(seams))])  # seams: their gap in each placement
+    c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
+    c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
+    c_type = c_type.astype(np.int8)
+    # sorted by graph color: the constraints of one color share no particle (Gauss-Seidel solves a color at once)
+    colors = greedy_colors(ci, cj, n)
+    order = np.lexsort((np.arange(len(ci)), colors))
+    ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
+    first_seam = len(edges) + len(bend)
+    slot = np.flatnonzero(order >= first_seam)  # where seam k went: order[slot] = first_seam + k
+    seam_slot = slot[np.argsort(order[slot])]
+    color_offsets = [0] + [int(o) for o in np.flatnonzero(np.diff(colors)) + 1] + [len(ci)]
+    adj_off, adj = constraint_adjacency(ci, cj, n)  # the Jacobi gather: 2c (first particle) or 2c + 1 (second)
+    groups, group_names = collision_groups(pm)
+    ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
+    weld, w_off, w_mem = seam_groups(seams, n)
+    out = dict(mass=mass, edges=edges, e_rest=e_rest, seams=seams, ci=ci, cj=cj, c_rest=c_rest, c_comp=c_comp,
+               c_type=c_type, seam_slot=seam_slot, color_offsets=color_offsets, adj_off=adj_off, adj=adj,
+               groups=groups, group_names=group_names, ex_off=ex_off, ex_f=ex_f, weld=weld, w_off=w_off, w_mem=w_mem)
+    if len(_TOPOLOGY) >= 8:
+        _TOPOLOGY.pop(next(iter(_TOPOLOGY)))
+    _TOPOLOGY[key] = (pm, out)
+    return out
+
+
 class GarmentBuilder:
     """Turns a meshed pattern into a simulation model (Newton-style: configure, then :meth:`finalize`).
 
@@ -122,41 +180,16 @@ class GarmentBuilder:
         pm, mat = self.pattern_mesh, self.material
         n = pm.n_vertices
         faces = pm.faces.astype(np.int64)
-        rest = pm.rest_2d
-        area = pm.face_areas
-        mass = np.zeros(n)
-        np.add.at(mass, faces.ravel(), np.repeat(area * mat.density / 3.0, 3))
-        if (mass <= 0).any():
-            raise SimulationError("pattern mesh has vertices without triangles")
-        # stretch: mesh edges, with the area each edge represents
-        edges = pm.edges
-        e_rest = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-        e_area = np.zeros(len(edges))
-        fe = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-        fe_k = np.searchsorted(edges[:, 0] * n + edges[:, 1], fe[:, 0] * n + fe[:, 1])  # edges are sorted
-        np.add.at(e_area, fe_k, np.tile(area / 3.0, 3))
-        stretch_c = e_rest**2 / (mat.stretch_stiffness * e_area)
-        bend = interior_edges(faces)
-        b_rest = np.linalg.norm(rest[bend[:, 2]] - rest[bend[:, 3]], axis=1)
-        bend_c = np.full(len(bend), 1.0 / mat.bend_stiffness)
-        seams = pm.seam_pairs.astype(np.int64)
-        ci = np.concatenate([edges[:, 0], bend[:, 2], seams[:, 0]])
-        cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])
+        t = _topology(pm, mat)
+        seams = t["seams"]
         # seams start at their gap in the placement and close as the solver scales it to 0
-        gap = np.linalg.norm(self.positions[seams[:, 0]] - self.positions[seams[:, 1]], axis=1) if len(seams) else []
-        c_rest = np.concatenate([e_rest, b_rest, np.asarray(gap, np.float64)])
-        c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
-        c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
-        c_type = c_type.astype(np.int8)
-        # sorted by graph color: the constraints of one color share no particle (Gauss-Seidel solves a color at once)
-        colors = greedy_colors(ci, cj, n)
-        order = np.lexsort((np.arange(len(ci)), colors))
-        ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
-        color_offsets = [0] + [int(o) for o in np.flatnonzero(np.diff(colors)) + 1] + [len(ci)]
-        adj_off, adj = constraint_adjacency(ci, cj, n)  # the Jacobi gather: 2c (first particle) or 2c + 1 (second)
-        groups, group_names = collision_groups(pm)
-        ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
-        weld, w_off, w_mem = seam_groups(seams, n)
+        c_rest = t["c_rest"].copy()
+        if len(seams):
+            c_rest[t["seam_slot"]] = np.linalg.norm(self.positions[seams[:, 0]] - self.positions[seams[:, 1]], axis=1)
+        ci, cj, c_comp, c_type = t["ci"], t["cj"], t["c_comp"], t["c_type"]
+        color_offsets, adj_off, adj = t["color_offsets"], t["adj_off"], t["adj"]
+        groups, group_names, ex_off, ex_f = t["groups"], t["group_names"], t["ex_off"], t["ex_f"]
+        weld, w_off, w_mem, mass, edges, e_rest = t["weld"], t["w_off"], t["w_mem"], t["mass"], t["edges"], t["e_rest"]
         att = pm.attachment.astype(np.int32)
         hold_z = np.full(n, np.nan)
         hold_z[att] = self.positions[att, 2]
