@@ -126,6 +126,16 @@ class Scene:
         self.vnormals = wp.array(np.concatenate(normals).astype(np.float32), dtype=wp.vec3, device=self.device)
         self.voffset = wp.array(np.cumsum([0] + [len(n) for n in normals[:-1]]).astype(np.int32), dtype=wp.int32,
                                 device=self.device)
+        # the garments' triangles, UVs and panels for the resolve kernel, concatenated (indices offset per garment)
+        v_off = np.cumsum([0] + [len(uv) for _, uv, _ in self.garments])
+        tri = [f + v_off[g] for g, (f, _, _) in enumerate(self.garments)] or [np.zeros((0, 3), np.int64)]
+        self.g_face_offset = wp.array(np.cumsum([0] + [len(f) for f, _, _ in self.garments])[:-1].astype(np.int32)
+                                      if self.garments else np.zeros(1, np.int32), dtype=wp.int32, device=self.device)
+        self.g_tri = wp.array(np.concatenate(tri).astype(np.int32).reshape(-1, 3), dtype=wp.int32, device=self.device)
+        self.g_uv = wp.array(np.concatenate([uv for _, uv, _ in self.garments]) if self.garments else
+                             np.zeros((0, 2)), dtype=wp.vec2d, device=self.device)
+        self.g_panel = wp.array(np.concatenate([np.asarray(p, np.int32) for _, _, p in self.garments]) if self.garments
+                                else np.zeros(0, np.int32), dtype=wp.int32, device=self.device)
 
     def _mesh(self, v, f):
         pts = wp.array(np.asarray(v, np.float32), dtype=wp.vec3, device=self.device)
@@ -140,9 +150,10 @@ class Scene:
                    device)
 
 
-def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int, samples: np.ndarray | None = None,
+def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int, only_over: wp.array | None = None,
           out: dict | None = None):
-    """Cast the (listed) sub-pixel rays; ``out`` (arrays of a previous cast) is updated in place when given."""
+    """Cast one ray per sub-pixel; with ``only_over`` (a previous cast's mesh indices) only where that cast saw a
+    garment, updating ``out`` (a copy of that cast's arrays) in place."""
     r, u, f = camera.basis()
     w, h = camera.width * ss, camera.height * ss
     n = w * h
@@ -151,115 +162,77 @@ def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int, samples: np.ndar
         out = dict(obj=wp.zeros(n, dtype=wp.int32, device=dev), face=wp.zeros(n, dtype=wp.int32, device=dev),
                    bary=wp.zeros(n, dtype=wp.vec2, device=dev), depth=wp.zeros(n, dtype=wp.float32, device=dev),
                    normal=wp.zeros(n, dtype=wp.vec3, device=dev), pos=wp.zeros(n, dtype=wp.vec3, device=dev))
-    idx = np.arange(n, dtype=np.int32) if samples is None else np.asarray(samples, np.int32)
-    if len(idx) == 0:
-        return out
-    wp.launch(K.cast_primary, dim=len(idx),
+    none = wp.empty(0, dtype=wp.int32, device=dev)
+    wp.launch(K.cast_primary, dim=n,
               inputs=[wp.vec3(*camera.eye), wp.vec3(*r), wp.vec3(*u), wp.vec3(*f),
                       float(np.tan(np.deg2rad(camera.fov_y) / 2)), camera.width / camera.height, w, h, ids,
-                      scene.vnormals, scene.voffset, 100.0, wp.array(idx, dtype=wp.int32, device=dev)],
+                      scene.vnormals, scene.voffset, 100.0, none, none if only_over is None else only_over],
               outputs=[out["obj"], out["face"], out["bary"], out["depth"], out["normal"], out["pos"]], device=dev)
     return out
 
 
-def _shade(scene, hits, ids, lights: Lights, ao_rays: int, ao_radius: float, seed: int):
+def _shade(scene, hits, ids, lights: Lights, ao_rays: int, ao_radius: float, seed: int,
+           only_over: wp.array | None = None, out: wp.array | None = None):
     dev = scene.device
     n = hits["obj"].shape[0]
-    shade = wp.zeros(n, dtype=wp.vec3, device=dev)
+    shade = wp.zeros(n, dtype=wp.vec3, device=dev) if out is None else out
     wp.launch(K.shade_samples, dim=n,
               inputs=[hits["obj"], hits["normal"], hits["pos"], ids,
                       wp.array(lights.directions.astype(np.float32), dtype=wp.vec3, device=dev),
                       wp.array(lights.colors.astype(np.float32), dtype=wp.vec3, device=dev),
-                      wp.vec3(*np.asarray(lights.ambient, float)), int(ao_rays), float(ao_radius), int(seed)],
+                      wp.vec3(*np.asarray(lights.ambient, float)), int(ao_rays), float(ao_radius), int(seed),
+                      wp.empty(0, dtype=wp.int32, device=dev) if only_over is None else only_over],
               outputs=[shade], device=dev)
     return shade
 
 
-def _blocks(a: np.ndarray, h: int, w: int, ss: int) -> np.ndarray:
-    """(h*ss*w*ss, ...) sub-sample array -> (h, w, ss*ss, ...)."""
-    a = a.reshape(h, ss, w, ss, *a.shape[1:])
-    a = np.moveaxis(a, 2, 1)
-    return a.reshape(h, w, ss * ss, *a.shape[4:])
+#: the fields of a :class:`Correspondence` that :func:`render_correspondence_device` returns, with their dtypes
+DEVICE_FIELDS = {"uv": wp.vec2, "garment_id": wp.int32, "coverage": wp.float32, "body_coverage": wp.float32,
+                 "face": wp.int32, "bary": wp.vec2, "normal": wp.vec3, "depth": wp.float32, "shading": wp.vec3,
+                 "body_shading": wp.vec3, "body_only_coverage": wp.float32}
+
+
+def render_correspondence_device(scene: Scene, camera: Camera, *, lights: Lights | None = None,
+                                 supersample: int = 2, ao_rays: int = 4, ao_radius: float = 0.05,
+                                 seed: int = 0) -> dict[str, wp.array]:
+    """:func:`render_correspondence` without leaving the device: ``(H * W,)`` Warp arrays on the scene's device,
+    one per :data:`DEVICE_FIELDS` entry (row-major, row 0 at the top; ``garment_id`` int32), for consumers on the
+    same device (``wp.to_torch`` shares the memory)."""
+    lights = Lights.default() if lights is None else lights
+    ss = max(int(supersample), 1)
+    h, w = camera.height, camera.width
+    dev = scene.device
+    hits = _cast(scene, camera, scene.ids, ss)
+    shade = _shade(scene, hits, scene.ids, lights, ao_rays, ao_radius, seed)
+    # the body with the garment removed (what the garment covers, for compositing any texture): only the sub-samples
+    # that hit a garment need a second ray; elsewhere the first cast already saw the body
+    behind = {k: wp.clone(v) for k, v in hits.items()}
+    _cast(scene, camera, scene.body_ids, ss, only_over=hits["obj"], out=behind)
+    body_shade = _shade(scene, behind, scene.body_ids, lights, ao_rays, ao_radius, seed, only_over=hits["obj"],
+                        out=wp.clone(shade))
+    out = {k: wp.empty(h * w, dtype=t, device=dev) for k, t in DEVICE_FIELDS.items()}
+    wp.launch(K.resolve_pixels, dim=h * w,
+              inputs=[w, ss, hits["obj"], hits["face"], hits["bary"], hits["normal"], hits["depth"], shade,
+                      behind["obj"], body_shade, scene.g_face_offset, scene.g_tri, scene.g_uv, scene.g_panel],
+              outputs=[out[k] for k in DEVICE_FIELDS], device=dev)
+    return out
 
 
 def render_correspondence(scene: Scene, camera: Camera, *, lights: Lights | None = None, supersample: int = 2,
                           ao_rays: int = 4, ao_radius: float = 0.05, seed: int = 0) -> Correspondence:
-    """Ray cast one view: ``supersample x supersample`` rays per pixel, then resolve per pixel.
+    """Ray cast one view: ``supersample x supersample`` rays per pixel, then resolve per pixel, all on the scene's
+    device (:func:`render_correspondence_device`); the result is copied to the host once.
 
     The UV of a pixel comes from the garment panel seen by most of its sub-samples (averaged over those sub-samples
     only), so pixels straddling a seam never blend UVs of different panels.
     """
     lights = Lights.default() if lights is None else lights
-    ss = max(int(supersample), 1)
     h, w = camera.height, camera.width
-    hits = _cast(scene, camera, scene.ids, ss)
-    shade_all = _shade(scene, hits, scene.ids, lights, ao_rays, ao_radius, seed).numpy()
-    shade = shade_all
-    obj = _blocks(hits["obj"].numpy(), h, w, ss)
-    face = _blocks(hits["face"].numpy(), h, w, ss)
-    bary = _blocks(hits["bary"].numpy(), h, w, ss)
-    normal = _blocks(hits["normal"].numpy(), h, w, ss)
-    depth = _blocks(hits["depth"].numpy(), h, w, ss)
-    shade = _blocks(shade, h, w, ss)
-    garment = obj >= 1
-    cov = garment.mean(-1).astype(np.float32)
-    body_cov = (obj == 0).mean(-1).astype(np.float32)
-    # per sub-sample garment, panel and uv
-    uv_s = np.full(obj.shape + (2,), np.nan, np.float32)
-    panel_s = np.full(obj.shape, -1, np.int64)
-    for g, (faces, uv, panel) in enumerate(scene.garments):
-        sel = obj == g + 1
-        if not sel.any():
-            continue
-        tri = faces[face[sel]]
-        b = bary[sel]
-        wts = np.stack([b[:, 0], b[:, 1], 1.0 - b[:, 0] - b[:, 1]], axis=1)  # Warp: p = u*v0 + v*v1 + w*v2
-        uv_s[sel] = np.einsum("nk,nkc->nc", wts, uv[tri]).astype(np.float32)
-        panel_s[sel] = panel[tri[:, 0]] + 1000 * g
-    # majority panel per pixel (ties: the lowest sub-sample index)
-    best = np.full((h, w), -1, np.int64)
-    best_count = np.zeros((h, w), np.int64)
-    for k in range(ss * ss):
-        cand = panel_s[..., k]
-        cnt = (panel_s == cand[..., None]).sum(-1)
-        take = (cand >= 0) & (cnt > best_count)
-        best[take], best_count[take] = cand[take], cnt[take]
-    same = (panel_s == best[..., None]) & (best[..., None] >= 0)
-    n_same = np.maximum(same.sum(-1), 1)
-    uv_px = np.where(same[..., None], np.nan_to_num(uv_s), 0.0).sum(2) / n_same[..., None]
-    uv_px[best < 0] = np.nan
-    first = np.argmax(same, axis=-1)
-    pick = np.take_along_axis
-    face_px = np.where(best >= 0, pick(face, first[..., None], -1)[..., 0], -1).astype(np.int32)
-    bary_px = pick(bary, first[..., None, None], 2)[:, :, 0].astype(np.float32)
-    gid = np.where(best >= 0, best // 1000, -1).astype(np.int8)
-    hit = obj >= 0
-    n_hit = np.maximum(hit.sum(-1), 1)
-    nrm = (normal * hit[..., None]).sum(2)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-9)
-    dep = (depth * hit).sum(-1) / n_hit
-    g_shade = (shade * garment[..., None]).sum(2) / np.maximum(garment.sum(-1), 1)[..., None]
-    # body with the garment removed (what the garment covers), for compositing any texture
-    # only the sub-samples that hit a garment need a second ray; elsewhere the first cast already saw the body
-    obj_flat = hits["obj"].numpy()
-    bhits = {k: wp.clone(v) for k, v in hits.items()}
-    _cast(scene, camera, scene.body_ids, ss, np.flatnonzero(obj_flat >= 1), out=bhits)
-    bshade = shade_all.copy()
-    redo = np.flatnonzero(obj_flat >= 1)
-    if len(redo):
-        only = bhits["obj"].numpy()
-        keep = np.full(len(only), -1, np.int32)
-        keep[redo] = only[redo]  # shade just the re-cast samples
-        sub = dict(bhits, obj=wp.array(keep, dtype=wp.int32, device=scene.device))
-        bshade[redo] = _shade(scene, sub, scene.body_ids, lights, ao_rays, ao_radius, seed).numpy()[redo]
-    bshade = _blocks(bshade, h, w, ss)
-    bobj = _blocks(bhits["obj"].numpy(), h, w, ss) == 0
-    b_cov = bobj.mean(-1).astype(np.float32)
-    b_shade = (bshade * bobj[..., None]).sum(2) / np.maximum(bobj.sum(-1), 1)[..., None]
-    return Correspondence(uv=uv_px.astype(np.float32), garment_id=gid, coverage=cov, body_coverage=body_cov,
-                          face=face_px, bary=bary_px, normal=nrm.astype(np.float32), depth=dep.astype(np.float32),
-                          shading=g_shade.astype(np.float32), body_shading=b_shade.astype(np.float32),
-                          body_only_coverage=b_cov, camera=camera, lights=lights)
+    arrays = render_correspondence_device(scene, camera, lights=lights, supersample=supersample, ao_rays=ao_rays,
+                                          ao_radius=ao_radius, seed=seed)
+    img = {k: a.numpy().reshape((h, w) + tuple(a.numpy().shape[1:])) for k, a in arrays.items()}
+    img["garment_id"] = img["garment_id"].astype(np.int8)
+    return Correspondence(**img, camera=camera, lights=lights)
 
 
 def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
