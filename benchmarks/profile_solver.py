@@ -58,46 +58,49 @@ def main():
     s3 = ClothSolver(m, self_collision=False)
     timed("frame without cloth-cloth contacts", lambda: s3.step(st, st, col, 1 / 60))
     timed("motion check (count_moving + 8-byte readback)", lambda: s.motion(st, 5e-4))
-    mat = m.material
     h = 1 / 60 / s.substeps
     n_con = m.con_i.shape[0]
+    smp = m.particle_sample
     timed("kernel integrate_particles", lambda: wp.launch(
-        K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass, s.gravity, s.ctrl, h],
+        K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass, smp, s.gravity, s.ctrl, h],
         outputs=[s.q_prev, s.y], device=dev))
-    timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
-        K.solve_distance_constraints, dim=n_con, inputs=[s.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest,
-                                                         m.con_compliance, m.con_is_seam, s.ctrl, 0, h],
-        outputs=[s.lam, s.corr], device=dev))
-    timed("kernel apply_constraint_corrections", lambda: wp.launch(
-        K.apply_constraint_corrections, dim=n, inputs=[s.x, s.w, m.particle_inv_mass, s.relax, m.particle_con_offsets,
-                                                       m.particle_cons, s.corr, 1.5], outputs=[s.y], device=dev))
+    timed(f"kernel sweep_constraints_jacobi ({n_con} constraints)", lambda: wp.launch(
+        K.sweep_constraints_jacobi, dim=n,
+        inputs=[s.x, s.w, m.particle_inv_mass, s.relax, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
+                m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
+        outputs=[s._lam_next, s.y], device=dev))
+    offs = m.color_offsets
+    timed(f"kernel solve_distance_constraints_colored (all {len(offs) - 1} colors)", lambda: [wp.launch(
+        K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
+        inputs=[s.y, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp,
+                s.ctrl, offs[c], 0, h], outputs=[s.lam], device=dev) for c in range(len(offs) - 1)])
     timed("kernel find_body_contacts", lambda: wp.launch(
-        K.find_body_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, m.vertex_group, col.mesh_ids, col.disp,
+        K.find_body_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, smp, m.vertex_group, col.mesh_ids, col.disp,
                                              s.body_query_dist],
         outputs=[s.contact_point, s.contact_normal, s.contact_disp], device=dev))
     timed("kernel find_cloth_contacts", lambda: wp.launch(
-        K.find_cloth_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, s.cloth_mesh_id, m.tri_indices,
-                                              m.excl_offsets, m.excl_faces, mat.thickness + s.contact_margin],
+        K.find_cloth_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, smp, s.cloth_mesh_ids, m.sample_face_offset,
+                                              m.tri_indices, m.excl_offsets, m.excl_faces, s.ctrl],
         outputs=[s.candidates], device=dev))
     timed("kernel resolve_contacts", lambda: wp.launch(
-        K.resolve_contacts, dim=n, inputs=[s.x, s.q_prev, m.particle_inv_mass, m.tri_indices, s.candidates,
-                                           mat.thickness, s.contact_point, s.contact_normal, s.contact_disp,
-                                           mat.thickness, s.ctrl], outputs=[s.z], device=dev))
+        K.resolve_contacts, dim=n, inputs=[s.x, s.q_prev, m.particle_inv_mass, smp, m.tri_indices, s.candidates,
+                                           s.contact_point, s.contact_normal, s.contact_disp, s.ctrl],
+        outputs=[s.z], device=dev))
     timed("kernel finish_substep", lambda: wp.launch(
-        K.finish_substep, dim=n, inputs=[s.z, s.q_prev, m.weld_group, m.weld_offsets, m.weld_members,
+        K.finish_substep, dim=n, inputs=[s.z, s.q_prev, smp, m.weld_group, m.weld_offsets, m.weld_members,
                                          m.particle_hold_z, s.ctrl, h, s.max_speed], outputs=[s.y, s.qd], device=dev))
-    timed("cloth mesh refit", lambda: s.cloth_mesh.refit())
+    timed("cloth mesh refit", lambda: s.cloth_meshes[0].refit())
     timed("cloth BVH rebuild (new wp.Mesh" + (", LBVH)" if dev != "cpu" else ")"), lambda: s.rebuild_cloth_bvh())
-    timed(f"body move_to (copy + refit of {len(col.meshes)} group meshes)",
+    timed(f"body move_to (copy + refit of {len(col.meshes[0])} group meshes)",
           lambda: col.move_to(col.points, s.substeps))
-    timed("one body mesh refit", lambda: col.meshes[0].refit())
+    timed("one body mesh refit", lambda: col.meshes[0][0].refit())
     skinner = body.skinner(dev)
     rots = body.joint_rotations("walk")
     timed("body FK (host) + skinning kernel", lambda: skinner.skin(body.bone_transforms(rots)))
     cand = s.candidates.numpy()
     print(f"vertices {n}, triangles {m.tri_count}, constraints {n_con}, substeps {s.substeps}, iterations "
           f"{s.iterations}; cloth contact candidates per particle: mean {(cand >= 0).sum(1).mean():.2f}")
-    sweep = 2 if s.method == "jacobi" else len(m.color_offsets) - 1
+    sweep = 1 if s.method == "jacobi" else len(m.color_offsets) - 1
     print(f"launches per frame ({s.method}):",
           1 + s.substeps * (3 + sweep * s.iterations) + s.substeps // s.body_contact_every)
     np.set_printoptions(precision=3)

@@ -72,28 +72,29 @@ def _kernel_distance_constraint(device):
     seam = wp.zeros(1, dtype=wp.int32, device=device)
     ctrl = wp.ones((1, K.CTRL_SIZE), dtype=wp.float32, device=device)
     smp = wp.zeros(2, dtype=wp.int32, device=device)
-    lam = wp.zeros(1, dtype=wp.float32, device=device)
-    corr = wp.zeros(1, dtype=wp.vec3, device=device)
-    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
-              outputs=[lam, corr], device=device)
+    lam, lam_out = wp.zeros(1, dtype=wp.float32, device=device), wp.zeros(1, dtype=wp.float32, device=device)
     off = wp.array(np.array([0, 1, 2], np.int32), dtype=wp.int32, device=device)
     adj = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
+    relax = wp.ones(2, dtype=wp.float32, device=device)
     out = wp.zeros_like(q)
-    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, wp.ones(2, dtype=wp.float32, device=device),
-                                                             off, adj, corr, 1.0], outputs=[out], device=device)
-    x = out.numpy()
+
+    def sweep():
+        wp.launch(K.sweep_constraints_jacobi, dim=2,
+                  inputs=[q, q, w, relax, off, adj, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3, 1.0, lam],
+                  outputs=[lam_out, out], device=device)
+        return out.numpy()
+
+    x = sweep()
     assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.2, abs=1e-6)
     np.testing.assert_allclose(x.mean(0), [0.15, 0, 0], atol=1e-6)  # equal masses move equally
+    # the first particle wrote the multiplier: the step of a stiff constraint of stretch 0.1 m, dl = -0.1 / (w_i + w_j)
+    assert lam_out.numpy()[0] == pytest.approx(-0.05, abs=1e-6)
     # a seam constraint's rest length (its initial gap) is scaled by the control value
     seam.fill_(1)
     c = np.zeros((1, K.CTRL_SIZE), np.float32)
     c[0, K.CTRL_GRAVITY], c[0, K.CTRL_SEAM] = 1, 0.5
     ctrl.assign(c)
-    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
-              outputs=[lam, corr], device=device)
-    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, wp.ones(2, dtype=wp.float32, device=device),
-                                                             off, adj, corr, 1.0], outputs=[out], device=device)
-    x = out.numpy()
+    x = sweep()
     assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.1, abs=1e-6)
 
 

@@ -1,11 +1,11 @@
 """Warp kernels of the cloth simulator: small-step XPBD (Gauss-Seidel over graph colors, or Jacobi sweeps with
 Chebyshev acceleration), with contacts found once or twice per frame and resolved every substep.
 
-Every kernel runs one thread per element and writes only its own element, so results are deterministic on every
-device (the one atomic, in :func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and
-:func:`find_cloth_contacts` query the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` sweeps
-(:func:`solve_distance_constraints_colored` once per color, or :func:`solve_distance_constraints` +
-:func:`apply_constraint_corrections`), :func:`resolve_contacts`, :func:`finish_substep`.
+Every kernel runs one thread per element and writes only its own element (a Jacobi sweep's particle also writes the
+multipliers of the constraints it is first in), so results are deterministic on every device (the one atomic, in
+:func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and :func:`find_cloth_contacts` query
+the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` sweeps (:func:`solve_distance_constraints_colored`
+once per color, or :func:`sweep_constraints_jacobi` once), :func:`resolve_contacts`, :func:`finish_substep`.
 
 A model may hold several independent garments (samples) in the same arrays: ``sample[i]`` is particle i's sample,
 and each sample has its own row of run-time switches in the ``(N, CTRL_SIZE)`` array ``ctrl`` (see the ``CTRL_*``
@@ -65,7 +65,7 @@ def integrate_particles(
 
 
 @wp.func
-def constraint_step(
+def constraint_delta(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     con_i: wp.array(dtype=wp.int32),
@@ -79,9 +79,10 @@ def constraint_step(
     first: int,
     dt: float,
     lam: wp.array(dtype=wp.float32),
-) -> wp.vec3:
-    """XPBD step of distance constraint ``c`` from the current positions: updates ``lam[c]`` and returns
-    ``dlambda * n`` (particle i moves by ``w_i`` times it, particle j by ``-w_j`` times it) [m kg]."""
+):
+    """XPBD step of distance constraint ``c`` from the current positions and its multiplier ``lam[c]`` (0 on the
+    first sweep): returns ``dlambda * n`` (particle i moves by ``w_i`` times it, particle j by ``-w_j`` times it)
+    [m kg] and the new multiplier [N s^2]; writes nothing."""
     i = con_i[c]
     j = con_j[c]
     wi = inv_mass[i]
@@ -92,47 +93,13 @@ def constraint_step(
     d = q[i] - q[j]
     length = wp.length(d)
     if length < 1.0e-9 or wi + wj == 0.0:
-        lam[c] = lc
-        return wp.vec3(0.0, 0.0, 0.0)
+        return wp.vec3(0.0, 0.0, 0.0), lc
     r = rest[c]
     alpha = compliance[c] / (dt * dt)
     if is_seam[c] != 0:
         r = r * ctrl[sample[i], CTRL_SEAM]
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
-    lam[c] = lc + dl
-    return d * (dl / length)
-
-
-@wp.kernel
-def solve_distance_constraints(
-    q: wp.array(dtype=wp.vec3),
-    inv_mass: wp.array(dtype=wp.float32),
-    con_i: wp.array(dtype=wp.int32),
-    con_j: wp.array(dtype=wp.int32),
-    rest: wp.array(dtype=wp.float32),
-    compliance: wp.array(dtype=wp.float32),
-    is_seam: wp.array(dtype=wp.int32),
-    sample: wp.array(dtype=wp.int32),
-    ctrl: wp.array2d(dtype=wp.float32),
-    first: int,
-    dt: float,
-    lam: wp.array(dtype=wp.float32),
-    corr: wp.array(dtype=wp.vec3),
-):
-    """One Jacobi sweep of XPBD distance constraints ``C = |x_i - x_j| - rest``: every constraint computes its
-    multiplier step from the same positions; :func:`apply_constraint_corrections` gathers them per particle.
-
-    Args:
-        q: (V,) positions [m]. inv_mass: (V,) [1/kg].
-        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
-        sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
-            of a substep (multipliers start at 0). dt: substep [s].
-        lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
-        corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
-    """
-    c = wp.tid()
-    corr[c] = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    return d * (dl / length), lc + dl
 
 
 @wp.kernel
@@ -152,9 +119,11 @@ def solve_distance_constraints_colored(
     lam: wp.array(dtype=wp.float32),
 ):
     """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle), updating both particles
-    in place. Arguments as :func:`solve_distance_constraints`; ``offset`` is the color's first constraint."""
+    in place. Arguments as :func:`sweep_constraints_jacobi`; ``offset`` is the color's first constraint, ``lam``
+    (C,) the multipliers, updated in place."""
     c = wp.tid() + offset
-    n = constraint_step(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    lam[c] = lnew
     i = con_i[c]
     j = con_j[c]
     q[i] = q[i] + inv_mass[i] * n
@@ -162,39 +131,59 @@ def solve_distance_constraints_colored(
 
 
 @wp.kernel
-def apply_constraint_corrections(
+def sweep_constraints_jacobi(
     q: wp.array(dtype=wp.vec3),
     q_older: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
-    corr: wp.array(dtype=wp.vec3),
+    con_i: wp.array(dtype=wp.int32),
+    con_j: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.float32),
+    compliance: wp.array(dtype=wp.float32),
+    is_seam: wp.array(dtype=wp.int32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
+    first: int,
+    dt: float,
     omega: float,
+    lam_in: wp.array(dtype=wp.float32),
+    lam_out: wp.array(dtype=wp.float32),
     q_out: wp.array(dtype=wp.vec3),
 ):
-    """Gather the constraint corrections of each particle (Jacobi), in a fixed order, with Chebyshev
-    acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``.
+    """One Jacobi sweep of the XPBD distance constraints ``C = |x_i - x_j| - rest`` in one launch, one thread per
+    particle: each particle computes the step of each of its constraints from the same positions (a constraint is
+    computed by both its particles, identically) and sums them in a fixed order, with Chebyshev acceleration (Wang
+    2015): ``x_new = omega (x + dx) + (1 - omega) x_older``. A constraint's first particle writes its multiplier.
 
     Args:
-        q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
-            ``omega`` is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles
-            with many constraints, which Jacobi would otherwise over-correct).
+        q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when ``omega``
+            is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles with many
+            constraints, which Jacobi would otherwise over-correct).
         adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
-            ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
-        omega: Chebyshev weight of this sweep (1: plain Jacobi).
+            ``2 c + 1`` where it is the second.
+        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
+            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+        sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
+            of a substep (multipliers start at 0). dt: substep [s]. omega: Chebyshev weight (1: plain Jacobi).
+        lam_in: (C,) multipliers after the previous sweep [N s^2]. lam_out: (C,) out, after this one (a second
+            buffer: the other particle of a constraint still reads ``lam_in``).
         q_out: (V,) out, corrected positions.
     """
     i = wp.tid()
-    s = wp.vec3(0.0, 0.0, 0.0)
+    total = wp.vec3(0.0, 0.0, 0.0)
     for k in range(adj_offsets[i], adj_offsets[i + 1]):
         e = adj[k]
         c = e >> 1
+        dn, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first,
+                                    dt, lam_in)
         if (e & 1) == 0:
-            s = s + corr[c]
+            total = total + dn
+            lam_out[c] = lnew
         else:
-            s = s - corr[c]
-    x = q[i] + s * (inv_mass[i] * relax[i])
+            total = total - dn
+    x = q[i] + total * (inv_mass[i] * relax[i])
     if omega != 1.0:
         x = q_older[i] + (x - q_older[i]) * omega
     q_out[i] = x

@@ -153,9 +153,10 @@ class ClothSolver:
 
     - ``"gauss-seidel"``: one launch per graph color (~18), each solving a color in place. It converges about twice
       as fast per sweep and is the cheaper sweep on the CPU, where a launch costs little.
-    - ``"jacobi"``: two launches per sweep whatever the coloring (all constraints, then a per-particle gather), with
-      Chebyshev acceleration. On a GPU, where each launch costs microseconds even inside a CUDA graph, it is the fast
-      one; it runs twice the sweeps for the same quality.
+    - ``"jacobi"``: one launch per sweep whatever the coloring (each particle computes and gathers its own
+      constraints' corrections, so every constraint is computed twice), with Chebyshev acceleration. On a GPU, where
+      each launch costs microseconds even inside a CUDA graph, it is the fast one; it runs twice the sweeps for the
+      same quality.
 
     ``method="auto"`` picks Gauss-Seidel on the CPU and Jacobi on CUDA. Per frame (:meth:`step`): the nearest cloth
     triangles of each particle are found once, the closest body point every ``body_contact_every`` substeps; each
@@ -234,7 +235,7 @@ class ClothSolver:
         self.qd = wp.zeros(n, dtype=wp.vec3, device=dev)
         n_con = model.con_i.shape[0]
         self.lam = wp.zeros(n_con, dtype=wp.float32, device=dev)
-        self.corr = wp.zeros(n_con, dtype=wp.vec3, device=dev)
+        self._lam_next = wp.zeros(n_con, dtype=wp.float32, device=dev)  # the Jacobi sweeps alternate the two
         self.relaxation = float(relaxation)
         self.relax = wp.zeros(n, dtype=wp.float32, device=dev)
         self._relax_h = None
@@ -410,7 +411,6 @@ class ClothSolver:
                       device=dev)
         else:
             self.candidates.fill_(-1)
-        n_con = m.con_i.shape[0]
         for s in range(self.substeps):
             if s % self.body_contact_every == 0:
                 wp.launch(K.find_body_contacts, dim=n,
@@ -431,15 +431,15 @@ class ClothSolver:
                 cur = self.x
             else:
                 older, cur, nxt = self.w, self.x, self.y
+                lam_in, lam_out = self.lam, self._lam_next
                 for it in range(self.iterations):
-                    wp.launch(K.solve_distance_constraints, dim=n_con,
-                              inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                      m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
-                              outputs=[self.lam, self.corr], device=dev)
-                    wp.launch(K.apply_constraint_corrections, dim=n,
+                    wp.launch(K.sweep_constraints_jacobi, dim=n,
                               inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
-                                      m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
+                                      m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam,
+                                      smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it], lam_in],
+                              outputs=[lam_out, nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
+                    lam_in, lam_out = lam_out, lam_in
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, smp, m.tri_indices, self.candidates,
                               self.contact_point, self.contact_normal, self.contact_disp, self.ctrl],
