@@ -278,8 +278,7 @@ class _Sample:
             solver.set_friction(cfg.dress_friction if closing else self.model.material.friction, sample=s)
             self.batch.collider.hold_still(s)
         elif name == "pose":
-            verts = self.skinner.skin(self.pose_transforms[k], rotations=self.pose_rots[k])
-            self.batch.collider.move_to(verts, cfg.substeps, sample=s)
+            self.skinner.skin(self.pose_transforms[k], rotations=self.pose_rots[k], out=self.batch.collider.target(s))
 
     def after_frame(self, moving: int, bad: int) -> None:
         """Count the frame; end the phase when it is static (past its minimum) or at its length, or on a blow-up."""
@@ -362,6 +361,7 @@ class _Batch:
                 break
             for x in live:
                 x.before_frame()
+            self.collider.update(cfg.substeps)  # the bodies that move this frame, all at once
             self.solver.step(self.state, self.state, self.collider, dt)
             counts = self.solver.sample_motion(self.state, cfg.static_tol)
             for x in live:

@@ -45,7 +45,8 @@ class BodyCollider:
         self.points = wp.array(np.concatenate([np.asarray(v, np.float32) for v in vertices]), dtype=wp.vec3,
                                device=self.device)
         self.disp = wp.zeros_like(self.points)
-        self._next = wp.zeros_like(self.points)
+        self._next = wp.clone(self.points)  # where each body goes next (== points for the bodies that stay)
+        self._moved: set[int] = set()
         self.group_names = list(group_names)
         self.meshes = []
         for s, body in enumerate(self.bodies):
@@ -111,6 +112,28 @@ class BodyCollider:
         full = self._full.get(sample)
         if full is not None:
             full.refit()
+
+    def target(self, sample: int) -> wp.array:
+        """The (Vb,) vec3 array to write a sample's body positions [m] for the end of the next frame into (e.g. the
+        ``out`` of :meth:`Skinner.skin`); :meth:`update` then moves every body at once."""
+        self._moved.add(int(sample))
+        return self._next[self.offsets[sample]:self.offsets[sample + 1]]
+
+    def update(self, substeps: int = 1) -> None:
+        """Move every body to its :meth:`target` in one pass: the per-substep displacement of all of them (0 for
+        the bodies that did not move), then a refit of the meshes of those that did."""
+        if not self._moved:
+            return
+        wp.launch(K.sub_points, dim=len(self.points), inputs=[self._next, self.points, 1.0 / max(substeps, 1)],
+                  outputs=[self.disp], device=self.device)
+        wp.copy(self.points, self._next)
+        for s in sorted(self._moved):
+            for m in self.meshes[s]:
+                m.refit()
+            full = self._full.get(s)
+            if full is not None:
+                full.refit()
+        self._moved.clear()
 
     def hold_still(self, sample: int | None = None) -> None:
         """The body (of ``sample``, or every body) stops moving: its per-substep displacement becomes 0."""

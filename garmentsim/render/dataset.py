@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,6 +182,15 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     n_samples = n_failed = n_new = 0
     bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
 
+    # shards are compressed and written by one background thread (zlib releases the GIL), in order, while the next
+    # poses simulate; a shard's rows are indexed only once its file is in place
+    writer = ThreadPoolExecutor(max_workers=1)
+    pending: list = []
+
+    def write_shard(name: str, arrays: dict, rows: list[dict]) -> None:
+        atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
+        _append_jsonl(index_file, rows)
+
     def flush():
         nonlocal next_shard, buf
         if not buf:
@@ -189,11 +199,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         arrays = {}
         for k in buf[0][0]:
             arrays[k] = np.stack([a[k] for a, _ in buf])
-        atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
-        rows = []
-        for row_i, (_, row) in enumerate(buf):
-            rows.append(dict(row, shard=name, row=row_i))
-        _append_jsonl(index_file, rows)
+        rows = [dict(row, shard=name, row=row_i) for row_i, (_, row) in enumerate(buf)]
+        pending.append(writer.submit(write_shard, name, arrays, rows))
         next_shard += 1
         buf = []
 
@@ -236,6 +243,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             n_failed += n_failed_new
     if stop_after is None or n_new < stop_after:
         flush()
+    writer.shutdown(wait=True)
+    for f in pending:
+        f.result()  # a failed write raises here
     bar.close()
     return GenerateSummary(poses_done=n_new - n_failed, poses_skipped=len(mine) - len(todo), samples=n_samples,
                            failed=n_failed, seconds=time.perf_counter() - t0)
