@@ -3,15 +3,12 @@
 # batched-solver samples/s against N, dataset generation samples/s, and (with OLD=dir holding an earlier commit's
 # garmentsim/ patterns/ benchmarks/, e.g. `git archive <commit> garmentsim patterns benchmarks | tar -x -C dir`)
 # the same bench_drape sample with that code in the same run, for a like-for-like ratio.
-# Needs the staged wheels in $HOME/site and the cached anny body in .gpu-cache/.
+# Order: dataset generation, the drape sample against the peer code, the _cuda_0 tests, then the batch sweep and
+# the per-kernel profile. Needs the staged wheels in $HOME/site and the cached anny body in .gpu-cache/.
 set -uo pipefail
 export PYTHONPATH=$HOME/site:$PWD:$PWD/benchmarks:${PYTHONPATH:-}
 export DEEPIRON_CACHE=$PWD/.gpu-cache PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee $OUT/gpu.txt
-python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.01 --sizes 1,128 --out /tmp/batch_1cm.json 2>&1 \
-  | grep -v Warn | tee $OUT/batch.txt
-python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.02 --sizes 1,32,96 --out /tmp/batch_2cm.json 2>&1 \
-  | grep -v Warn | tee -a $OUT/batch.txt
 python3 - <<'PY' 2>&1 | grep -v "Warn\|Module" | tee $OUT/datagen.txt
 import json, tempfile
 from garmentsim import Body
@@ -29,5 +26,9 @@ if [ -n "${OLD:-}" ]; then
   PYTHONPATH=$HOME/site:$PWD/$OLD:$PWD/$OLD/benchmarks python3 $OLD/benchmarks/bench_drape.py --device cuda:0 \
     --sizes default --repeat 2 2>&1 | grep -v Warn | tail -4 | tee $OUT/drape_old.txt
 fi
-python3 benchmarks/profile_solver.py --device cuda:0 --resolution 0.01 2>&1 | grep -v Warn | tee $OUT/profile.txt
 python3 -m pytest -q -p no:cacheprovider tests -k "cuda_0 and not matches_anny" 2>&1 | tail -n 4 | tee $OUT/tests.txt
+python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.01 --sizes 1,128 --out /tmp/batch_1cm.json 2>&1 \
+  | grep -v Warn | tee $OUT/batch.txt
+python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.02 --sizes 1,32,96 --out /tmp/batch_2cm.json 2>&1 \
+  | grep -v Warn | tee -a $OUT/batch.txt
+python3 benchmarks/profile_solver.py --device cuda:0 --resolution 0.01 2>&1 | grep -v Warn | tee $OUT/profile.txt
