@@ -69,6 +69,20 @@ def main():
         inputs=[s.x, s.w, m.particle_inv_mass, s.relax, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
                 m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
         outputs=[s._lam_next, s.y], device=dev))
+    timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
+        K.solve_distance_constraints, dim=n_con,
+        inputs=[s.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl,
+                0, h], outputs=[s.lam, s.corr], device=dev))
+    timed("kernel apply_constraint_corrections", lambda: wp.launch(
+        K.apply_constraint_corrections, dim=n, inputs=[s.x, s.w, m.particle_inv_mass, s.relax, m.particle_con_offsets,
+                                                       m.particle_cons, s.corr, 1.5], outputs=[s.y], device=dev))
+    if dev != "cpu":  # the two Jacobi variants' frames, each in its own graph
+        for method in ("jacobi", "jacobi-fused"):
+            sj = ClothSolver(m, method=method)
+            sj.set_gravity(0.0)
+            for _ in range(3):
+                sj.step(st, st, col, 1 / 60)
+            timed(f"frame, {method} ({sj.iterations} sweeps, graph)", lambda sj=sj: sj.step(st, st, col, 1 / 60))
     offs = m.color_offsets
     timed(f"kernel solve_distance_constraints_colored (all {len(offs) - 1} colors)", lambda: [wp.launch(
         K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
@@ -100,7 +114,7 @@ def main():
     cand = s.candidates.numpy()
     print(f"vertices {n}, triangles {m.tri_count}, constraints {n_con}, substeps {s.substeps}, iterations "
           f"{s.iterations}; cloth contact candidates per particle: mean {(cand >= 0).sum(1).mean():.2f}")
-    sweep = 1 if s.method == "jacobi" else len(m.color_offsets) - 1
+    sweep = {"jacobi": 2, "jacobi-fused": 1}.get(s.method, len(m.color_offsets) - 1)
     print(f"launches per frame ({s.method}):",
           1 + s.substeps * (3 + sweep * s.iterations) + s.substeps // s.body_contact_every)
     np.set_printoptions(precision=3)

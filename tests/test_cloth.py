@@ -1,5 +1,7 @@
 """Warp cloth simulator: kernels per device, sphere drop, seam closing, coarse garments through the gates."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -85,6 +87,15 @@ def _kernel_distance_constraint(device):
         return out.numpy()
 
     x = sweep()
+    # the two-launch sweep (every constraint, then every particle's gather) gives the same positions
+    corr = wp.zeros(1, dtype=wp.vec3, device=device)
+    lam2, out2 = wp.zeros(1, dtype=wp.float32, device=device), wp.zeros_like(q)
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
+              outputs=[lam2, corr], device=device)
+    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, relax, off, adj, corr, 1.0], outputs=[out2],
+              device=device)
+    np.testing.assert_array_equal(out2.numpy(), x)
+    assert lam2.numpy()[0] == lam_out.numpy()[0]
     assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.2, abs=1e-6)
     np.testing.assert_allclose(x.mean(0), [0.15, 0, 0], atol=1e-6)  # equal masses move equally
     # the first particle wrote the multiplier: the step of a stiff constraint of stretch 0.1 m, dl = -0.1 / (w_i + w_j)
@@ -337,9 +348,12 @@ def test_jacobi_solver_dresses_coarse_tshirt(body):
     d = simulate("tshirt", body, None, resolution=COARSE, config=cfg)
     assert d.report.passed, d.report.summary()
     assert d.vertices[:, 2].max() > 0.40
+    # the fused sweep (one launch per sweep) is the same solver: the same drape, bit for bit, on the CPU
+    fused = simulate("tshirt", body, None, resolution=COARSE, config=replace(cfg, method="jacobi-fused"))
+    assert np.array_equal(fused.vertices, d.vertices)
 
 
-@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi", "jacobi-fused"])
 def test_graph_replay_matches_plain_launches(body, method):
     pm = patterns.mesh_pattern(patterns.load("tshirt"), 0.05)
     model = GarmentBuilder(pm, body).finalize("cpu")

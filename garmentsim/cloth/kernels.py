@@ -5,7 +5,8 @@ Every kernel runs one thread per element and writes only its own element (a Jaco
 multipliers of the constraints it is first in), so results are deterministic on every device (the one atomic, in
 :func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and :func:`find_cloth_contacts` query
 the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` sweeps (:func:`solve_distance_constraints_colored`
-once per color, or :func:`sweep_constraints_jacobi` once), :func:`resolve_contacts`, :func:`finish_substep`.
+once per color, or :func:`solve_distance_constraints` + :func:`apply_constraint_corrections`, or the fused
+:func:`sweep_constraints_jacobi`), :func:`resolve_contacts`, :func:`finish_substep`.
 
 A model may hold several independent garments (samples) in the same arrays: ``sample[i]`` is particle i's sample,
 and each sample has its own row of run-time switches in the ``(N, CTRL_SIZE)`` array ``ctrl`` (see the ``CTRL_*``
@@ -100,6 +101,80 @@ def constraint_delta(
         r = r * ctrl[sample[i], CTRL_SEAM]
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
     return d * (dl / length), lc + dl
+
+
+@wp.kernel
+def solve_distance_constraints(
+    q: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    con_i: wp.array(dtype=wp.int32),
+    con_j: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.float32),
+    compliance: wp.array(dtype=wp.float32),
+    is_seam: wp.array(dtype=wp.int32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
+    first: int,
+    dt: float,
+    lam: wp.array(dtype=wp.float32),
+    corr: wp.array(dtype=wp.vec3),
+):
+    """One Jacobi sweep of XPBD distance constraints ``C = |x_i - x_j| - rest``, one thread per constraint: every
+    constraint computes its multiplier step from the same positions; :func:`apply_constraint_corrections` gathers
+    them per particle.
+
+    Args:
+        q: (V,) positions [m]. inv_mass: (V,) [1/kg].
+        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
+            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+        sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
+            of a substep (multipliers start at 0). dt: substep [s].
+        lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
+        corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
+    """
+    c = wp.tid()
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    lam[c] = lnew
+    corr[c] = n
+
+
+@wp.kernel
+def apply_constraint_corrections(
+    q: wp.array(dtype=wp.vec3),
+    q_older: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    relax: wp.array(dtype=wp.float32),
+    adj_offsets: wp.array(dtype=wp.int32),
+    adj: wp.array(dtype=wp.int32),
+    corr: wp.array(dtype=wp.vec3),
+    omega: float,
+    q_out: wp.array(dtype=wp.vec3),
+):
+    """Gather the constraint corrections of each particle (Jacobi), in a fixed order, with Chebyshev
+    acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``.
+
+    Args:
+        q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
+            ``omega`` is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles
+            with many constraints, which Jacobi would otherwise over-correct).
+        adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
+            ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
+        omega: Chebyshev weight of this sweep (1: plain Jacobi).
+        q_out: (V,) out, corrected positions.
+    """
+    i = wp.tid()
+    total = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(adj_offsets[i], adj_offsets[i + 1]):
+        e = adj[k]
+        c = e >> 1
+        if (e & 1) == 0:
+            total = total + corr[c]
+        else:
+            total = total - corr[c]
+    x = q[i] + total * (inv_mass[i] * relax[i])
+    if omega != 1.0:
+        x = q_older[i] + (x - q_older[i]) * omega
+    q_out[i] = x
 
 
 @wp.kernel

@@ -143,7 +143,7 @@ class BodyCollider:
             self.disp[self.offsets[sample]:self.offsets[sample + 1]].zero_()
 
 
-METHODS = ("gauss-seidel", "jacobi")
+METHODS = ("gauss-seidel", "jacobi", "jacobi-fused")
 
 
 #: [m] the tightest body curvature a garment edge spans: an upper arm near the armpit
@@ -176,10 +176,13 @@ class ClothSolver:
 
     - ``"gauss-seidel"``: one launch per graph color (~18), each solving a color in place. It converges about twice
       as fast per sweep and is the cheaper sweep on the CPU, where a launch costs little.
-    - ``"jacobi"``: one launch per sweep whatever the coloring (each particle computes and gathers its own
-      constraints' corrections, so every constraint is computed twice), with Chebyshev acceleration. On a GPU, where
-      each launch costs microseconds even inside a CUDA graph, it is the fast one; it runs twice the sweeps for the
-      same quality.
+    - ``"jacobi"``: two launches per sweep whatever the coloring (all constraints, then a per-particle gather), with
+      Chebyshev acceleration. On a GPU, where each launch costs microseconds even inside a CUDA graph, it is the fast
+      one; it runs twice the sweeps for the same quality.
+    - ``"jacobi-fused"``: the same sweeps in one launch each (every particle computes and gathers its own
+      constraints' corrections, so each constraint is computed twice; the multipliers are double-buffered): the same
+      results as ``"jacobi"`` (bit for bit on the CPU), 20 x 8 fewer graph nodes a frame, a longer thread each.
+      Which is faster on a GPU is for ``benchmarks/profile_solver.py`` to say.
 
     ``method="auto"`` picks Gauss-Seidel on the CPU and Jacobi on CUDA. Per frame (:meth:`step`): the nearest cloth
     triangles of each particle are found once, the closest body point every ``body_contact_every`` substeps; each
@@ -189,7 +192,7 @@ class ClothSolver:
 
     Args:
         model: The garment.
-        method: ``"auto"``, ``"gauss-seidel"`` or ``"jacobi"``.
+        method: ``"auto"``, ``"gauss-seidel"``, ``"jacobi"`` or ``"jacobi-fused"``.
         substeps: Substeps per :meth:`step`.
         iterations: Constraint sweeps per substep (default: 4 Gauss-Seidel, 8 Jacobi).
         relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / max(G_i, 1)``,
@@ -227,7 +230,7 @@ class ClothSolver:
             raise SimulationError(f"unknown solver method '{method}' (choose from auto, {', '.join(METHODS)})")
         self.method = method
         self.substeps = int(substeps)
-        self.iterations = int(iterations if iterations is not None else 8 if method == "jacobi" else 4)
+        self.iterations = int(iterations if iterations is not None else 4 if method == "gauss-seidel" else 8)
         if self.substeps < 1 or self.iterations < 1:
             raise SimulationError(f"substeps and iterations must be at least 1 (got {self.substeps}, "
                                   f"{self.iterations})")
@@ -258,7 +261,8 @@ class ClothSolver:
         self.qd = wp.zeros(n, dtype=wp.vec3, device=dev)
         n_con = model.con_i.shape[0]
         self.lam = wp.zeros(n_con, dtype=wp.float32, device=dev)
-        self._lam_next = wp.zeros(n_con, dtype=wp.float32, device=dev)  # the Jacobi sweeps alternate the two
+        self._lam_next = wp.zeros(n_con, dtype=wp.float32, device=dev)  # the fused Jacobi sweeps alternate the two
+        self.corr = wp.zeros(n_con, dtype=wp.vec3, device=dev)
         self.relaxation = float(relaxation)
         self.relax = wp.zeros(n, dtype=wp.float32, device=dev)
         self._relax_h = None
@@ -363,7 +367,7 @@ class ClothSolver:
                                   "samples")
         wp.copy(self.x, state_in.particle_q)
         wp.copy(self.qd, state_in.particle_qd)
-        if self.method == "jacobi":
+        if self.method != "gauss-seidel":
             self._update_relaxation(dt / self.substeps)
         if self._ctrl_dirty:
             self.ctrl.assign(self._ctrl_np)
@@ -425,6 +429,7 @@ class ClothSolver:
         m = self.model
         h = dt / self.substeps
         n = m.particle_count
+        n_con = m.con_i.shape[0]
         dev = self.device
         smp = m.particle_sample
         if self.self_collision:
@@ -456,13 +461,22 @@ class ClothSolver:
                 older, cur, nxt = self.w, self.x, self.y
                 lam_in, lam_out = self.lam, self._lam_next
                 for it in range(self.iterations):
-                    wp.launch(K.sweep_constraints_jacobi, dim=n,
-                              inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
-                                      m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam,
-                                      smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it], lam_in],
-                              outputs=[lam_out, nxt], device=dev)
+                    if self.method == "jacobi-fused":
+                        wp.launch(K.sweep_constraints_jacobi, dim=n,
+                                  inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
+                                          m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                          m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
+                                          lam_in], outputs=[lam_out, nxt], device=dev)
+                        lam_in, lam_out = lam_out, lam_in
+                    else:
+                        wp.launch(K.solve_distance_constraints, dim=n_con,
+                                  inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                          m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
+                                  outputs=[self.lam, self.corr], device=dev)
+                        wp.launch(K.apply_constraint_corrections, dim=n,
+                                  inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
+                                          m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
-                    lam_in, lam_out = lam_out, lam_in
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, smp, m.tri_indices, self.candidates,
                               self.contact_point, self.contact_normal, self.contact_disp, self.ctrl],
