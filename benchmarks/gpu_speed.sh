@@ -3,8 +3,8 @@
 # batched-solver samples/s against N, dataset generation samples/s, and (with OLD=dir holding an earlier commit's
 # garmentsim/ patterns/ benchmarks/, e.g. `git archive <commit> garmentsim patterns benchmarks | tar -x -C dir`)
 # the same bench_drape sample with that code in the same run, for a like-for-like ratio.
-# Order: dataset generation, the drape sample against the peer code, the _cuda_0 tests, then the batch sweep and
-# the per-kernel profile. Needs the staged wheels in $HOME/site and the cached anny body in .gpu-cache/.
+# Order: dataset generation, the per-kernel profile (both Jacobi sweeps' frames), the drape sample against the peer
+# code, the _cuda_0 tests, then the batch sweep. Needs the staged wheels in $HOME/site and the cached anny body in .gpu-cache/.
 set -uo pipefail
 export PYTHONPATH=$HOME/site:$PWD:$PWD/benchmarks:${PYTHONPATH:-}
 export DEEPIRON_CACHE=$PWD/.gpu-cache PYTHONUNBUFFERED=1
@@ -20,6 +20,7 @@ for n, bs in ((4, 1), (128, 64)):
     print(json.dumps(dict(poses=n, batch=bs, samples=s.samples, failed=s.failed, seconds=round(s.seconds, 2),
                           samples_per_s=round(s.samples / s.seconds, 2))), flush=True)
 PY
+python3 benchmarks/profile_solver.py --device cuda:0 --resolution 0.01 2>&1 | grep -v Warn | tee $OUT/profile.txt
 python3 benchmarks/bench_drape.py --device cuda:0 --sizes default --repeat 2 2>&1 | grep -v Warn | tail -4 \
   | tee $OUT/drape_new.txt
 if [ -n "${OLD:-}" ]; then
@@ -31,4 +32,3 @@ python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.01 --sizes 1,12
   | grep -v Warn | tee $OUT/batch.txt
 python3 benchmarks/bench_batch.py --device cuda:0 --resolution 0.02 --sizes 1,32,96 --out /tmp/batch_2cm.json 2>&1 \
   | grep -v Warn | tee -a $OUT/batch.txt
-python3 benchmarks/profile_solver.py --device cuda:0 --resolution 0.01 2>&1 | grep -v Warn | tee $OUT/profile.txt
