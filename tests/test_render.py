@@ -225,3 +225,43 @@ def test_simulate_and_dataset_cli(tmp_path, capsys):
                  "--resolution", "0.05", "--out", str(tmp_path / "ds")]) == 0
     assert "samples" in capsys.readouterr().out
     assert main(["dataset", "generate", "--poses", "1", "--shard", "2/2", "--out", str(tmp_path / "ds2")]) == 2
+
+
+def test_dataset_interrupted_shard_write_resumes(body, tmp_path, monkeypatch):
+    # the shard writer dies inside a write (disk full, a kill): no partial shard stays, no row points at it, the
+    # error reaches the caller, and a rerun makes exactly the dataset an uninterrupted run makes
+    import garmentsim.render.dataset as dataset
+
+    kw = dict(poses=3, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, shard_size=1, ao_rays=0,
+              gates=coarse_gates())
+    ref = tmp_path / "ref"
+    generate("tshirt", ref, **kw)
+    out = tmp_path / "ds"
+    real = np.savez_compressed
+    calls = {"n": 0}
+
+    def dies_on_second(path, **arrays):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            with open(path, "wb") as fh:
+                fh.write(b"PK\x03\x04 half a shard")
+            raise OSError("disk full")
+        real(path, **arrays)
+
+    monkeypatch.setattr(dataset.np, "savez_compressed", dies_on_second)
+    with pytest.raises(OSError, match="disk full"):
+        generate("tshirt", out, **kw)
+    monkeypatch.setattr(dataset.np, "savez_compressed", real)
+    names = {p.name for p in (out / "shards").iterdir()}
+    rows = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
+    assert {r["shard"] for r in rows} <= names and not any(n.startswith(".") for n in names)  # no temp left
+    assert len(rows) < len((ref / "index.jsonl").read_text().splitlines())
+    generate("tshirt", out, **kw)  # resume
+    got = sorted((json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()), key=lambda r: r["id"])
+    want = sorted((json.loads(x) for x in (ref / "index.jsonl").read_text().splitlines()), key=lambda r: r["id"])
+    assert [r["id"] for r in got] == [r["id"] for r in want]
+    a, b = CorrespondenceDataset(out), CorrespondenceDataset(ref)
+    by_id = {b[i][1]["id"]: b[i][0] for i in range(len(b))}
+    for i in range(len(a)):
+        corr, row = a[i]
+        np.testing.assert_array_equal(corr.uv, by_id[row["id"]].uv)

@@ -193,6 +193,10 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
 
     def flush():
         nonlocal next_shard, buf
+        for f in pending:  # a failed write stops the job at the next shard, not at its end
+            if f.done() and f.exception() is not None:
+                writer.shutdown(wait=True)
+                raise f.exception()
         if not buf:
             return
         name = f"shard_{i_job:03d}of{n_jobs:03d}_{next_shard:05d}.npz"
