@@ -345,7 +345,7 @@ class _Batch:
         self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
                                   self_collision=cfg.self_collision)
         self.collider = BodyCollider([x.body for x in samples], self.model.group_names, dev)
-        self.state = self.model.state()
+        self.state = self.solver.state()  # the solver's own arrays: stepped in place
         self.gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
         for x in samples:
             x.bind(self)

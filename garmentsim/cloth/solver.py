@@ -298,7 +298,7 @@ class ClothSolver:
         solver's: after the garment has changed shape a lot (dressed, posed), a refit of the old tree would query
         slowly. Contact results do not depend on a tree's shape. Kernels read the mesh ids from a device array, so
         captured graphs stay valid."""
-        if state is not None:
+        if state is not None and state.particle_q.ptr != self.x.ptr:
             wp.copy(self.x, state.particle_q)
         todo = range(self.model.sample_count) if sample is None else [int(sample)]
         for s in todo:
@@ -358,6 +358,12 @@ class ClothSolver:
         self._set(K.CTRL_HOLD, 1.0 if on else 0.0, sample)
 
     # ------------------------------------------------------------------ stepping
+    def state(self) -> ClothState:
+        """A state whose arrays are the solver's own working positions and velocities (at the model's placement, at
+        rest, when the solver is new): :meth:`step` advances it in place, without copying it in and out each frame
+        (a state from :meth:`ClothModel.state` works too, at the cost of those two copies)."""
+        return ClothState(particle_q=self.x, particle_qd=self.qd)
+
     def step(self, state_in: ClothState, state_out: ClothState, body: BodyCollider, dt: float) -> None:
         """Advance one frame of ``dt`` seconds from ``state_in`` into ``state_out`` (they may be the same).
 
@@ -365,8 +371,10 @@ class ClothSolver:
         if body.sample_count != self.model.sample_count:
             raise SimulationError(f"the collider has {body.sample_count} bodies for {self.model.sample_count} "
                                   "samples")
-        wp.copy(self.x, state_in.particle_q)
-        wp.copy(self.qd, state_in.particle_qd)
+        if state_in.particle_q.ptr != self.x.ptr:
+            wp.copy(self.x, state_in.particle_q)
+        if state_in.particle_qd.ptr != self.qd.ptr:
+            wp.copy(self.qd, state_in.particle_qd)
         if self.method != "gauss-seidel":
             self._update_relaxation(dt / self.substeps)
         if self._ctrl_dirty:
@@ -387,8 +395,10 @@ class ClothSolver:
             wp.capture_launch(graph)
         else:
             self._frame(body, dt)
-        wp.copy(state_out.particle_q, self.x)
-        wp.copy(state_out.particle_qd, self.qd)
+        if state_out.particle_q.ptr != self.x.ptr:
+            wp.copy(state_out.particle_q, self.x)
+        if state_out.particle_qd.ptr != self.qd.ptr:
+            wp.copy(state_out.particle_qd, self.qd)
 
     def sample_motion(self, state: ClothState, tol: float) -> np.ndarray:
         """(N, 2) int: per sample, the particles that moved more than ``tol`` [m] since the previous call, and the
