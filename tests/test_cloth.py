@@ -372,3 +372,18 @@ def test_graph_replay_matches_plain_launches(body, method):
         ClothSolver(model, method="newton")
     with pytest.raises(SimulationError):
         ClothSolver(model, iterations=0)
+
+
+def test_solver_state_steps_in_place(body):
+    # a state on the solver's own arrays is stepped without copies, to the same positions as a model.state()
+    pm = patterns.mesh_pattern(patterns.load("tshirt"), 0.05)
+    model = GarmentBuilder(pm, body).finalize("cpu")
+    col = BodyCollider(body, model.group_names, "cpu")
+    a, b = ClothSolver(model), ClothSolver(model)
+    sa, sb = a.state(), model.state()
+    assert sa.particle_q.ptr == a.x.ptr and np.array_equal(sa.particle_q.numpy(), sb.particle_q.numpy())
+    for _ in range(3):
+        a.step(sa, sa, col, 1 / 60)
+        b.step(sb, sb, col, 1 / 60)
+    assert np.array_equal(sa.particle_q.numpy(), sb.particle_q.numpy())
+    assert not np.array_equal(sa.particle_q.numpy(), model.particle_q0.numpy())
