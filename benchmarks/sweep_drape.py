@@ -73,6 +73,13 @@ def main():
                 "self_intersections", "penetration_max_mm", "seam_gap_max_mm"):
         v = [r["report"].get(key, float("nan")) for r in recs]
         print(f"  {key}: median {np.median(v):.4g}, worst {np.max(v):.4g}")
+    # where the flat pattern itself cannot lie flat once sewn (the stretch tail gathers there)
+    import patterns
+    from garmentsim.cloth.report import seam_junctions
+
+    for j in seam_junctions(patterns.mesh_pattern(patterns.load(args.garment), args.resolution), min_excess=20.0):
+        print(f"  seam junction {'+'.join(j.panels)}: corners {', '.join(f'{a:.0f}' for a in j.angles)} deg, "
+              f"sum {j.total:.0f} for {j.expected:.0f} ({j.excess:+.0f})")
 
 
 if __name__ == "__main__":

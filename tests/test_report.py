@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+import patterns
 from garmentsim import Body, simulate
 from garmentsim.body.body import PART_NAMES
 from garmentsim.cloth import GarmentBuilder, SimConfig
@@ -218,3 +219,34 @@ def test_body_offset_covers_the_edge_sagitta():
         pm = patterns.mesh_pattern(patterns.load("tshirt"), res)
         off[res] = body_offset(GarmentBuilder(pm, body).finalize("cpu"))
     assert off[0.02] == pytest.approx(0.004) and 0.0045 < off[0.03] < 0.0058 and off[0.05] == pytest.approx(0.006)
+
+
+def test_seam_junctions_find_corners_that_cannot_lie_flat():
+    from garmentsim.cloth.report import seam_junctions
+    from patterns.spec import Pattern
+
+    def two_panels(shear_cm: float):
+        # p0 a square; p1 a square whose top-left corner is moved sideways: sewn along p0's right edge and p1's left
+        # edge, the two top corners meet at 90 + (90 + atan(shear / side)) degrees on the garment's top edge
+        s = 30.0
+        panels = {"p0": {"translation": [-35, 0, 15], "rotation": [-90, 0, 0],
+                         "vertices": [[0, 0], [s, 0], [s, s], [0, s]],
+                         "edges": [{"endpoints": [i, (i + 1) % 4]} for i in range(4)]},
+                  "p1": {"translation": [5, 0, 15], "rotation": [-90, 0, 0],
+                         "vertices": [[0, 0], [s, 0], [s, s], [shear_cm, s]],
+                         "edges": [{"endpoints": [i, (i + 1) % 4]} for i in range(4)]}}
+        stitches = [[{"panel": "p0", "edge": 1}, {"panel": "p1", "edge": 3}]]
+        spec = {"pattern": {"panels": panels, "stitches": stitches},
+                "properties": {"units_in_meter": 100, "deepiron": {"test": True}}}
+        return patterns.mesh_pattern(Pattern.from_spec(spec), 0.05)
+
+    assert seam_junctions(two_panels(0.0), min_excess=1.0) == []  # right angles: a straight top edge
+    bad = seam_junctions(two_panels(10.0), min_excess=1.0)
+    # the sheared edge meets the top at 90 + 18.4 degrees and the bottom at 90 - 18.4: a notch and a point
+    assert len(bad) == 2 and all(j.expected == 180.0 and sorted(j.panels) == ["p0", "p1"] for j in bad)
+    shear = np.degrees(np.arctan2(10.0, 30.0))
+    assert sorted(j.excess for j in bad) == [pytest.approx(-shear, abs=0.5), pytest.approx(shear, abs=0.5)]
+    # the built-in pants: the waistline's side-seam corners add up to 265 degrees (the torn-edge samples' corners)
+    pants = seam_junctions(patterns.mesh_pattern(patterns.load("pants"), 0.02), min_excess=60.0)
+    sides = [j for j in pants if j.expected == 180.0]
+    assert len(sides) == 2 and all(j.total == pytest.approx(265.0, abs=3.0) for j in sides)

@@ -349,3 +349,73 @@ def body_face_parts(body) -> np.ndarray | None:
     if parts is None or len(np.unique(parts)) < 2:
         return None
     return np.asarray(parts)[np.asarray(body.faces)[:, 0]].astype(np.int64)
+
+
+@dataclass
+class SeamJunction:
+    """Where sewn panel corners meet (a seam group of panel-outline corners), and the angles they bring.
+
+    Attributes:
+        vertices: the pattern-mesh vertices sewn together there.
+        panels: their panels.
+        angles: (n,) each vertex's angle in its flat panel [deg].
+        total: the angle the sewn surface gets there [deg].
+        expected: 180 on the garment's edge (a straight waistline, hem or neckline), 360 inside (a flat surface).
+    """
+
+    vertices: list
+    panels: list
+    angles: list
+    total: float
+    expected: float
+
+    @property
+    def excess(self) -> float:
+        """``total - expected`` [deg]: 0 where the sewn garment is flat there; far from 0, the cloth must stretch
+        or buckle around the point whatever the simulator does (a notch in a waistline, a cone under an arm)."""
+        return self.total - self.expected
+
+
+def seam_junctions(pattern_mesh, *, min_excess: float = 0.0) -> list[SeamJunction]:
+    """Angle sums at the points where seams meet panel corners, from the flat pattern alone, worst first.
+
+    Pattern drafting makes seams meet hems, waistlines and armholes at right angles so that the sewn corners add up
+    to a straight edge (180 degrees) or a flat point (360 degrees). Where they do not, the drape cannot be flat there:
+    the report's stretch tail concentrates at such points.
+
+    Args:
+        pattern_mesh: The :class:`patterns.PatternMesh`.
+        min_excess: Only junctions with ``|excess|`` above this [deg].
+    """
+    from .builder import seam_groups
+
+    pm = pattern_mesh
+    r, f = pm.rest_2d, pm.faces.astype(np.int64)
+    angle = np.zeros(pm.n_vertices)
+    for k in range(3):
+        a, b, c = f[:, k], f[:, (k + 1) % 3], f[:, (k + 2) % 3]
+        u, w = r[b] - r[a], r[c] - r[a]
+        cos = (u * w).sum(1) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1), 1e-30)
+        np.add.at(angle, a, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    seams = pm.seam_pairs.astype(np.int64).reshape(-1, 2)
+    group, offsets, members = seam_groups(seams, pm.n_vertices)
+    # mesh boundary edges (one face); one whose far end is on no seam is an unsewn edge of the garment
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(e, axis=0, return_counts=True)
+    border = uniq[count == 1]
+    out = []
+    for g in range(len(offsets) - 1):
+        m = members[offsets[g]:offsets[g + 1]]
+        ang = angle[m]
+        if (ang > 179.0).all() and (ang < 181.0).all():
+            continue  # a seam's interior: straight edges sewn together
+        open_edge = False
+        for v in m:
+            nb = border[(border[:, 0] == v) | (border[:, 1] == v)].ravel()
+            open_edge |= bool((group[nb[nb != v]] < 0).any())
+        expected = 180.0 if open_edge else 360.0
+        j = SeamJunction(vertices=[int(v) for v in m], panels=[pm.panel_names[pm.vertex_panel[v]] for v in m],
+                         angles=[float(a) for a in ang], total=float(ang.sum()), expected=expected)
+        if abs(j.excess) > min_excess:
+            out.append(j)
+    return sorted(out, key=lambda j: -abs(j.excess))
