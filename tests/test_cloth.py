@@ -293,14 +293,19 @@ def test_coarse_tshirt_pose_transition_keeps_gates(body):
     np.testing.assert_allclose(d.body_vertices, body.pose("walk"), atol=1e-4)  # ended on the posed body
 
 
-def test_same_seed_same_result(body):
+def _same_seed_same_result(device):
+    # bit for bit on each device (on CUDA too: the kernels' only atomics add integers)
+    body = Body.default()
     cfg = SimConfig(dress_min_s=0.3, dress_max_s=0.3, seam_close_s=0.2, weld_after_s=0.05, hold_s=0.2, pose_s=0.2,
                     settle_max_s=0.1)
-    a = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3)
-    b = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3)
-    c = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=4)
+    a = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3, device=device)
+    b = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=3, device=device)
+    c = simulate("tshirt", body, "t-pose", resolution=0.05, config=cfg, seed=4, device=device)
     assert np.array_equal(a.vertices, b.vertices)
     assert not np.array_equal(a.vertices, c.vertices)
+
+
+add_device_tests(globals(), _same_seed_same_result, "test_same_seed_same_result")
 
 
 def test_foreign_garmentcode_placement_is_fitted(body, tmp_path):

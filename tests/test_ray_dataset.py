@@ -7,7 +7,7 @@ from .conftest import coarse_gates
 
 ray = pytest.importorskip("ray")  # the test extra installs it; skipped only where the cluster extra is absent
 
-KW = dict(poses=4, views=1, res=32, resolution=0.05, supersample=1, ao_rays=0, seed=3, gates=coarse_gates())
+KW = dict(poses=4, views=1, res=32, resolution=0.05, supersample=1, ao_rays=2, seed=3, gates=coarse_gates())  # AO too
 
 
 def _samples(path):
@@ -43,5 +43,5 @@ def test_ray_generation_equals_one_process(tmp_path):
     for k in a:
         (ra, ca), (rb, cb) = a[k], b[k]
         assert ra == rb, k
-        for f in ("uv", "coverage", "shading"):
+        for f in ("uv", "coverage", "shading", "body_shading"):
             assert np.array_equal(getattr(ca, f), getattr(cb, f), equal_nan=True), (k, f)
