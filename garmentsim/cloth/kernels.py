@@ -227,24 +227,14 @@ def sweep_constraints_jacobi(
     lam_out: wp.array(dtype=wp.float32),
     q_out: wp.array(dtype=wp.vec3),
 ):
-    """One Jacobi sweep of the XPBD distance constraints ``C = |x_i - x_j| - rest`` in one launch, one thread per
-    particle: each particle computes the step of each of its constraints from the same positions (a constraint is
-    computed by both its particles, identically) and sums them in a fixed order, with Chebyshev acceleration (Wang
-    2015): ``x_new = omega (x + dx) + (1 - omega) x_older``. A constraint's first particle writes its multiplier.
+    """One Jacobi sweep in one launch, one thread per particle: each particle computes the step of each of its
+    constraints from the same positions (a constraint is computed by both its particles, identically) and sums them
+    in a fixed order, with Chebyshev acceleration: the positions of :func:`solve_distance_constraints` followed by
+    :func:`apply_constraint_corrections`, whose arguments these are, less ``corr`` and plus:
 
     Args:
-        q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when ``omega``
-            is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles with many
-            constraints, which Jacobi would otherwise over-correct).
-        adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
-            ``2 c + 1`` where it is the second.
-        con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
-        sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
-            of a substep (multipliers start at 0). dt: substep [s]. omega: Chebyshev weight (1: plain Jacobi).
-        lam_in: (C,) multipliers after the previous sweep [N s^2]. lam_out: (C,) out, after this one (a second
-            buffer: the other particle of a constraint still reads ``lam_in``).
-        q_out: (V,) out, corrected positions.
+        lam_in: (C,) multipliers after the previous sweep [N s^2]. lam_out: (C,) out, after this one, written by each
+            constraint's first particle (a second buffer: the other particle still reads ``lam_in``).
     """
     i = wp.tid()
     total = wp.vec3(0.0, 0.0, 0.0)
