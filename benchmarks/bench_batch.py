@@ -33,10 +33,9 @@ def run_batch(n: int, device: str, resolution: float, garment: str, seed: int = 
     cfg, dev = SimConfig(), wp.get_device(device)
     wp.synchronize_device(dev)
     t0 = time.perf_counter()
-    cache: dict = {}
-    samples = [_Sample(k, job, body, resolution, dev, cfg, cache) for k, job in enumerate(jobs)]
+    samples = [_Sample(k, job, body, resolution, dev, cfg) for k, job in enumerate(jobs)]
     t1 = time.perf_counter()
-    batch = _Batch(samples, body, resolution, dev, cfg, GATES, False)
+    batch = _Batch(samples, resolution, dev, cfg, GATES, False)
     wp.synchronize_device(dev)
     t2 = time.perf_counter()
     batch.run(cfg)

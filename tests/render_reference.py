@@ -1,49 +1,13 @@
 """The NumPy per-pixel resolve the renderer had before it moved onto the device (commit 6c14bb3), kept as the test
-reference: the device resolve must give the same correspondences."""
+reference: the device resolve must give the same correspondences. Its body-behind-the-garment pass casts every
+sub-pixel against the body and keeps the garment ones on the host, independently of the device's masked pass."""
 
 from __future__ import annotations
 
 import numpy as np
-import warp as wp
 
 from garmentsim.camera import Camera
-from garmentsim.render import kernels as K
-from garmentsim.render.raycast import Correspondence, Lights, Scene
-
-
-def _cast(scene, camera, ids, ss, samples=None, out=None):
-    r, u, f = camera.basis()
-    w, h = camera.width * ss, camera.height * ss
-    n = w * h
-    dev = scene.device
-    if out is None:
-        out = dict(obj=wp.zeros(n, dtype=wp.int32, device=dev), face=wp.zeros(n, dtype=wp.int32, device=dev),
-                   bary=wp.zeros(n, dtype=wp.vec2, device=dev), depth=wp.zeros(n, dtype=wp.float32, device=dev),
-                   normal=wp.zeros(n, dtype=wp.vec3, device=dev), pos=wp.zeros(n, dtype=wp.vec3, device=dev))
-    idx = np.arange(n, dtype=np.int32) if samples is None else np.asarray(samples, np.int32)
-    if len(idx) == 0:
-        return out
-    wp.launch(K.cast_primary, dim=len(idx),
-              inputs=[wp.vec3(*camera.eye), wp.vec3(*r), wp.vec3(*u), wp.vec3(*f),
-                      float(np.tan(np.deg2rad(camera.fov_y) / 2)), camera.width / camera.height, w, h, ids,
-                      scene.vnormals, scene.voffset, 100.0, wp.array(idx, dtype=wp.int32, device=dev),
-                      wp.empty(0, dtype=wp.int32, device=dev)],
-              outputs=[out["obj"], out["face"], out["bary"], out["depth"], out["normal"], out["pos"]], device=dev)
-    return out
-
-
-def _shade(scene, hits, ids, lights, ao_rays, ao_radius, seed):
-    dev = scene.device
-    n = hits["obj"].shape[0]
-    shade = wp.zeros(n, dtype=wp.vec3, device=dev)
-    wp.launch(K.shade_samples, dim=n,
-              inputs=[hits["obj"], hits["normal"], hits["pos"], ids,
-                      wp.array(lights.directions.astype(np.float32), dtype=wp.vec3, device=dev),
-                      wp.array(lights.colors.astype(np.float32), dtype=wp.vec3, device=dev),
-                      wp.vec3(*np.asarray(lights.ambient, float)), int(ao_rays), float(ao_radius), int(seed),
-                      wp.empty(0, dtype=wp.int32, device=dev)],
-              outputs=[shade], device=dev)
-    return shade
+from garmentsim.render.raycast import Correspondence, Lights, Scene, _cast, _shade
 
 
 def _blocks(a: np.ndarray, h: int, w: int, ss: int) -> np.ndarray:
@@ -54,7 +18,7 @@ def _blocks(a: np.ndarray, h: int, w: int, ss: int) -> np.ndarray:
 
 
 def render_correspondence_numpy(scene: Scene, camera: Camera, *, lights: Lights | None = None, supersample: int = 2,
-                          ao_rays: int = 4, ao_radius: float = 0.05, seed: int = 0) -> Correspondence:
+                                ao_rays: int = 4, ao_radius: float = 0.05, seed: int = 0) -> Correspondence:
     """Ray cast one view: ``supersample x supersample`` rays per pixel, then resolve per pixel.
 
     The UV of a pixel comes from the garment panel seen by most of its sub-samples (averaged over those sub-samples
@@ -113,18 +77,14 @@ def render_correspondence_numpy(scene: Scene, camera: Camera, *, lights: Lights 
     # body with the garment removed (what the garment covers), for compositing any texture
     # only the sub-samples that hit a garment need a second ray; elsewhere the first cast already saw the body
     obj_flat = hits["obj"].numpy()
-    bhits = {k: wp.clone(v) for k, v in hits.items()}
-    _cast(scene, camera, scene.body_ids, ss, np.flatnonzero(obj_flat >= 1), out=bhits)
-    bshade = shade_all.copy()
     redo = np.flatnonzero(obj_flat >= 1)
-    if len(redo):
-        only = bhits["obj"].numpy()
-        keep = np.full(len(only), -1, np.int32)
-        keep[redo] = only[redo]  # shade just the re-cast samples
-        sub = dict(bhits, obj=wp.array(keep, dtype=wp.int32, device=scene.device))
-        bshade[redo] = _shade(scene, sub, scene.body_ids, lights, ao_rays, ao_radius, seed).numpy()[redo]
+    body_all = _cast(scene, camera, scene.body_ids, ss)  # every sub-pixel against the body alone; keep the redone
+    bobj_flat = obj_flat.copy()
+    bobj_flat[redo] = body_all["obj"].numpy()[redo]
+    bshade = shade_all.copy()
+    bshade[redo] = _shade(scene, body_all, scene.body_ids, lights, ao_rays, ao_radius, seed).numpy()[redo]
     bshade = _blocks(bshade, h, w, ss)
-    bobj = _blocks(bhits["obj"].numpy(), h, w, ss) == 0
+    bobj = _blocks(bobj_flat, h, w, ss) == 0
     b_cov = bobj.mean(-1).astype(np.float32)
     b_shade = (bshade * bobj[..., None]).sum(2) / np.maximum(bobj.sum(-1), 1)[..., None]
     return Correspondence(uv=uv_px.astype(np.float32), garment_id=gid, coverage=cov, body_coverage=body_cov,

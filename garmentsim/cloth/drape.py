@@ -190,26 +190,41 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
                          resolution=resolution, device=device, config=config, gates=gates, progress=progress)[0]
 
 
+_PLACED: dict = {}  # (pattern hash, resolution, id(body)) -> (body, pattern mesh, placement); the body checks identity
+
+
+def _placed_mesh(pattern, resolution: float, body: Body):
+    """The pattern meshed and fitted on the body, computed once per garment, resolution and body: every pose of a
+    dataset (and every batch of it) reuses it, and with the same mesh object the builder's topology cache too. The
+    mesh and placement are read only."""
+    import patterns
+
+    from .fit import fit_placement
+
+    key = (pattern.content_hash(), float(resolution), id(body))
+    hit = _PLACED.get(key)
+    if hit is None or hit[0] is not body:
+        pm = patterns.mesh_pattern(pattern, resolution)
+        hit = _PLACED[key] = (body, pm, fit_placement(pm, body))
+        while len(_PLACED) > 8:
+            _PLACED.pop(next(iter(_PLACED)))
+    return hit[1], hit[2]
+
+
 class _Sample:
     """One garment of a batch and its own protocol: dress, pose, settle, each phase ending on its own frame (static,
     or its length); the batch steps every sample at once and asks each what to set before the next frame."""
 
     PHASES = ("dress", "pose", "settle")
 
-    def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig, cache: dict):
+    def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig):
         import patterns
-
-        from .fit import fit_placement
 
         self.index, self.body, self.cfg = index, body, cfg
         self.pose = as_pose(job.get("pose", "walk")).clamped()
         self.seed = int(job.get("seed", 0))
         self.pattern = patterns.load(job.get("garment", "tshirt"))
-        key = (self.pattern.content_hash(), float(resolution), id(body))
-        if key not in cache:  # meshing and the fit are the same for every pose of a garment on a body
-            pm = patterns.mesh_pattern(self.pattern, resolution)
-            cache[key] = (pm, fit_placement(pm, body))
-        self.pm, placed = cache[key]
+        self.pm, placed = _placed_mesh(self.pattern, resolution, body)
         rng = np.random.default_rng(self.seed)
         self.positions = placed + rng.normal(scale=1e-4, size=placed.shape)
         self.model = GarmentBuilder(self.pm, body, material=job.get("material"), positions=self.positions).finalize(dev)
@@ -338,8 +353,7 @@ class _Sample:
 class _Batch:
     """The shared solver, collider and state of :func:`simulate_many`."""
 
-    def __init__(self, samples: list[_Sample], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict,
-                 progress: bool):
+    def __init__(self, samples: list[_Sample], resolution: float, dev, cfg: SimConfig, gates: dict, progress: bool):
         self.samples, self.resolution, self.progress = samples, resolution, progress
         self.model = concatenate_models([x.model for x in samples], dev)
         self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
@@ -394,13 +408,11 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     body = Body.default() if body is None else body
     gates = GATES if gates is None else gates
     dev = wp.get_device(device)
-    size = len(jobs) if not batch_size else max(int(batch_size), 1)
-    cache: dict = {}
+    size = max(int(batch_size or len(jobs)), 1)
     out: list[Drape] = []
-    for first in range(0, len(jobs), max(size, 1)):
-        samples = [_Sample(k, job, body, resolution, dev, cfg, cache)
-                   for k, job in enumerate(jobs[first:first + size])]
-        batch = _Batch(samples, body, resolution, dev, cfg, gates, progress)
+    for first in range(0, len(jobs), size):
+        samples = [_Sample(k, job, body, resolution, dev, cfg) for k, job in enumerate(jobs[first:first + size])]
+        batch = _Batch(samples, resolution, dev, cfg, gates, progress)
         batch.run(cfg)
         wp.synchronize_device(dev)
         out += [x.drape(gates, dev) for x in samples]

@@ -91,13 +91,14 @@ class BodyCollider:
         """Move a body to new positions ((Vb, 3) numpy or a vec3 Warp array) and refit its meshes; its ``disp``
         becomes the per-substep displacement. ``sample``: which sample's body (None: sample 0 of a single-sample
         collider, or every sample when ``vertices`` holds all of them)."""
-        if sample is None:
-            if len(vertices) == len(self.points):
-                for s in range(self.sample_count):
-                    part = vertices[self.offsets[s]:self.offsets[s + 1]]
-                    self.move_to(part, substeps, sample=s)
-                return
-            sample = 0
+        if sample is None and self.sample_count > 1:
+            if len(vertices) != len(self.points):
+                raise SimulationError(f"move_to without sample= needs all {len(self.points)} body vertices, got "
+                                      f"{len(vertices)}")
+            for s in range(self.sample_count):
+                self.move_to(vertices[self.offsets[s]:self.offsets[s + 1]], substeps, sample=s)
+            return
+        sample = 0 if sample is None else int(sample)
         a, b = self.offsets[sample], self.offsets[sample + 1]
         nxt, pts, disp = self._next[a:b], self.points[a:b], self.disp[a:b]
         if isinstance(vertices, wp.array):
@@ -247,6 +248,10 @@ class ClothSolver:
         self.x = wp.zeros(n, dtype=wp.vec3, device=dev)
         #: (V,) int32 the seam group each particle welds with (-1: none); :meth:`weld_seams` can leave groups out
         self.weld_group = wp.clone(model.weld_group)
+        first = np.asarray(model.seam_pairs_np, np.int64).reshape(-1, 2)[:, 0]
+        #: (N,) bool, per sample: has it seams to weld (known on the host, so the weld switch reads no device array)
+        self._has_seams = [bool(((first >= a) & (first < b)).any())
+                           for a, b in zip(model.sample_particles[:-1], model.sample_particles[1:], strict=True)]
         self.y = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.z = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.w = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -350,8 +355,8 @@ class ClothSolver:
             g = m.weld_group[a:b].numpy().copy()
             g[np.asarray(refuse, bool)] = -1
             self.weld_group[a:b].assign(g)  # in place: a captured graph sees it
-        has_seams = bool((m.weld_group[a:b].numpy() >= 0).any()) if on else False
-        self._set(K.CTRL_WELD, 1.0 if on and has_seams else 0.0, sample)
+        for row in range(m.sample_count) if sample is None else [int(sample)]:
+            self._set(K.CTRL_WELD, 1.0 if on and self._has_seams[row] else 0.0, row)
 
     def hold_attachments(self, on: bool = True, *, sample: int | None = None) -> None:
         """Hold the attachment particles (neckline, waistband) at their initial height (z), or release them."""

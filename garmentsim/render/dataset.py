@@ -255,7 +255,6 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                            failed=n_failed, seconds=time.perf_counter() - t0)
 
 
-
 class CorrespondenceDataset:
     """Read a generated dataset: ``len(ds)``, ``ds[i] -> (Correspondence, row)``, filtered by split."""
 

@@ -29,7 +29,6 @@ def cast_primary(
     vnormals: wp.array(dtype=wp.vec3),
     voffset: wp.array(dtype=wp.int32),
     max_t: float,
-    samples: wp.array(dtype=wp.int32),
     only_over: wp.array(dtype=wp.int32),
     obj: wp.array(dtype=wp.int32),
     face: wp.array(dtype=wp.int32),
@@ -38,23 +37,20 @@ def cast_primary(
     normal: wp.array(dtype=wp.vec3),
     pos: wp.array(dtype=wp.vec3),
 ):
-    """One thread per listed (sub)pixel of a ``width x height`` grid (row 0 at the top): the nearest hit over all
+    """One thread per (sub)pixel of a ``width x height`` grid (row 0 at the top): the nearest hit over all
     meshes.
 
     Args:
         eye, right, up, forward: camera frame [m]. tan_half: tan(fov_y / 2). aspect: width / height.
         meshes: (M,) mesh ids, index 0 the body, 1.. the garments.
         vnormals: per-vertex unit normals of all meshes, concatenated; voffset: (M,) each mesh's first entry.
-        max_t: far distance [m]. samples: (S,) sub-pixel indices to cast (row-major), or empty: one thread per
-            sub-pixel. only_over: empty, or (N,) mesh index of a previous cast: only the sub-pixels where it was a
-            garment (>= 1) are cast, the others keep what the output arrays hold. Outputs are written at the index.
+        max_t: far distance [m]. only_over: empty, or (N,) mesh index of a previous cast: only the sub-pixels where
+            it was a garment (>= 1) are cast, the others keep what the output arrays hold.
         obj: (N,) out, hit mesh index or -1. face: (N,) out, triangle. bary: (N,) out, barycentrics (u, v) of the
             triangle's first two vertices. depth: (N,) out, distance along the camera axis [m].
         normal: (N,) out, interpolated unit vertex normal facing the camera. pos: (N,) out, hit point [m].
     """
     tid = wp.tid()
-    if samples.shape[0] > 0:
-        tid = samples[tid]
     if only_over.shape[0] > 0:
         if only_over[tid] < 1:
             return

@@ -127,15 +127,17 @@ class Scene:
         self.voffset = wp.array(np.cumsum([0] + [len(n) for n in normals[:-1]]).astype(np.int32), dtype=wp.int32,
                                 device=self.device)
         # the garments' triangles, UVs and panels for the resolve kernel, concatenated (indices offset per garment)
-        v_off = np.cumsum([0] + [len(uv) for _, uv, _ in self.garments])
-        tri = [f + v_off[g] for g, (f, _, _) in enumerate(self.garments)] or [np.zeros((0, 3), np.int64)]
-        self.g_face_offset = wp.array(np.cumsum([0] + [len(f) for f, _, _ in self.garments])[:-1].astype(np.int32)
-                                      if self.garments else np.zeros(1, np.int32), dtype=wp.int32, device=self.device)
-        self.g_tri = wp.array(np.concatenate(tri).astype(np.int32).reshape(-1, 3), dtype=wp.int32, device=self.device)
-        self.g_uv = wp.array(np.concatenate([uv for _, uv, _ in self.garments]) if self.garments else
-                             np.zeros((0, 2)), dtype=wp.vec2d, device=self.device)
-        self.g_panel = wp.array(np.concatenate([np.asarray(p, np.int32) for _, _, p in self.garments]) if self.garments
-                                else np.zeros(0, np.int32), dtype=wp.int32, device=self.device)
+        faces = [f for f, _, _ in self.garments]
+        uvs = [uv for _, uv, _ in self.garments]
+        v_off = np.cumsum([0] + [len(uv) for uv in uvs])
+        dev = self.device
+        self.g_face_offset = wp.array(np.cumsum([0] + [len(f) for f in faces])[:-1].astype(np.int32), dtype=wp.int32,
+                                      device=dev)
+        self.g_tri = wp.array(np.concatenate([f + v_off[g] for g, f in enumerate(faces)] + [np.zeros((0, 3))])
+                              .astype(np.int32), dtype=wp.int32, device=dev)
+        self.g_uv = wp.array(np.concatenate(uvs + [np.zeros((0, 2))]), dtype=wp.vec2d, device=dev)
+        self.g_panel = wp.array(np.concatenate([np.asarray(p) for _, _, p in self.garments] + [np.zeros(0)])
+                                .astype(np.int32), dtype=wp.int32, device=dev)
 
     def _mesh(self, v, f):
         pts = wp.array(np.asarray(v, np.float32), dtype=wp.vec3, device=self.device)
@@ -162,11 +164,11 @@ def _cast(scene: Scene, camera: Camera, ids: wp.array, ss: int, only_over: wp.ar
         out = dict(obj=wp.zeros(n, dtype=wp.int32, device=dev), face=wp.zeros(n, dtype=wp.int32, device=dev),
                    bary=wp.zeros(n, dtype=wp.vec2, device=dev), depth=wp.zeros(n, dtype=wp.float32, device=dev),
                    normal=wp.zeros(n, dtype=wp.vec3, device=dev), pos=wp.zeros(n, dtype=wp.vec3, device=dev))
-    none = wp.empty(0, dtype=wp.int32, device=dev)
     wp.launch(K.cast_primary, dim=n,
               inputs=[wp.vec3(*camera.eye), wp.vec3(*r), wp.vec3(*u), wp.vec3(*f),
                       float(np.tan(np.deg2rad(camera.fov_y) / 2)), camera.width / camera.height, w, h, ids,
-                      scene.vnormals, scene.voffset, 100.0, none, none if only_over is None else only_over],
+                      scene.vnormals, scene.voffset, 100.0,
+                      wp.empty(0, dtype=wp.int32, device=dev) if only_over is None else only_over],
               outputs=[out["obj"], out["face"], out["bary"], out["depth"], out["normal"], out["pos"]], device=dev)
     return out
 
