@@ -111,6 +111,29 @@ class MeanTexture:
         return to_uint8(out)
 
 
+def view_of_drape(drape, camera, res: int, atlas_side: float, *, device: str = "cpu") -> dict:
+    """What a projection needs of a drape seen from ``camera``, rendered with the :func:`headlight`.
+
+    Args:
+        drape: A :class:`garmentsim.Drape`. camera: The view. res: Atlas resolution R of the texel arrays.
+        atlas_side: Atlas side [m] (``patterns.Atlas.side``).
+
+    Returns:
+        ``{"visible": (R, R) bool, "px": (R, R, 2) float32 (col, row) image position of every texel, "shading":
+        (H, W, 3) float32, "coverage": (H, W) float32}``.
+    """
+    from garmentsim.render import Scene, render_correspondence
+
+    corr = render_correspondence(Scene.from_drapes([drape], device), camera, supersample=2, ao_rays=4,
+                                 lights=headlight(camera))
+    face, bary = G.texel_surface(drape.uv, drape.faces, res)
+    pts = G.texel_points(drape.vertices, drape.faces, face, bary)
+    vis, px = G.texel_visibility(pts, G.texel_uv_grid(res), camera, corr.uv, corr.coverage, atlas_side,
+                                 normals=G.texel_normals(drape.vertices, drape.faces, face), min_cos=MIN_COS)
+    return dict(visible=vis, px=px.astype(np.float32), shading=corr.shading.astype(np.float32),
+                coverage=corr.coverage.astype(np.float32))
+
+
 class ProjectionBaseline:
     """UV projection + inpainting (Pix2Surf-like), using the pipeline's own drape of the known pose.
 
@@ -161,20 +184,11 @@ class ProjectionBaseline:
                 view = {k: z[k] for k in z.files}
         else:
             from garmentsim import Body, simulate
-            from garmentsim.render import Scene, render_correspondence
 
             if self._body is None:
                 self._body = Body.default()
             drape = simulate(self.garment, self._body, pose, resolution=self.resolution, device=self.device)
-            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=2, ao_rays=4,
-                                         lights=headlight(camera))
-            face, bary = G.texel_surface(drape.uv, drape.faces, self.res)
-            pts = G.texel_points(drape.vertices, drape.faces, face, bary)
-            vis, px = G.texel_visibility(pts, G.texel_uv_grid(self.res), camera, corr.uv, corr.coverage,
-                                         self.atlas.side, normals=G.texel_normals(drape.vertices, drape.faces, face),
-                                         min_cos=MIN_COS)
-            view = dict(visible=vis, px=px.astype(np.float32), shading=corr.shading.astype(np.float32),
-                        coverage=corr.coverage.astype(np.float32))
+            view = view_of_drape(drape, camera, self.res, self.atlas.side, device=self.device)
             if f is not None:
                 from patterns.io_utils import atomic_write
 

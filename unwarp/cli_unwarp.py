@@ -1,4 +1,5 @@
-"""``deepiron testset build``, ``deepiron eval``, ``deepiron train`` and ``deepiron unwarp``."""
+"""``deepiron testset build``, ``deepiron gapbank build``, ``deepiron eval``, ``deepiron train`` and
+``deepiron unwarp``."""
 
 from __future__ import annotations
 
@@ -23,6 +24,20 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", required=True)
     b.set_defaults(func=_build)
+
+    g = sub.add_parser("gapbank", help="the hybrid's own drapes of a training set's known poses (real reality gaps)")
+    gs = g.add_subparsers(dest="gapbank_cmd", required=True)
+    gb = gs.add_parser("build", help="simulate the own drape of every training pose's known pose, per view (resumable)")
+    gb.add_argument("--data", required=True, help="dataset folder (`deepiron dataset generate`)")
+    gb.add_argument("--out", required=True)
+    gb.add_argument("--splits", default="train,val")
+    gb.add_argument("--res", type=int, default=None, help="texel grid (default 128)")
+    gb.add_argument("--resolution", type=float, default=None, help="own drapes' mesh edge [m] (pipeline default)")
+    gb.add_argument("--poses", type=int, default=None, help="stop after this many new poses")
+    gb.add_argument("--seed", type=int, default=0)
+    gb.add_argument("--device", default="cpu", help="Warp device")
+    gb.add_argument("--batch", type=int, default=None, help="poses simulated together (default 16 on a GPU, 1 CPU)")
+    gb.set_defaults(func=_gapbank)
 
     e = sub.add_parser("eval", help="score texture predictors on a test set (JSON, markdown table, figure grid)")
     e.add_argument("--garment", default="tshirt")
@@ -73,6 +88,15 @@ def _build(a) -> None:
     from .protocol import read_cases
 
     print(f"{out}: {len(read_cases(out))} test poses")
+
+
+def _gapbank(a) -> None:
+    from .gapbank import GAP_RES, build_gapbank, read_index
+
+    out = build_gapbank(a.data, a.out, splits=tuple(x.strip() for x in a.splits.split(",") if x.strip()),
+                        res=a.res or GAP_RES, resolution=a.resolution, seed=a.seed, device=a.device,
+                        batch_size=a.batch, limit=a.poses)
+    print(f"{out}: {len(read_index(out))} poses")
 
 
 def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):

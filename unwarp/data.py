@@ -15,6 +15,7 @@ Everything runs batched on the device (CPU or CUDA) in torch.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -98,7 +99,9 @@ class ViewBank:
         shading: (N, H, W, 3) float16 garment shading.
         body_only: (N, H, W) uint8 body coverage without the garment x 255.
         body_shading: (N, H, W, 3) float16.
-        pose_ids: (N,) int64. garment: Garment name.
+        pose_ids: (N,) int64. garment: Garment name. view_ids: (N,) int64 view number within its pose.
+        gap_visible, gap_px, gap_shading: (N, R, R) bool, (N, R, R, 2) float16 and (N, R, R, 3) float16: what the
+            hybrid's own drape of the view's known pose sees (:mod:`unwarp.gapbank`), after :meth:`attach_gap`.
     """
 
     uv: torch.Tensor
@@ -108,6 +111,10 @@ class ViewBank:
     body_shading: torch.Tensor
     pose_ids: torch.Tensor
     garment: str
+    view_ids: torch.Tensor | None = None
+    gap_visible: torch.Tensor | None = None
+    gap_px: torch.Tensor | None = None
+    gap_shading: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.uv.shape[0])
@@ -116,16 +123,53 @@ class ViewBank:
     def res(self) -> int:
         return int(self.uv.shape[1])
 
+    @property
+    def has_gap(self) -> bool:
+        return self.gap_px is not None
+
     def to(self, device) -> ViewBank:
-        return ViewBank(*(getattr(self, k).to(device) for k in ("uv", "coverage", "shading", "body_only",
-                                                                 "body_shading", "pose_ids")), self.garment)
+        t = {k: (None if getattr(self, k) is None else getattr(self, k).to(device))
+             for k in ("uv", "coverage", "shading", "body_only", "body_shading", "pose_ids", "view_ids",
+                       "gap_visible", "gap_px", "gap_shading")}
+        return ViewBank(garment=self.garment, **t)
+
+    def attach_gap(self, paths, *, min_cover: float = 0.9) -> ViewBank:
+        """This bank with the gap views of gap-bank folder(s) (``deepiron gapbank build``) attached, matched by
+        (pose id, view). Views the banks do not hold get no visible texels (their projection is empty).
+
+        Raises:
+            UnwarpError: the banks cover fewer than ``min_cover`` of the views, or the bank has no view ids.
+        """
+        from .gapbank import load_gapbank
+
+        if self.view_ids is None:
+            raise UnwarpError("these views have no view ids (a bank made from correspondences); a gap bank needs them")
+        gaps = load_gapbank(paths, self.garment)
+        if not gaps:
+            raise UnwarpError(f"gap bank(s) {paths} hold no views")
+        r = next(iter(gaps.values()))[0].shape[0]
+        n = len(self)
+        vis = np.zeros((n, r, r), bool)
+        px = np.zeros((n, r, r, 2), np.float16)
+        sh = np.zeros((n, r, r, 3), np.float16)
+        hit = 0
+        for i, (p, v) in enumerate(zip(self.pose_ids.tolist(), self.view_ids.tolist(), strict=True)):
+            g = gaps.get((p, v))
+            if g is not None:
+                vis[i], px[i], sh[i] = g
+                hit += 1
+        if hit < min_cover * n:
+            raise UnwarpError(f"gap bank(s) {paths} cover {hit} of {n} training views (at least "
+                              f"{min_cover:.0%} needed): finish them with `deepiron gapbank build`")
+        return dataclasses.replace(self, gap_visible=torch.from_numpy(vis), gap_px=torch.from_numpy(px),
+                                   gap_shading=torch.from_numpy(sh))
 
     @classmethod
     def from_datasets(cls, paths, splits=("train",), *, max_views: int | None = None) -> ViewBank:
         """Load the views of the given splits from one or more dataset folders (``deepiron dataset generate``); a
         pose found in several folders is taken from the first."""
         arrays = {k: [] for k in ("uv", "coverage", "shading", "body_only_coverage", "body_shading")}
-        pids, seen, garment = [], set(), None
+        pids, vids, seen, garment = [], [], set(), None
         paths = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
         for p in paths:
             p = Path(p)
@@ -153,6 +197,7 @@ class ViewBank:
                     for k in arrays:
                         arrays[k].append(z[k][sel])
                 pids += [r["pose_id"] for r in rs]
+                vids += [r["view"] for r in rs]
                 mine |= {r["pose_id"] for r in rs}
             seen |= mine
         if not pids:
@@ -160,10 +205,11 @@ class ViewBank:
         cat = {k: np.concatenate(v) for k, v in arrays.items()}
         if max_views is not None:
             cat = {k: v[:max_views] for k, v in cat.items()}
-            pids = pids[:max_views]
+            pids, vids = pids[:max_views], vids[:max_views]
         return cls(uv=torch.from_numpy(cat["uv"]), coverage=torch.from_numpy(cat["coverage"]),
                    shading=torch.from_numpy(cat["shading"]), body_only=torch.from_numpy(cat["body_only_coverage"]),
-                   body_shading=torch.from_numpy(cat["body_shading"]), pose_ids=torch.tensor(pids), garment=garment)
+                   body_shading=torch.from_numpy(cat["body_shading"]), pose_ids=torch.tensor(pids), garment=garment,
+                   view_ids=torch.tensor(vids))
 
     @classmethod
     def from_correspondences(cls, corrs, garment: str, pose_ids=None) -> ViewBank:
@@ -295,8 +341,9 @@ class PairBatch:
         texture: (N, 3, R, R) the atlas textures (the targets).
         atlas_mask: (1, 1, R, R) fabric texels of the atlas.
         view_idx: (N,) view indices into the bank. box: (N, 3) garment crop boxes in view pixels.
-        projected, visible: (N, 3, R, R) and (N, 1, R, R) the image projected onto the atlas with a simulated reality
-            gap (:func:`gapped_projection`), when asked for.
+        projected, visible: (N, 3, R, R) and (N, 1, R, R) the image projected onto the atlas, when asked for: through
+            the hybrid's own drape of the known pose where the bank has gap views (:func:`real_projection`), else
+            with a simulated reality gap (:func:`gapped_projection`).
     """
 
     image: torch.Tensor
@@ -359,10 +406,15 @@ class PairSynthesizer:
         img, cov = composite(self.views, view_idx, tex.to(self.dtype), skin.to(self.dtype), bg.to(self.dtype))
         box = garment_box(cov >= 0.5)
         proj = vis = None
-        if projection:
+        real = projection and self.views.has_gap
+        if real:  # as at test time: the camera-corrupted full view is projected, then framed for the network
+            if self.augment > 0:
+                img = augment(img.float(), gen, self.augment)
+            proj, vis = real_projection(self.views, view_idx, img.float(), cov >= 0.5, tex.shape[-1])
+        elif projection:
             proj, vis = gapped_projection(self.views, view_idx, img.float(), tex.shape[-1], gen)
         img, mask = crop_to_garment(img, cov, self.image_res, box=box)
-        if self.augment > 0:
+        if self.augment > 0 and not real:
             img = augment(img, gen, self.augment)
         return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box, proj, vis)
 
@@ -439,6 +491,59 @@ def gapped_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, r
     lost = _smooth_noise(n, 1, res, 8, gen, dev) > 1 - 0.8 * gap * torch.rand(n, 1, 1, 1, generator=gen, device=dev)
     vis = vis * (~lost).float()
     return proj, vis
+
+
+def erode_mask(mask: torch.Tensor, iterations: int = 2) -> torch.Tensor:
+    """Binary erosion of (N, H, W) bool masks with the 4-neighbour cross, outside the image counting as empty
+    (``scipy.ndimage.binary_erosion``'s defaults)."""
+    m = mask.float()[:, None]
+    cross = torch.tensor([[0.0, 1, 0], [1, 1, 1], [0, 1, 0]], device=mask.device)[None, None]
+    for _ in range(iterations):
+        m = (F.conv2d(m, cross, padding=1) > 4.5).float()
+    return m[:, 0] > 0.5
+
+
+def real_projection(views: ViewBank, idx: torch.Tensor, image: torch.Tensor, mask: torch.Tensor,
+                    res: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the hybrid is given at test time, for training pairs: the image projected through the hybrid's own
+    drape of the view's known pose (the bank's gap views, :mod:`unwarp.gapbank`), the rule of
+    :func:`unwarp.baselines.projected_colors` in torch: ``image / shading`` sampled bilinearly at every texel seen,
+    kept where it lands at least two pixels inside the garment mask.
+
+    Args:
+        views: A bank with gap views attached. idx: (N,) view indices.
+        image: (N, 3, H, W) images at the views' resolution. mask: (N, H, W) bool garment masks.
+        res: Atlas resolution of the result (the gap views' grid is upsampled to it, :func:`upsample_projection`).
+
+    Returns:
+        ``(projected (N, 3, res, res), visible (N, 1, res, res))``, zero where not visible.
+    """
+    if not views.has_gap:
+        raise UnwarpError("these views have no gap views attached (ViewBank.attach_gap)")
+    n, _, h, w = image.shape
+    vis = views.gap_visible[idx]
+    px = views.gap_px[idx].float()
+    sh = views.gap_shading[idx].float().permute(0, 3, 1, 2)
+    x, y = px[..., 0].clamp(0, w - 1), px[..., 1].clamp(0, h - 1)
+    inner = erode_mask(mask)
+    r, c = y.round().long(), x.round().long()
+    vis = vis & inner[torch.arange(n, device=image.device)[:, None, None], r, c]
+    grid = torch.stack([2 * x / (w - 1) - 1, 2 * y / (h - 1) - 1], -1)
+    col = F.grid_sample(image.float(), grid, mode="bilinear", padding_mode="border", align_corners=True)
+    col = (col / sh.clamp(min=0.05)).clamp(0, 1)
+    vis = vis[:, None].float()
+    return upsample_projection(col * vis, vis, res)
+
+
+def upsample_projection(projected: torch.Tensor, visible: torch.Tensor, res: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A projection (N, 3, R, R) and its visibility (N, 1, R, R) on a coarser texel grid -> the atlas resolution:
+    colours by visibility-weighted bilinear interpolation, visibility by nearest neighbour. Unchanged at R = res."""
+    if projected.shape[-1] == res:
+        return projected * visible, visible
+    num = F.interpolate(projected * visible, size=(res, res), mode="bilinear", align_corners=False)
+    den = F.interpolate(visible, size=(res, res), mode="bilinear", align_corners=False)
+    vis = F.interpolate(visible, size=(res, res), mode="nearest")
+    return torch.where(den > 1e-6, num / den.clamp(min=1e-6), 0.0) * vis, vis
 
 
 class PairStream(torch.utils.data.IterableDataset):

@@ -107,15 +107,19 @@ class LearnedPredictor:
 
             camera = default_camera_for(self.garment, pose, img.shape)
         from .baselines import ProjectionBaseline, projected_colors
+        from .data import upsample_projection
 
         res = self.model.fusion.cfg.res
+        # a fusion trained on gap banks saw projections on the banks' texel grid, upsampled: the same here
+        grid = (self.meta.get("gap") or {}).get("res", res)
         if self._projection is None:
-            self._projection = ProjectionBaseline(self.garment, res)
+            self._projection = ProjectionBaseline(self.garment, grid)
         v = self._projection.own_view(pose, camera)
         col, vis = projected_colors(img, v["visible"], v["px"].astype(np.float64), v["shading"], m)
         am = torch.from_numpy(self._projection.atlas.mask(res))[None, None].float().to(self.device)
         proj = torch.from_numpy(col).permute(2, 0, 1)[None].float().to(self.device)
         visible = torch.from_numpy(vis)[None, None].float().to(self.device)
+        proj, visible = upsample_projection(proj, visible, res)
         return self.model(x, proj, visible, am)[0].permute(1, 2, 0).float().cpu().numpy()
 
 

@@ -45,7 +45,8 @@ STAGES = ("texture", "image", "mapper", "finetune")
 ABLATIONS = ("e2e", "unet")
 HYBRID = "hybrid"  # after the staged unwarper: the atlas-space fusion with the pose-aware projection
 # each stage's share of a planned chunk of device time (``--budget-minutes``)
-STAGE_SHARE = {"texture": 0.30, "image": 0.12, "mapper": 0.33, "finetune": 0.10, HYBRID: 0.15}
+# (the texture autoencoder gets the most: chroma arrives last, between ~1,000 and ~2,000 steps of the gpu recipe)
+STAGE_SHARE = {"texture": 0.38, "image": 0.10, "mapper": 0.29, "finetune": 0.08, HYBRID: 0.15}
 
 
 @dataclass
@@ -63,6 +64,8 @@ class TrainConfig:
         texture_pool: Textures generated once and reused (0: a new texture for every pair); see
             :class:`unwarp.data.PairSynthesizer`.
         amp: bf16 autocast of the models' forward passes on CUDA (the losses stay fp32); ignored on the CPU.
+        finetune_lr_factor: Stage 4's learning rate is ``lr`` times this (at ``lr`` itself, 1e-3, end-to-end
+            fine-tuning diverged on both garments: docs/results.md).
     """
 
     image_res: int = 128
@@ -81,6 +84,7 @@ class TrainConfig:
     hybrid_steps: int = 400
     texture_pool: int = 0
     amp: bool = False
+    finetune_lr_factor: float = 0.1
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
@@ -224,7 +228,7 @@ class Trainer:
     """
 
     def __init__(self, cfg: TrainConfig, garment: str, data, out, *, device="cpu", progress: bool = True,
-                 views=None, dist: DistInfo | None = None):
+                 views=None, dist: DistInfo | None = None, gap=None):
         import patterns
 
         from .data import PairSynthesizer, ViewBank
@@ -239,6 +243,13 @@ class Trainer:
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != self.atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
+        # the hybrid's projections: through its own drapes of the known poses (gap banks), else a simulated gap
+        self.gap = None
+        if gap:
+            gap = [gap] if isinstance(gap, str | os.PathLike) else list(gap)
+            views = views.attach_gap(gap)
+            self.gap = dict(banks=[Path(g).name for g in gap], res=int(views.gap_px.shape[1]),
+                            covered=int(views.gap_visible.flatten(1).any(1).sum()))
         self.textures = TextureSampler(self.atlas, cfg.atlas_res, device=self.device)
         self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device,
                                      pool=cfg.texture_pool)
@@ -372,7 +383,8 @@ class Trainer:
         params = self._trainable(model, stage)
         for p in params:
             p.requires_grad_(True)
-        opt = torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=1e-4)
+        lr = self.cfg.lr * (self.cfg.finetune_lr_factor if stage == "finetune" else 1.0)
+        opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: 0.1 + 0.9 * 0.5 * (1 + torch.cos(torch.tensor(min(s / max(total, 1), 1.0) * 3.14159))))
         step, metrics, history = 0, {}, []
@@ -380,6 +392,9 @@ class Trainer:
             ck = load_checkpoint(path, self.device)
             if _config_differs(ck["config"], asdict(self.cfg)) or ck["garment"] != self.garment:
                 raise UnwarpError(f"file {path}: a checkpoint of another config or garment; use another --out")
+            if stage == HYBRID and (ck.get("gap") or {}).get("banks") != (self.gap or {}).get("banks"):
+                raise UnwarpError(f"file {path}: a hybrid trained on other projections ({ck.get('gap')}); use "
+                                  "another --out")
             model.load_state_dict({k: v.float() for k, v in ck["model"].items()})
             if ck.get("optimizer") is not None:
                 opt.load_state_dict(ck["optimizer"])
@@ -440,6 +455,7 @@ class Trainer:
                        scheduler=sched.state_dict() if step < total else None, ranks=self.dist.world)
         if stage == HYBRID:
             payload["hybrid_base"] = getattr(self, "hybrid_base", None)  # which unwarper stage it fuses
+            payload["gap"] = self.gap  # the projections it was trained on (None: the simulated gap)
         save_checkpoint(path, payload)
         self._barrier()
 
@@ -600,6 +616,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="plan the step counts to fill this much device time (timed here; kept in plan.json)")
     p.add_argument("--pool", type=int, default=None, help="override the recipe's texture pool (0: fresh textures)")
+    p.add_argument("--gap", nargs="+", default=None, metavar="FOLDER",
+                   help="gap bank(s) of the datasets (`deepiron gapbank build`): the hybrid stage trains on the "
+                        "projections through its own drapes of the known poses instead of a simulated gap")
 
 
 def run_from_args(a) -> None:
@@ -608,14 +627,15 @@ def run_from_args(a) -> None:
     cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
                          **parse_steps(a.steps, "smoke" if a.smoke else a.config))
     dist, device = init_distributed(a.device)
-    tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist)
+    tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, gap=a.gap)
     if a.budget_minutes:
         tr.cfg = cfg = tr.plan(parse_stages(a.stage), 60 * a.budget_minutes)
         if dist.main:
             print("planned steps:", cfg.steps, "hybrid", cfg.hybrid_steps)
     if dist.main:
         print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device "
-              f"{device}" + (f", {dist.world} ranks (global batch {cfg.batch * dist.world})" if dist.world > 1 else ""))
+              f"{device}" + (f", {dist.world} ranks (global batch {cfg.batch * dist.world})" if dist.world > 1 else "")
+              + (f", gap views for {tr.gap['covered']} of them ({', '.join(tr.gap['banks'])})" if tr.gap else ""))
     tr.run(parse_stages(a.stage), max_seconds=None if a.max_minutes is None else 60 * a.max_minutes)
     if not dist.main:
         return
