@@ -288,3 +288,18 @@ def test_testset_build_resumes_and_refuses_other_settings(tiny_testset):
     assert read_cases(tiny_testset) == before
     with pytest.raises(UnwarpError, match="other settings"):
         build_testset("tshirt", tiny_testset, n_poses=2, res=96, reference_resolution=0.04, progress=False)
+
+
+def test_texture_stage_draws_the_textures_of_the_pair_stream(tiny_dataset):
+    """The texture autoencoder's stage skips compositing but trains on exactly the textures of the pair batches."""
+    import patterns
+    from unwarp.data import PairSynthesizer, ViewBank
+    from unwarp.textures import TextureSampler
+
+    views = ViewBank.from_datasets(tiny_dataset, ("train", "val"))
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    for pool in (0, 8):
+        s = PairSynthesizer(views, TextureSampler(atlas, 32), image_res=32, pool=pool)
+        for step in (0, 5):
+            assert torch.equal(s.texture_batch(3, step, seed=2), s.batch(3, step, seed=2).texture)
+        assert not torch.equal(s.texture_batch(3, 0, seed=2), s.texture_batch(3, 1, seed=2))

@@ -394,11 +394,7 @@ class PairSynthesizer:
         gen = torch.Generator(device=self.device).manual_seed(int(seed))
         view_idx = view_idx.to(self.device)
         n = len(view_idx)
-        if self.pool is not None:  # texture_seeds index the pool
-            tex = recolor(self.pool[torch.as_tensor(np.asarray(texture_seeds), device=self.device).long()].float(),
-                          gen)
-        else:
-            tex = self.textures.sample(list(map(int, texture_seeds))).to(self.device)
+        tex = self._textures(texture_seeds, gen)
         h = w = self.views.res
         skin_i = torch.randint(0, len(SKIN_TONES), (n,), generator=gen, device=self.device)
         skin = SKIN_TONES.to(self.device)[skin_i] * (0.9 + 0.2 * torch.rand(n, 1, generator=gen, device=self.device))
@@ -418,17 +414,34 @@ class PairSynthesizer:
             img = augment(img, gen, self.augment)
         return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box, proj, vis)
 
+    def _textures(self, texture_seeds, gen: torch.Generator) -> torch.Tensor:
+        """(N, 3, R, R) textures: pool entries recoloured, or freshly generated ones."""
+        if self.pool is not None:  # texture_seeds index the pool
+            return recolor(self.pool[torch.as_tensor(np.asarray(texture_seeds), device=self.device).long()].float(),
+                           gen)
+        return self.textures.sample(list(map(int, texture_seeds))).to(self.device)
+
     def batch(self, n: int, step: int, *, seed: int = 0, texture_split: str = "train",
               projection: bool = False) -> PairBatch:
         """The ``step``-th random batch of ``n`` pairs of a seeded stream (views and texture seeds drawn from
         ``step``, so a resumed run sees the same batches)."""
+        idx, tseeds, s = self._draw(n, step, seed, texture_split)
+        return self.make(idx, tseeds, s, projection=projection)
+
+    def texture_batch(self, n: int, step: int, *, seed: int = 0, texture_split: str = "train") -> torch.Tensor:
+        """The textures of :meth:`batch` ``(n, step, seed)`` alone, (N, 3, R, R), without compositing their images
+        (the texture autoencoder's stage needs nothing else)."""
+        _, tseeds, s = self._draw(n, step, seed, texture_split)
+        return self._textures(tseeds, torch.Generator(device=self.device).manual_seed(s)).float()
+
+    def _draw(self, n: int, step: int, seed: int, texture_split: str):
         from .textures import SEED_RANGES
 
         g = np.random.default_rng([seed, step])
         lo, hi = SEED_RANGES[texture_split]
         idx = torch.from_numpy(g.integers(0, len(self.views), n))
         tseeds = g.integers(0, len(self.pool), n) if self.pool is not None else g.integers(lo, hi, n)
-        return self.make(idx, tseeds, int(g.integers(0, 2**62)), projection=projection)
+        return idx, tseeds, int(g.integers(0, 2**62))
 
 
 def recolor(tex: torch.Tensor, gen: torch.Generator) -> torch.Tensor:

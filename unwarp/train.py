@@ -342,15 +342,19 @@ class Trainer:
             dist.barrier()
 
     def _loss(self, model, stage: str, step: int):
+        amp = self.cfg.amp and self.device.type == "cuda"
+        if stage == "texture":  # textures only: the same ones batch() would composite
+            tex = self.synth.texture_batch(self.cfg.batch, step, seed=self.batch_seed(stage))
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                pred = model.texture_ae(tex)
+            return texture_loss(pred.float(), tex, self.synth.atlas_mask)
         b = self.synth.batch(self.cfg.batch, step, seed=self.batch_seed(stage), projection=stage == HYBRID)
         am = b.atlas_mask
         x = torch.cat([b.image, b.mask], 1)
         target, weight, lat = b.texture, am, None
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.cfg.amp and self.device.type == "cuda"):
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
             if stage == HYBRID:
                 pred = model(x, b.projected, b.visible, am)
-            elif stage == "texture":
-                pred = model.texture_ae(b.texture)
             elif stage == "image":
                 pred, target, weight = model.image_ae(x), b.image, 0.1 + 0.9 * b.mask
             elif stage == "mapper":
