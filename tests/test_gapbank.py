@@ -85,6 +85,13 @@ def test_gapbank_builds_resumes_and_trains_the_hybrid(tiny_dataset, tmp_path):
     cam = Camera.from_dict(dict(row["known_cameras"][0], width=64, height=64))
     out = pred.predict(img, mask=b.mask[0, 0].numpy() > 0.5, pose=Pose.from_dict(row["known_pose"]), camera=cam)
     assert out.shape == (64, 64, 3) and pred._projection.res == 32
+    # a hybrid over a trained unwarper from elsewhere (exported fp16 weights of the same recipe); not over a hybrid
+    mw = export_weights(tr.ckpt_path("mapper"), tmp_path / "mapper16.pt")
+    other = Trainer(cfg, "tshirt", None, tmp_path / "run2", views=views, progress=False, gap=[full], hybrid_from=mw)
+    other.run(["hybrid"])
+    assert load_checkpoint(other.ckpt_path("hybrid"))["hybrid_base"] == str(mw)
+    with pytest.raises(UnwarpError, match="not a Texture Unwarper"):
+        Trainer(cfg, "tshirt", None, tmp_path / "run3", views=views, progress=False, hybrid_from=w).run(["hybrid"])
     # a hybrid run resumed on other projections is refused
     with pytest.raises(UnwarpError, match="other projections"):
         Trainer(cfg, "tshirt", None, tmp_path / "run", views=views, progress=False).run_stage("hybrid")

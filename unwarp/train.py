@@ -228,7 +228,7 @@ class Trainer:
     """
 
     def __init__(self, cfg: TrainConfig, garment: str, data, out, *, device="cpu", progress: bool = True,
-                 views=None, dist: DistInfo | None = None, gap=None):
+                 views=None, dist: DistInfo | None = None, gap=None, hybrid_from=None):
         import patterns
 
         from .data import PairSynthesizer, ViewBank
@@ -243,6 +243,7 @@ class Trainer:
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != self.atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
+        self.hybrid_from = None if hybrid_from is None else Path(hybrid_from)
         # the hybrid's projections: through its own drapes of the known poses (gap banks), else a simulated gap
         self.gap = None
         if gap:
@@ -275,6 +276,18 @@ class Trainer:
             from .models import FusionConfig, HybridUnwarper
 
             h = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
+            if self.hybrid_from is not None:  # a trained unwarper from elsewhere (e.g. shipped fp16 weights)
+                ck = load_checkpoint(self.hybrid_from)
+                if ck["kind"] != "TextureUnwarper" or ck["model_config"] != self.mcfg.to_dict():
+                    raise UnwarpError(f"file {self.hybrid_from}: not a Texture Unwarper of this recipe's models "
+                                      f"(kind {ck['kind']})")
+                missing, unexpected = h.unwarper.load_state_dict({k: v.float() for k, v in ck["model"].items()},
+                                                                 strict=False)
+                unused = ("image_ae.decoder.", "texture_ae.encoder.")  # what exported weights leave out
+                if unexpected or [k for k in missing if not k.startswith(unused)]:
+                    raise UnwarpError(f"file {self.hybrid_from}: weights do not match their config")
+                self.hybrid_base = str(self.hybrid_from)
+                return h
             done = [s for s in ("finetune", "mapper") if self.ckpt_path(s).is_file() and self.done(s)]
             if not done:
                 raise UnwarpError(f"stage 'hybrid' needs the staged unwarper finished first (in {self.out})")
@@ -620,6 +633,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget-minutes", type=float, default=None,
                    help="plan the step counts to fill this much device time (timed here; kept in plan.json)")
     p.add_argument("--pool", type=int, default=None, help="override the recipe's texture pool (0: fresh textures)")
+    p.add_argument("--hybrid-from", default=None, metavar="FILE.pt",
+                   help="the hybrid stage fuses this trained Texture Unwarper (a checkpoint or exported weights of "
+                        "the same recipe) instead of the run's own")
     p.add_argument("--gap", nargs="+", default=None, metavar="FOLDER",
                    help="gap bank(s) of the datasets (`deepiron gapbank build`): the hybrid stage trains on the "
                         "projections through its own drapes of the known poses instead of a simulated gap")
@@ -631,7 +647,8 @@ def run_from_args(a) -> None:
     cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
                          **parse_steps(a.steps, "smoke" if a.smoke else a.config))
     dist, device = init_distributed(a.device)
-    tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, gap=a.gap)
+    tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, gap=a.gap,
+                 hybrid_from=a.hybrid_from)
     if a.budget_minutes:
         tr.cfg = cfg = tr.plan(parse_stages(a.stage), 60 * a.budget_minutes)
         if dist.main:
