@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from unwarp.errors import UnwarpError
 
@@ -72,7 +73,7 @@ def test_gapbank_builds_resumes_and_trains_the_hybrid(tiny_dataset, tmp_path):
     assert b.projected.shape == (4, 3, 64, 64) and float(b.visible.mean()) > 0.02
     tr.run(["texture", "image", "mapper", "hybrid"])
     ck = load_checkpoint(tr.ckpt_path("hybrid"))
-    assert ck["gap"]["res"] == 32 and ck["gap"]["banks"] == ["full"]
+    assert ck["gap"]["res"] == 32 and ck["gap"]["banks"] == ["full"] and ck["fusion_config"]["global_color"]
     # its predictor projects on the bank's grid, as in training
     w = export_weights(tr.ckpt_path("hybrid"), tmp_path / "hybrid16.pt")
     pred = LearnedPredictor(w)
@@ -108,3 +109,29 @@ def test_gapbank_coverage_is_checked(tiny_dataset, tmp_path):
     with pytest.raises(UnwarpError, match="not a gap bank"):
         views.attach_gap([tmp_path])
 
+
+
+def test_fusion_sees_the_seen_colours_everywhere():
+    """With global colour statistics, what the view sees changes the fusion's output far from the seen texels."""
+    from unwarp.models import AtlasFusion, FusionConfig, seen_color_stats
+
+    torch.manual_seed(0)
+    proj = torch.rand(2, 3, 32, 32)
+    vis = torch.zeros(2, 1, 32, 32)
+    vis[..., :6, :6] = 1
+    st = seen_color_stats(proj * vis, vis)
+    assert torch.allclose(st[:, :3], proj[..., :6, :6].mean((2, 3)), atol=1e-6)
+    assert torch.allclose(st[:, 6], torch.full((2,), 36 / 1024))
+    assert torch.equal(seen_color_stats(proj, torch.zeros_like(vis)), torch.zeros(2, 7))
+    r = 128  # the corner's colours reach texels 100 away only through the statistics
+    proj = F.pad(proj, (0, r - 32, 0, r - 32))
+    vis = F.pad(vis, (0, r - 32, 0, r - 32))
+    un, am = torch.rand(2, 3, r, r), torch.ones(1, 1, r, r)
+    for glob in (False, True):
+        f = AtlasFusion(FusionConfig(res=r, widths=(8, 16), blocks=1, global_color=glob)).eval()
+        for p in f.parameters():  # away from the zero-initialized residual branches
+            p.data.add_(0.05 * torch.randn_like(p))
+        with torch.no_grad():
+            a = f(un, proj, vis, am)[..., 100:, 100:]
+            b = f(un, proj.flip(1), vis, am)[..., 100:, 100:]  # other colours seen in the corner
+        assert (not torch.allclose(a, b, atol=1e-6)) == glob

@@ -312,25 +312,46 @@ class FusionConfig:
     res: int = 128
     widths: tuple[int, ...] = (16, 32, 64)
     blocks: int = 2
+    global_color: bool = False  # also feed the seen texels' mean and spread of colour, everywhere (see AtlasFusion)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FusionConfig:
+        return cls(**{**d, "widths": tuple(d["widths"])})
+
+
+def seen_color_stats(projected: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+    """(N, 7) per image: mean and standard deviation of the projected colour over the visible texels, and the
+    visible fraction (zeros where nothing is seen). projected: (N, 3, R, R), visible: (N, 1, R, R)."""
+    w = visible.float()
+    n = w.sum((2, 3)).clamp(min=1)
+    mean = (projected * w).sum((2, 3)) / n
+    var = (((projected - mean[..., None, None]) ** 2) * w).sum((2, 3)) / n
+    return torch.cat([mean, var.clamp(min=0).sqrt(), w.mean((2, 3))], 1)
 
 
 class AtlasFusion(nn.Module):
     """A small U-Net in atlas space; the projection's colors, where visible, pass through a learned gate so sharp
-    visible texels survive and hidden ones come from the unwarper's prior."""
+    visible texels survive and hidden ones come from the unwarper's prior. With ``global_color`` the seen texels'
+    colour statistics (:func:`seen_color_stats`) are broadcast to every texel: a U-Net's reach is a few dozen
+    texels, and the panels the view hides lie elsewhere in the atlas than the ones it sees."""
 
     def __init__(self, cfg: FusionConfig):
         super().__init__()
         self.cfg = cfg
-        ae = AEConfig(in_ch=8, out_ch=4, res=cfg.res, widths=tuple(cfg.widths), blocks=cfg.blocks,
+        cin = 8 + (7 if cfg.global_color else 0)
+        ae = AEConfig(in_ch=cin, out_ch=4, res=cfg.res, widths=tuple(cfg.widths), blocks=cfg.blocks,
                       latent_ch=cfg.widths[-1])
         self.encoder = Encoder(ae)
         self.decoder = Decoder(ae, skip_widths=tuple(cfg.widths))
-        self.stem = nn.Conv2d(8, 16, 3, padding=1)
+        self.stem = nn.Conv2d(cin, 16, 3, padding=1)
         self.head = nn.Conv2d(16 + 4, 4, 3, padding=1)
         init_weights(self)
 
     def forward(self, unwarped, projected, visible, atlas_mask):
         x = torch.cat([unwarped, projected * visible, visible, atlas_mask.expand_as(visible)], 1)
+        if self.cfg.global_color:
+            g = seen_color_stats(projected * visible, visible).to(x.dtype)
+            x = torch.cat([x, g[..., None, None].expand(-1, -1, *x.shape[-2:])], 1)
         z, feats = self.encoder.features(x)
         y = self.decoder(z, skips=feats)  # sigmoid outputs in [0, 1]
         h = self.head(torch.cat([F.silu(self.stem(x)), y], 1))

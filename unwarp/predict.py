@@ -41,7 +41,8 @@ class LearnedPredictor:
         if self.kind == "HybridUnwarper":
             from .models import FusionConfig, HybridUnwarper
 
-            self.model = HybridUnwarper(cfg, FusionConfig(res=ck["fusion_res"]))
+            fc = ck.get("fusion_config")  # files before it was recorded: the default fusion at their resolution
+            self.model = HybridUnwarper(cfg, FusionConfig.from_dict(fc) if fc else FusionConfig(res=ck["fusion_res"]))
         else:
             self.model = (DirectUNet if self.kind == "DirectUNet" else TextureUnwarper)(cfg)
         state = {k: v.float() for k, v in ck["model"].items()}

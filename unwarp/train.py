@@ -64,6 +64,8 @@ class TrainConfig:
         texture_pool: Textures generated once and reused (0: a new texture for every pair); see
             :class:`unwarp.data.PairSynthesizer`.
         amp: bf16 autocast of the models' forward passes on CUDA (the losses stay fp32); ignored on the CPU.
+        fusion_global_color: The hybrid's fusion also sees the seen texels' colour statistics
+            (:class:`unwarp.models.FusionConfig`).
         finetune_lr_factor: Stage 4's learning rate is ``lr`` times this (at ``lr`` itself, 1e-3, end-to-end
             fine-tuning diverged on both garments: docs/results.md).
     """
@@ -85,6 +87,7 @@ class TrainConfig:
     texture_pool: int = 0
     amp: bool = False
     finetune_lr_factor: float = 0.1
+    fusion_global_color: bool = True
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
@@ -258,6 +261,11 @@ class Trainer:
         self.mcfg = cfg.model_config()
 
     # --------------------------------------------------------------- state
+    def fusion_config(self):
+        from .models import FusionConfig
+
+        return FusionConfig(res=self.cfg.atlas_res, global_color=self.cfg.fusion_global_color)
+
     def ckpt_path(self, stage: str) -> Path:
         return self.out / f"{stage}.pt"
 
@@ -273,9 +281,9 @@ class Trainer:
         if stage == "unet":
             return DirectUNet(self.mcfg)
         if stage == HYBRID:
-            from .models import FusionConfig, HybridUnwarper
+            from .models import HybridUnwarper
 
-            h = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
+            h = HybridUnwarper(self.mcfg, self.fusion_config())
             if self.hybrid_from is not None:  # a trained unwarper from elsewhere (e.g. shipped fp16 weights)
                 ck = load_checkpoint(self.hybrid_from)
                 if ck["kind"] != "TextureUnwarper" or ck["model_config"] != self.mcfg.to_dict():
@@ -473,18 +481,19 @@ class Trainer:
         if stage == HYBRID:
             payload["hybrid_base"] = getattr(self, "hybrid_base", None)  # which unwarper stage it fuses
             payload["gap"] = self.gap  # the projections it was trained on (None: the simulated gap)
+            payload["fusion_config"] = asdict(self.fusion_config())
         save_checkpoint(path, payload)
         self._barrier()
 
     # --------------------------------------------------------------- planning a chunk of device time
     def time_step(self, stage: str, n: int = 12, warm: int = 3) -> float:
         """Seconds per training step of ``stage`` on this device (fresh random weights, nothing saved)."""
-        from .models import FusionConfig, HybridUnwarper
+        from .models import HybridUnwarper
 
         if stage == "unet":
             model = DirectUNet(self.mcfg)
         elif stage == HYBRID:
-            model = HybridUnwarper(self.mcfg, FusionConfig(res=self.cfg.atlas_res))
+            model = HybridUnwarper(self.mcfg, self.fusion_config())
         else:
             model = TextureUnwarper(self.mcfg)
         model = model.to(self.device).train()
