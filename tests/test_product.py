@@ -120,8 +120,8 @@ def test_missing_or_corrupt_weights_are_one_clear_line(tmp_path):
     from unwarp.errors import UnwarpError
     from unwarp.predict import LearnedPredictor, shipped_weights
 
-    with pytest.raises(UnwarpError, match="no shipped weights for garment 'pants', method 'hybrid'"):
-        shipped_weights("pants", "hybrid")
+    with pytest.raises(UnwarpError, match="no shipped weights for garment 'skirt', method 'hybrid'"):
+        shipped_weights("skirt", "hybrid")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(UnwarpError, match="corrupt or unreadable"):
