@@ -77,3 +77,22 @@ def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what
                                            "use another --out")
     else:
         atomic_write_text(meta_file, json.dumps(dict(norm, code_version=version), indent=1) + "\n")
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict]:
+    """The rows of an append-only JSON-lines index (``[]`` if there is none); a line torn by a kill is ignored
+    (the job that wrote it redoes its work)."""
+    import json
+
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+    return out

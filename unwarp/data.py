@@ -89,6 +89,16 @@ def crop_to_garment(image: torch.Tensor, mask: torch.Tensor, res: int, *, margin
 
 
 # ------------------------------------------------------------------------------------------------ views
+def dataset_rows(path: str | os.PathLike, splits=None) -> list[dict]:
+    """The index rows of a dataset folder (``deepiron dataset generate``), optionally of some splits only."""
+    from patterns.io_utils import read_jsonl
+
+    p = Path(path)
+    if not (p / "index.jsonl").is_file() or not (p / "meta.json").is_file():
+        raise UnwarpError(f"folder {p}: not a deepiron dataset (no index.jsonl / meta.json)")
+    return [r for r in read_jsonl(p / "index.jsonl") if splits is None or r["split"] in splits]
+
+
 @dataclass
 class ViewBank:
     """Correspondences of many views as tensors (one device), ready for compositing.
@@ -173,20 +183,13 @@ class ViewBank:
         paths = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
         for p in paths:
             p = Path(p)
-            if not (p / "index.jsonl").is_file() or not (p / "meta.json").is_file():
-                raise UnwarpError(f"folder {p}: not a deepiron dataset (no index.jsonl / meta.json)")
+            rows = dataset_rows(p, splits)
             meta = json.loads((p / "meta.json").read_text())
             if garment is None:
                 garment = meta["garment"]
             elif meta["garment"] != garment:
                 raise UnwarpError(f"folder {p}: holds garment '{meta['garment']}', the others '{garment}'")
-            rows = []
-            for line in (p / "index.jsonl").read_text().splitlines():
-                try:
-                    rows.append(json.loads(line))
-                except json.JSONDecodeError:
-                    continue
-            rows = [r for r in rows if r["split"] in splits and r["pose_id"] not in seen]
+            rows = [r for r in rows if r["pose_id"] not in seen]
             by_shard: dict[str, list[dict]] = {}
             for r in rows:
                 by_shard.setdefault(r["shard"], []).append(r)

@@ -25,25 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, claim_folder
+from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
 
 GAP_RES = 128  # texel grid of a gap bank; the hybrid's training upsamples it to the atlas resolution
-
-
-def dataset_rows(path: str | os.PathLike, splits=None) -> list[dict]:
-    """The index rows of a dataset folder (``deepiron dataset generate``), optionally of some splits only."""
-    p = Path(path)
-    if not (p / "index.jsonl").is_file() or not (p / "meta.json").is_file():
-        raise UnwarpError(f"folder {p}: not a deepiron dataset (no index.jsonl / meta.json)")
-    rows = []
-    for line in (p / "index.jsonl").read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
-    return [r for r in rows if splits is None or r["split"] in splits]
 
 
 def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("train", "val"), res: int = GAP_RES,
@@ -69,6 +55,7 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
 
     from . import geometry as G
     from .baselines import MIN_COS, view_of_drape
+    from .data import dataset_rows
     from .protocol import PROTOCOL, _rng, noisy_camera, noisy_pose
 
     if "test" in (splits or ()):
@@ -134,18 +121,7 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
 def read_index(path: str | os.PathLike) -> list[dict]:
     """The poses a gap-bank folder holds (a line cut by a kill, or one whose file is missing, is skipped)."""
     p = Path(path)
-    f = p / "index.jsonl"
-    if not f.is_file():
-        return []
-    out = []
-    for line in f.read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if (p / "views" / f"{r['pose_id']:07d}.npz").is_file():
-            out.append(r)
-    return out
+    return [r for r in read_jsonl(p / "index.jsonl") if (p / "views" / f"{r['pose_id']:07d}.npz").is_file()]
 
 
 def load_gapbank(paths, garment: str) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:

@@ -31,7 +31,7 @@ class LearnedPredictor:
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, unwarper_only: bool = False,
                  color_match: bool = False):
         from .models import DirectUNet, TextureUnwarper, UnwarperConfig
-        from .train import load_checkpoint
+        from .train import load_checkpoint, load_inference_state
 
         ck = load_checkpoint(path)
         self.meta = {k: v for k, v in ck.items() if k not in ("model", "optimizer", "scheduler", "history")}
@@ -45,14 +45,7 @@ class LearnedPredictor:
             self.model = HybridUnwarper(cfg, FusionConfig.from_dict(fc) if fc else FusionConfig(res=ck["fusion_res"]))
         else:
             self.model = (DirectUNet if self.kind == "DirectUNet" else TextureUnwarper)(cfg)
-        state = {k: v.float() for k, v in ck["model"].items()}
-        missing, unexpected = self.model.load_state_dict(state, strict=False)
-        unused = ("image_ae.decoder.", "texture_ae.encoder.", "unwarper.image_ae.decoder.",
-                  "unwarper.texture_ae.encoder.")
-        needed = [k for k in missing if not k.startswith(unused)]
-        if needed or unexpected:
-            raise UnwarpError(f"file {path}: weights do not match their config (missing {needed[:2]}, unexpected "
-                              f"{unexpected[:2]})")
+        load_inference_state(self.model, ck["model"], path)
         self.device = torch.device(device)
         self.model.to(self.device).eval()
         self.image_res = cfg.image.res

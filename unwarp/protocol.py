@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, claim_folder
+from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
 
@@ -191,9 +191,7 @@ def read_cases(path: str | os.PathLike, *, check: bool = True) -> list[dict]:
     if check and not (path / "meta.json").is_file():
         raise UnwarpError(f"folder {path}: no meta.json (not a deepiron test set; make one with "
                           "`deepiron eval build`)")
-    from garmentsim.render.dataset import _read_jsonl
-
-    rows = _read_jsonl(f)
+    rows = read_jsonl(f)
     return [r for r in rows if (path / "ref" / f"{r['pose_id']:07d}.npz").is_file()]
 
 

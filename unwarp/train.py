@@ -289,11 +289,7 @@ class Trainer:
                 if ck["kind"] != "TextureUnwarper" or ck["model_config"] != self.mcfg.to_dict():
                     raise UnwarpError(f"file {self.hybrid_from}: not a Texture Unwarper of this recipe's models "
                                       f"(kind {ck['kind']})")
-                missing, unexpected = h.unwarper.load_state_dict({k: v.float() for k, v in ck["model"].items()},
-                                                                 strict=False)
-                unused = ("image_ae.decoder.", "texture_ae.encoder.")  # what exported weights leave out
-                if unexpected or [k for k in missing if not k.startswith(unused)]:
-                    raise UnwarpError(f"file {self.hybrid_from}: weights do not match their config")
+                load_inference_state(h.unwarper, ck["model"], self.hybrid_from)
                 self.hybrid_base = str(self.hybrid_from)
                 return h
             done = [s for s in ("finetune", "mapper") if self.ckpt_path(s).is_file() and self.done(s)]
@@ -577,6 +573,17 @@ def _config_differs(old: dict, new: dict) -> list[str]:
 
 def _stage_salt(stage: str) -> int:
     return (STAGES + ABLATIONS + (HYBRID,)).index(stage) + 1
+
+
+def load_inference_state(model: torch.nn.Module, state: dict, path) -> None:
+    """Load a checkpoint's or exported file's weights (as fp32) into ``model``: exported files lack the modules
+    inference does not need (:func:`export_weights`), anything else missing or extra is an error naming ``path``."""
+    missing, unexpected = model.load_state_dict({k: v.float() for k, v in state.items()}, strict=False)
+    unused = tuple(p + k for p in ("", "unwarper.") for k in ("image_ae.decoder.", "texture_ae.encoder."))
+    needed = [k for k in missing if not k.startswith(unused)]
+    if needed or unexpected:
+        raise UnwarpError(f"file {path}: weights do not match their config (missing {needed[:2]}, unexpected "
+                          f"{unexpected[:2]})")
 
 
 def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from patterns.io_utils import atomic_write, claim_folder
+from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from ..camera import Camera, frame_legs, frame_torso
 from ..errors import SimulationError
@@ -98,20 +98,6 @@ class GenerateSummary:
                 f"{self.failed} poses failed the gates (pass rate {rate:.0f} %), {per:.2f} s per sample")
 
 
-def _read_jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if line:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass  # a line torn by a kill is ignored (its pose is redone)
-    return out
-
-
 def _append_jsonl(path: Path, rows: list[dict]) -> None:
     """Append rows under an exclusive lock (jobs of one dataset, local or Ray workers, share the index)."""
     import fcntl
@@ -169,7 +155,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
 
     claim_folder(out / "meta.json", meta, version=__version__, what="dataset", error=SimulationError)
     index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
-    done = {r["pose_id"] for r in _read_jsonl(index_file)} | {r["pose_id"] for r in _read_jsonl(fail_file)}
+    done = {r["pose_id"] for r in read_jsonl(index_file)} | {r["pose_id"] for r in read_jsonl(fail_file)}
     if splits is not None and not set(splits) <= set(SPLITS):
         raise SimulationError(f"unknown split in {list(splits)} ({', '.join(SPLITS)})")
     mine = [p for p in range(start, poses) if p % n_jobs == i_job and (splits is None or split_of(p, seed) in splits)]
@@ -263,7 +249,7 @@ class CorrespondenceDataset:
         if not (self.path / "index.jsonl").exists():
             raise SimulationError(f"folder {self.path}: no index.jsonl (not a dataset)")
         self.meta = json.loads((self.path / "meta.json").read_text())
-        rows = _read_jsonl(self.path / "index.jsonl")
+        rows = read_jsonl(self.path / "index.jsonl")
         if split is not None:
             if split not in SPLITS:
                 raise SimulationError(f"unknown split '{split}' ({', '.join(SPLITS)})")
