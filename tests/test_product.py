@@ -85,6 +85,7 @@ def _rendered_case(garment):
 
 @pytest.mark.parametrize("garment", ["tshirt", "pants"])
 def test_shipped_weights_predict_deterministic_atlases(garment):
+    import patterns
     import unwarp
 
     _, man = _manifest()
@@ -94,6 +95,8 @@ def test_shipped_weights_predict_deterministic_atlases(garment):
         a, b = p.predict(img, mask=mask, pose="walk"), p.predict(img, mask=mask, pose="walk")
         assert a.dtype == np.uint8 and a.shape[2] == 3 and np.array_equal(a, b), method
         assert a.std() > 1.0  # not a constant image
+        off = ~patterns.Atlas(patterns.load(garment)).mask(a.shape[0])
+        assert off.any() and (a[off] == 128).all(), method  # off the panels: the textures' grey, as the truth has
 
 
 @pytest.mark.parametrize("garment", ["tshirt", "pants"])

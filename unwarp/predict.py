@@ -12,6 +12,7 @@ import torch
 
 from .baselines import check_image, to_uint8
 from .errors import UnwarpError
+from .textures import ATLAS_BACKGROUND
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 METHODS = ("unwarper", "unet", "hybrid", "projection", "mean")
@@ -78,13 +79,15 @@ class LearnedPredictor:
             out = self._predict_hybrid(img, m, t, pose, camera)
         else:
             out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
-        if self.color_match:
-            r = out.shape[0]
-            if r not in self._atlas_mask:
-                import patterns
+        r = out.shape[0]
+        if r not in self._atlas_mask:
+            import patterns
 
-                self._atlas_mask[r] = patterns.Atlas(patterns.load(self.garment)).mask(r)
-            out = match_color(out, img[m].mean(0), self._atlas_mask[r])
+            self._atlas_mask[r] = patterns.Atlas(patterns.load(self.garment)).mask(r)
+        am = self._atlas_mask[r]
+        if self.color_match:
+            out = match_color(out, img[m].mean(0), am)
+        out = np.where(am[..., None], out, ATLAS_BACKGROUND)  # off the panels: the textures' 0.5 grey
         return to_uint8(out)
 
     @torch.no_grad()

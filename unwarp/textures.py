@@ -34,6 +34,8 @@ import torch
 
 from patterns.errors import DeepironError
 
+ATLAS_BACKGROUND = 0.5  # the value of every atlas pixel off the panels (grey), in textures and predictions
+
 FAMILIES: tuple[str, ...] = ("solid", "stripes", "checks", "plaid", "dots", "twill", "heather", "camo", "gradient",
                              "floral", "placed_print")
 HELD_OUT_FAMILY = "plaid"  # never used for training; its own evaluation row
@@ -907,7 +909,7 @@ class TextureSampler:
             n = p.noise(grng, p.g.x / (p.g.pix * 0.9), p.g.y / (p.g.pix * 0.9)) - 0.5
             img = img * (1.0 + 2.0 * amp * n)
         img = img.clamp(0.0, 1.0)
-        return torch.where(self._g.mask, img, torch.full_like(img, 0.5)).float()
+        return torch.where(self._g.mask, img, torch.full_like(img, ATLAS_BACKGROUND)).float()
 
     def _family(self, p, family, rng, seed):
         if family in _RENDER:
