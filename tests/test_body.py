@@ -213,6 +213,21 @@ def test_interpenetration_detects_crossed_legs(body):
     assert counts["arm.L-torso"] > 20  # hand pushed deep into the hip
 
 
+def test_interpenetration_box_filter_counts_as_every_vertex(body):
+    # the bounding-box prefilter is exact: the same counts as the winding number of every query vertex
+    import igl
+    import trimesh
+
+    for pose in (Pose({"hip.L": (0, -25, 0), "hip.R": (0, -25, 0)}),
+                 Pose({"shoulder.L": (-20, 8, 70), "elbow.L": (110, 0, 0)})):
+        v = body.pose(pose)
+        n = trimesh.Trimesh(v, body.faces, process=False).vertex_normals
+        brute = {key: 0 if faces is None else int(
+            (igl.fast_winding_number(v, faces, np.ascontiguousarray(v[q] - 0.01 * n[q])) > 0.5).sum())
+                 for key, q, faces, _ in body._interpenetration_checks()}
+        assert body.interpenetration(v) == brute and sum(brute.values()) > 20, (pose.joints, brute)
+
+
 def test_sampler_reproducible_and_clear(body):
     a = sample_pose(np.random.default_rng(7), spread=0.6, body=body)
     b = sample_pose(np.random.default_rng(7), spread=0.6, body=body)

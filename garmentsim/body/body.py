@@ -362,6 +362,9 @@ class Body:
         Checked pairs: each arm (hand, forearm, and the upper arm away from the shoulder) against the torso and head,
         and each leg against the other leg. Each vertex is first moved ``depth`` inwards along its normal, then its
         generalized winding number with respect to the other part's (open) surface is taken; above 0.5 it is inside.
+        Only the moved vertices inside the other part's bounding box are evaluated: outside it a separating plane
+        exists, so the surface subtends at most a half sphere and the winding number cannot exceed 0.5 (the counts
+        are exactly those of evaluating every vertex).
 
         Returns:
             ``{"arm.L-torso": n, "arm.R-torso": n, "leg.L-leg.R": n, "leg.R-leg.L": n}`` vertex counts.
@@ -370,25 +373,44 @@ class Body:
         import trimesh
 
         v = np.ascontiguousarray(vertices, np.float64)
+        checks = self._interpenetration_checks()
         normals = trimesh.Trimesh(v, self.faces, process=False).vertex_normals
-        face_part = self.parts[self.faces]
         out = {}
-        for side, other in (("L", "R"), ("R", "L")):
-            checks = [(f"arm.{side}-torso", self.part_mask(f"arm.{side}"), ("torso", "head")),
-                      (f"leg.{side}-leg.{other}", self.part_mask(f"leg.{side}") & ~self.part_mask(f"thigh.{side}")
-                       | self._lower_thigh(side), (f"thigh.{other}", f"shin.{other}", f"foot.{other}"))]
-            for key, qmask, target in checks:
-                if key.startswith("arm"):
-                    qmask = qmask & ~self._near_shoulder(side)
-                tids = [PART_NAMES.index(t) for t in target]
-                fmask = np.isin(face_part, tids).all(1)
-                if not qmask.any() or not fmask.any():
-                    out[key] = 0
-                    continue
-                q = v[qmask] - depth * normals[qmask]
-                w = igl.fast_winding_number(v, self.faces[fmask], np.ascontiguousarray(q))
-                out[key] = int((w > 0.5).sum())
+        for key, qmask, faces, fverts in checks:
+            if faces is None:
+                out[key] = 0
+                continue
+            q = v[qmask] - depth * normals[qmask]
+            fv = v[fverts]
+            near = np.all((q >= fv.min(0)) & (q <= fv.max(0)), axis=1)
+            if not near.any():
+                out[key] = 0
+                continue
+            w = igl.fast_winding_number(v, faces, np.ascontiguousarray(q[near]))
+            out[key] = int((w > 0.5).sum())
         return out
+
+    def _interpenetration_checks(self) -> list[tuple]:
+        """The pose-independent part of :meth:`interpenetration`, computed once per body: ``(key, (V,) query
+        vertex mask, (F', 3) faces of the other part or None when there is nothing to check, (V',) their vertex
+        indices)`` per check."""
+        cached = self.__dict__.get("_checks")
+        if cached is not None:
+            return cached
+        face_part = self.parts[self.faces]
+        checks = []
+        for side, other in (("L", "R"), ("R", "L")):
+            for key, qmask, target in (
+                    (f"arm.{side}-torso", self.part_mask(f"arm.{side}") & ~self._near_shoulder(side),
+                     ("torso", "head")),
+                    (f"leg.{side}-leg.{other}", self.part_mask(f"leg.{side}") & ~self.part_mask(f"thigh.{side}")
+                     | self._lower_thigh(side), (f"thigh.{other}", f"shin.{other}", f"foot.{other}"))):
+                fmask = np.isin(face_part, [PART_NAMES.index(t) for t in target]).all(1)
+                ok = qmask.any() and fmask.any()
+                faces = np.ascontiguousarray(self.faces[fmask]) if ok else None
+                checks.append((key, qmask, faces, None if faces is None else np.unique(faces)))
+        self.__dict__["_checks"] = checks
+        return checks
 
     def _near_shoulder(self, side: str, radius: float = 0.07) -> np.ndarray:
         spec = self.joints.get(f"shoulder.{side}")
