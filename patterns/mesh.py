@@ -12,6 +12,10 @@ from .geometry import polygon_area
 from .spec import Pattern
 
 DEFAULT_RESOLUTION = 0.015  # m, target edge length
+#: Memory one mesh vertex costs along the pipeline (meshing, the cloth model and solver state, rendering) [bytes]:
+#: a generous bound, used only to refuse resolutions that cannot fit before any work starts.
+BYTES_PER_VERTEX = 4096
+_MESH_DENSITY = 1.6  # vertices of a mesh_pattern mesh over those of an equilateral one (built-in patterns: 1.6)
 
 
 def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, int], int]:
@@ -143,6 +147,29 @@ class PatternMesh:
         return trimesh.Trimesh(verts, self.faces, visual=vis, process=False)
 
 
+def pattern_area(pattern: Pattern) -> float:
+    """Total panel area of ``pattern`` [m²] (outlines sampled every 5 mm)."""
+    return float(sum(abs(polygon_area(p.outline(0.005))) for p in pattern.ordered_panels))
+
+
+def estimate_vertex_count(pattern: Pattern, resolution: float) -> int:
+    """Vertices a mesh of ``pattern`` at edge length ``resolution`` [m] will have, about: an equilateral
+    triangulation holds one vertex per sqrt(3)/2 * resolution² of area, and the triangulator's area bound makes
+    the triangles smaller than equilateral ones (1.6 times as many vertices on the built-in patterns)."""
+    return int(_MESH_DENSITY * pattern_area(pattern) / (np.sqrt(3) / 2 * resolution**2))
+
+
+def max_mesh_vertices() -> int:
+    """The most vertices this machine's memory can carry through the pipeline (:data:`BYTES_PER_VERTEX` each)."""
+    import os
+
+    try:
+        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: assume 16 GiB
+        mem = 16 << 30
+    return int(mem // BYTES_PER_VERTEX)
+
+
 def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, min_angle: float = 30.0) -> PatternMesh:
     """Mesh every panel of ``pattern`` with target edge length ``resolution`` [m].
 
@@ -152,6 +179,12 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
     """
     if not resolution > 0:
         raise PatternError(f"resolution must be positive, got {resolution}")
+    est, cap = estimate_vertex_count(pattern, resolution), max_mesh_vertices()
+    if est > cap:
+        finest = np.sqrt(_MESH_DENSITY * pattern_area(pattern) / (np.sqrt(3) / 2 * cap))
+        raise PatternError(f"resolution {resolution:g} m: the {pattern.name} mesh would have about {est:,} vertices, "
+                           f"more than this machine's memory can carry ({cap:,}); use a resolution of at least "
+                           f"{finest:.2g} m (default {DEFAULT_RESOLUTION} m)")
     counts = edge_segment_counts(pattern, resolution)
     max_area = np.sqrt(3) / 4 * resolution**2
     verts, faces, vpanel, fpanel, boundary = [], [], [], [], []

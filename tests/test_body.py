@@ -158,13 +158,13 @@ def test_smpl_ill_shaped_key(tmp_path):
 
 
 def test_static_mesh_body(tmp_path):
-    s = trimesh.creation.icosphere(subdivisions=2, radius=20.0)  # cm, y-up
+    s = trimesh.creation.icosphere(subdivisions=2, radius=40.0)  # cm, y-up
     s.vertices[:, 1] += 100.0
     f = tmp_path / "scan.obj"
     s.export(f)
     b = Body.from_mesh(f, up="y", units="cm")
     assert not b.posable
-    assert b.rest_vertices[:, 2].max() == pytest.approx(1.2, abs=1e-6)  # y-up 120 cm -> z-up 1.2 m
+    assert b.rest_vertices[:, 2].max() == pytest.approx(1.4, abs=1e-6)  # y-up 140 cm -> z-up 1.4 m
     np.testing.assert_allclose(b.pose(None), b.rest_vertices)
     with pytest.raises(BodyError, match="static"):
         b.pose("walk")
@@ -174,6 +174,23 @@ def test_static_mesh_body(tmp_path):
         Body.from_mesh(tmp_path / "open.ply", units="cm")
     with pytest.raises(BodyError, match="watertight"):
         Body.from_mesh(tmp_path / "open.ply", units="cm", require_watertight=True)
+
+
+def test_mesh_body_in_wrong_units_or_axis_is_refused(tmp_path):
+    s = trimesh.creation.box(extents=(0.4, 0.3, 1.7))  # a 1.7 m tall z-up "body" (box), in meters
+    s.export(tmp_path / "m.obj")
+    with pytest.raises(BodyError, match=r"0.017 m tall.*likely in m \(units='m'\)"):
+        Body.from_mesh(tmp_path / "m.obj", units="cm")
+    with pytest.raises(BodyError, match=r"0.3 m tall.*another axis \(up='z'\?\)"):
+        Body.from_mesh(tmp_path / "m.obj", up="y")  # y-up reading of a z-up file: 0.3 m tall
+    s.apply_scale(1000.0)
+    s.export(tmp_path / "mm.obj")
+    with pytest.raises(BodyError, match=r"1.7e\+03 m tall.*likely in mm"):
+        Body.from_mesh(tmp_path / "mm.obj")
+    assert np.ptp(Body.from_mesh(tmp_path / "mm.obj", units="mm").rest_vertices[:, 2]) == pytest.approx(1.7)
+    tiny = trimesh.creation.icosphere(radius=0.1)
+    tiny.export(tmp_path / "ball.obj")
+    assert Body.from_mesh(tmp_path / "ball.obj", check_height=False).n_vertices == len(tiny.vertices)
 
 
 def test_bad_mesh_files(tmp_path):

@@ -37,7 +37,7 @@ def _sphere_body(tmp_path, radius=0.25, center=(0.0, 0.0, 0.0)):
     s.vertices += np.asarray(center)
     f = tmp_path / "sphere.ply"
     s.export(f)
-    return Body.from_mesh(f)
+    return Body.from_mesh(f, check_height=False)  # a collision object, not a person
 
 
 # ------------------------------------------------------------------ kernels, per device

@@ -384,3 +384,14 @@ def test_garmentcode_file_loads_meshes_round_trips(tmp_path):
     np.testing.assert_allclose(d, [-np.cos(a), 0, -np.sin(a)], atol=1e-9)
     q = patterns.load(p.save(tmp_path / "again_specification.json"))
     assert_same_pattern(p, q)
+
+
+def test_resolution_beyond_memory_is_refused_before_meshing():
+    from patterns.mesh import estimate_vertex_count, max_mesh_vertices
+
+    p = patterns.load("tshirt")
+    n = patterns.mesh_pattern(p, 0.03).n_vertices
+    assert 0.9 * n < estimate_vertex_count(p, 0.03) < 1.1 * n  # within 10 %, as docs/patterns.md says
+    with pytest.raises(PatternError, match=r"resolution 0.0001 m: the tshirt mesh would have about [\d,]+ vertices"):
+        patterns.mesh_pattern(p, 0.0001)  # refused up front (meshing it would run for minutes)
+    assert estimate_vertex_count(p, 0.0001) > max_mesh_vertices()

@@ -194,7 +194,7 @@ class Body:
 
     @classmethod
     def from_mesh(cls, path: str | os.PathLike, *, up: str = "z", units: str = "m",
-                  require_watertight: bool = False) -> Body:
+                  require_watertight: bool = False, check_height: bool = True) -> Body:
         """A static body from any OBJ/PLY/STL/GLB mesh (a scan, say). It cannot be posed; garments drape on it.
 
         Args:
@@ -202,8 +202,11 @@ class Body:
             up: The file's up axis, ``"y"`` or ``"z"``; a y-up mesh is assumed to face +z.
             units: ``"m"``, ``"cm"`` or ``"mm"``.
             require_watertight: Raise instead of warning when the mesh is not watertight (collisions need an inside).
+            check_height: Refuse a mesh that is not 0.5-2.5 m tall after conversion (:data:`BODY_HEIGHT`; the
+                message names the units it would fit in): the usual sign of wrong ``units`` or ``up``. Off for
+                collision objects that are not people (a sphere to drape a test cloth on).
         """
-        return _mesh_body(Path(path), up, units, require_watertight)
+        return _mesh_body(Path(path), up, units, require_watertight, check_height)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -662,7 +665,10 @@ def _smpl_body(path: Path, betas) -> Body:
     return body
 
 
-def _mesh_body(path: Path, up: str, units: str, require_watertight: bool) -> Body:
+BODY_HEIGHT = (0.5, 2.5)  # m: the heights a body mesh may have after unit and axis conversion
+
+
+def _mesh_body(path: Path, up: str, units: str, require_watertight: bool, check_height: bool = True) -> Body:
     import trimesh
 
     scale = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -681,6 +687,17 @@ def _mesh_body(path: Path, up: str, units: str, require_watertight: bool) -> Bod
     v = np.asarray(tm.vertices, float) * scale[units]
     if up == "y":
         v = v @ Y_UP_TO_Z_UP.T
+    height = float(np.ptp(v[:, 2]))
+    if check_height and not BODY_HEIGHT[0] <= height <= BODY_HEIGHT[1]:
+        raw = height / scale[units]
+        fits = [u for u in scale if BODY_HEIGHT[0] <= raw * scale[u] <= BODY_HEIGHT[1]]
+        other = "z" if up == "y" else "y"
+        ext = np.ptp(np.asarray(tm.vertices, float), axis=0) * scale[units]
+        hint = (f"; the file is likely in {fits[0]} (units='{fits[0]}')" if fits else
+                f"; its tallest extent is along another axis (up='{other}'?)"
+                if BODY_HEIGHT[0] <= ext.max() <= BODY_HEIGHT[1] else "")
+        raise BodyError(f"file {path}: the body is {height:.3g} m tall with units='{units}', up='{up}'; a body must be "
+                        f"{BODY_HEIGHT[0]}-{BODY_HEIGHT[1]} m tall{hint}")
     if not tm.is_watertight:
         msg = f"file {path}: mesh is not watertight; body collision needs a closed surface"
         if require_watertight:
