@@ -91,7 +91,7 @@ def time_pose_check(body: Body, n: int) -> tuple[float, float]:
         t1 = time.perf_counter()
         nrm = trimesh.Trimesh(v, body.faces, process=False).vertex_normals
         b = {k: 0 if f is None else int((igl.fast_winding_number(v, f, np.ascontiguousarray(v[q] - 0.01 * nrm[q]))
-                                         > 0.5).sum()) for k, q, f, _ in body._interpenetration_checks()}
+                                         > 0.5).sum()) for k, q, f, _ in body._interpenetration_checks}
         t2 = time.perf_counter()
         if a != b:
             raise RuntimeError(f"prefiltered counts {a} differ from every vertex's {b}")

@@ -241,7 +241,7 @@ def test_interpenetration_box_filter_counts_as_every_vertex(body):
         n = trimesh.Trimesh(v, body.faces, process=False).vertex_normals
         brute = {key: 0 if faces is None else int(
             (igl.fast_winding_number(v, faces, np.ascontiguousarray(v[q] - 0.01 * n[q])) > 0.5).sum())
-                 for key, q, faces, _ in body._interpenetration_checks()}
+                 for key, q, faces, _ in body._interpenetration_checks}
         assert body.interpenetration(v) == brute and sum(brute.values()) > 20, (pose.joints, brute)
 
 

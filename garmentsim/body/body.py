@@ -376,7 +376,7 @@ class Body:
         import trimesh
 
         v = np.ascontiguousarray(vertices, np.float64)
-        checks = self._interpenetration_checks()
+        checks = self._interpenetration_checks
         normals = trimesh.Trimesh(v, self.faces, process=False).vertex_normals
         out = {}
         for key, qmask, faces, fverts in checks:
@@ -393,13 +393,11 @@ class Body:
             out[key] = int((w > 0.5).sum())
         return out
 
+    @functools.cached_property
     def _interpenetration_checks(self) -> list[tuple]:
         """The pose-independent part of :meth:`interpenetration`, computed once per body: ``(key, (V,) query
         vertex mask, (F', 3) faces of the other part or None when there is nothing to check, (V',) their vertex
         indices)`` per check."""
-        cached = self.__dict__.get("_checks")
-        if cached is not None:
-            return cached
         face_part = self.parts[self.faces]
         checks = []
         for side, other in (("L", "R"), ("R", "L")):
@@ -412,7 +410,6 @@ class Body:
                 ok = qmask.any() and fmask.any()
                 faces = np.ascontiguousarray(self.faces[fmask]) if ok else None
                 checks.append((key, qmask, faces, None if faces is None else np.unique(faces)))
-        self.__dict__["_checks"] = checks
         return checks
 
     def _near_shoulder(self, side: str, radius: float = 0.07) -> np.ndarray:
