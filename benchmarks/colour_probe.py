@@ -23,7 +23,8 @@ from unwarp.textures import SEED_RANGES, TextureSampler
 from unwarp.train import texture_loss
 
 
-def probe(garment: str, res: int, steps: int, gain: float, batch: int, pool: int, seed: int = 0) -> dict:
+def probe(garment: str, res: int, steps: int, gain: float, batch: int, pool: int, seed: int = 0,
+          chroma_weight: float = 0.0) -> dict:
     torch.manual_seed(seed)
     ts = TextureSampler(patterns.Atlas(patterns.load(garment)), res)
     lo = SEED_RANGES["train"][0]
@@ -38,7 +39,7 @@ def probe(garment: str, res: int, steps: int, gain: float, batch: int, pool: int
     for _ in range(steps):
         idx = torch.randint(0, pool, (batch,), generator=gen)
         x = recolor(train[idx], gen)
-        loss, _ = texture_loss(ae(x), x, mask)
+        loss, _ = texture_loss(ae(x), x, mask, chroma_weight=chroma_weight)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -56,7 +57,7 @@ def probe(garment: str, res: int, steps: int, gain: float, batch: int, pool: int
 
         chroma = resp(y, yp, val, val[:, [1, 2, 0]])
         lum = resp(y, yi, val, 1 - val)
-    return {"gain": gain, "steps": steps, "ssim": round(s, 3), "mean_colour_err": round(mean_err, 3),
+    return {"gain": gain, "chroma_weight": chroma_weight, "steps": steps, "ssim": round(s, 3), "mean_colour_err": round(mean_err, 3),
             "chroma_response": round(chroma, 3), "inversion_response": round(lum, 3),
             "seconds": round(time.time() - t0, 1)}
 
@@ -69,11 +70,15 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--pool", type=int, default=256)
     p.add_argument("--gains", default="1,3")
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--chroma-weights", default="0", help="weights of the chroma loss term (texture_loss)")
     a = p.parse_args()
     torch.set_num_threads(max(1, torch.get_num_threads()))
     for g in a.gains.split(","):
-        print(json.dumps({"garment": a.garment, "res": a.res, **probe(a.garment, a.res, a.steps, float(g), a.batch,
-                                                                      a.pool)}), flush=True)
+        for w in a.chroma_weights.split(","):
+            for seed in a.seeds.split(","):
+                r = probe(a.garment, a.res, a.steps, float(g), a.batch, a.pool, seed=int(seed), chroma_weight=float(w))
+                print(json.dumps({"garment": a.garment, "res": a.res, "seed": int(seed), **r}), flush=True)
 
 
 if __name__ == "__main__":

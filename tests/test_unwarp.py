@@ -279,6 +279,29 @@ def test_ssim_matches_scikit_image():
 
 
 
+def test_chroma_term_weighs_colour_not_brightness():
+    from unwarp.train import texture_loss
+
+    g = torch.Generator().manual_seed(0)
+    true = 0.25 + 0.5 * torch.rand(2, 3, 32, 32, generator=g)
+    mask = torch.ones(1, 1, 32, 32)
+    grey = true.mean(1, keepdim=True).expand_as(true)  # same brightness, no colour
+    brighter = (true + 0.1).clamp(0, 1)  # same colour, other brightness
+    _, c0 = texture_loss(true, true, mask, chroma_weight=4.0)
+    _, cg = texture_loss(grey, true, mask, chroma_weight=4.0)
+    _, cb = texture_loss(brighter, true, mask, chroma_weight=4.0)
+    assert c0["chroma"] == 0.0 and cg["chroma"] > 0.01 and cb["chroma"] < 1e-6
+    base, _ = texture_loss(grey, true, mask)
+    with_c, _ = texture_loss(grey, true, mask, chroma_weight=4.0)
+    assert torch.isclose(with_c - base, torch.tensor(4.0 * cg["chroma"]), atol=1e-5)
+    # texels outside the mask do not count
+    half = mask.clone()
+    half[..., 16:] = 0
+    off = true.clone()
+    off[..., 16:] = grey[..., 16:]
+    assert texture_loss(off, true, half, chroma_weight=4.0)[1]["chroma"] == 0.0
+
+
 def test_testset_build_resumes_and_refuses_other_settings(tiny_testset):
     from unwarp.protocol import build_testset, read_cases
 

@@ -68,6 +68,9 @@ class TrainConfig:
             (:class:`unwarp.models.FusionConfig`).
         finetune_lr_factor: Stage 4's learning rate is ``lr`` times this (at ``lr`` itself, 1e-3, end-to-end
             fine-tuning diverged on both garments: docs/results.md).
+        chroma_weight: Weight of the colour term of every stage's loss (:func:`texture_loss`; 0: none, as in the
+            recipes before 2026-12-15). Without it the texture autoencoder decoded greys for its first ~1,000-2,000
+            steps (``benchmarks/colour_probe.py``: chroma response 0.08 at weight 0, 0.59 at weight 4).
     """
 
     image_res: int = 128
@@ -88,6 +91,7 @@ class TrainConfig:
     amp: bool = False
     finetune_lr_factor: float = 0.1
     fusion_global_color: bool = True
+    chroma_weight: float = 0.0
 
     def model_config(self) -> UnwarperConfig:
         return unwarper_config(self.image_res, self.atlas_res, widths=self.widths, latent_ch=self.latent_ch,
@@ -106,19 +110,20 @@ CONFIGS = {
                          ckpt_every_s=0.0, hybrid_steps=4),
     # the 2-core CPU (128^2 images and atlas, narrow, 16 x 16 latents, a recoloured texture pool: generating every
     # texture costs 4x the rest of a step here)
-    "cpu": TrainConfig(widths=(16, 32, 64), texture_pool=1024),
+    "cpu": TrainConfig(widths=(16, 32, 64), texture_pool=1024, chroma_weight=4.0),
     # one H100: wider, a 256^2 atlas, bf16 autocast, a recoloured texture pool (generation would bound the GPU);
     # inference weights stay under 10 MB in fp16. Step counts are planned per device chunk (--budget-minutes).
     "gpu": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 128), latent_ch=48, mapper_width=192,
                        mapper_depth=4, batch=64, lr=1e-3, amp=True, texture_pool=2048,
-                       steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000}, hybrid_steps=1500),
+                       steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000}, hybrid_steps=1500,
+                       chroma_weight=4.0),
     # the flat-latent ablation of "gpu": one 512-vector per image and per texture instead of spatial maps
     "gpu-flat": TrainConfig(image_res=128, atlas_res=256, widths=(24, 48, 96, 128), latent_ch=16, flat_dim=512,
                             mapper_width=192, mapper_depth=4, batch=64, lr=1e-3, amp=True, texture_pool=2048,
                             steps={"texture": 3000, "image": 1200, "mapper": 3000, "finetune": 1000},
-                            hybrid_steps=1500),
+                            hybrid_steps=1500, chroma_weight=4.0),
     # the flat-latent ablation of "cpu"
-    "cpu-flat": TrainConfig(widths=(16, 32, 64), texture_pool=1024, flat_dim=512),
+    "cpu-flat": TrainConfig(widths=(16, 32, 64), texture_pool=1024, flat_dim=512, chroma_weight=4.0),
 }
 
 
@@ -147,8 +152,18 @@ def code_version() -> str:
 
 
 # ------------------------------------------------------------------------------------------------ losses
-def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """L1 + (1 - SSIM) + 0.5 * gradient L1, each averaged over ``mask`` (N or 1, 1, H, W)."""
+def chroma_of(x: torch.Tensor, pool: int = 4) -> torch.Tensor:
+    """The chroma of ``x`` (N, 3, H, W): its deviation from the per-pixel channel mean, averaged over
+    ``pool`` x ``pool`` texels (a fabric's colour lives in its low frequencies)."""
+    c = x - x.mean(1, keepdim=True)
+    return F.avg_pool2d(c, pool) if pool > 1 else c
+
+
+def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor, *,
+                 chroma_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
+    """L1 + (1 - SSIM) + 0.5 * gradient L1 (+ ``chroma_weight`` * chroma L1), each averaged over ``mask``
+    (N or 1, 1, H, W). The chroma term (:func:`chroma_of`, 4 x 4 pooled) weighs the colour error on its own: in
+    plain RGB it is a small part of the error, and the autoencoders learn it last."""
     m = mask.expand(pred.shape[0], 1, *pred.shape[-2:])
     den = m.sum().clamp(min=1)
     l1 = ((pred - true).abs().mean(1, keepdim=True) * m).sum() / den
@@ -164,7 +179,14 @@ def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor) -> 
     g = (((px - tx).abs().mean(1, keepdim=True) * mx).sum() / mx.sum().clamp(min=1)
          + ((py - ty).abs().mean(1, keepdim=True) * my).sum() / my.sum().clamp(min=1))
     loss = l1 + (1 - ss) + 0.5 * g
-    return loss, {"l1": float(l1.detach()), "ssim": float(ss.detach()), "grad": float(g.detach())}
+    out = {"l1": float(l1.detach()), "ssim": float(ss.detach()), "grad": float(g.detach())}
+    if chroma_weight > 0:
+        mp = F.avg_pool2d(m, 4)
+        cw = (mp > 0.99).float()
+        ch = ((chroma_of(pred) - chroma_of(true)).abs().mean(1, keepdim=True) * cw).sum() / cw.sum().clamp(min=1)
+        loss = loss + chroma_weight * ch
+        out["chroma"] = float(ch.detach())
+    return loss, out
 
 
 # ------------------------------------------------------------------------------------------------ checkpoints
@@ -364,7 +386,7 @@ class Trainer:
             tex = self.synth.texture_batch(self.cfg.batch, step, seed=self.batch_seed(stage))
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
                 pred = model.texture_ae(tex)
-            return texture_loss(pred.float(), tex, self.synth.atlas_mask)
+            return texture_loss(pred.float(), tex, self.synth.atlas_mask, chroma_weight=self.cfg.chroma_weight)
         b = self.synth.batch(self.cfg.batch, step, seed=self.batch_seed(stage), projection=stage == HYBRID)
         am = b.atlas_mask
         x = torch.cat([b.image, b.mask], 1)
@@ -383,7 +405,7 @@ class Trainer:
                 pred = model.texture_ae.decoder(zm)
             else:  # finetune, e2e, unet
                 pred = model(x)
-        loss, logs = texture_loss(pred.float(), target, weight)
+        loss, logs = texture_loss(pred.float(), target, weight, chroma_weight=self.cfg.chroma_weight)
         if lat is not None:
             logs["latent"] = float(lat.detach())
             loss = loss + self.cfg.latent_weight * lat
