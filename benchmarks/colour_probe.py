@@ -57,7 +57,8 @@ def probe(garment: str, res: int, steps: int, gain: float, batch: int, pool: int
 
         chroma = resp(y, yp, val, val[:, [1, 2, 0]])
         lum = resp(y, yi, val, 1 - val)
-    return {"gain": gain, "chroma_weight": chroma_weight, "steps": steps, "ssim": round(s, 3), "mean_colour_err": round(mean_err, 3),
+    return {"gain": gain, "chroma_weight": chroma_weight, "steps": steps, "ssim": round(s, 3),
+            "mean_colour_err": round(mean_err, 3),
             "chroma_response": round(chroma, 3), "inversion_response": round(lum, 3),
             "seconds": round(time.time() - t0, 1)}
 
