@@ -49,6 +49,13 @@ COTTON = {
 SOLVERS = ("vbd", "style3d")
 
 
+@wp.kernel
+def lerp_points(a: wp.array(dtype=wp.vec3), b: wp.array(dtype=wp.vec3), t: float, out: wp.array(dtype=wp.vec3)):
+    """out = a + t (b - a), one thread per point (the body between two frames of its track)."""
+    i = wp.tid()
+    out[i] = a[i] + t * (b[i] - a[i])
+
+
 def _unfold_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F, 3, 2) per-triangle isometric 2D copies of the 3D triangles, counter-clockwise (positive area).
 
@@ -174,7 +181,7 @@ def _build(vertices, faces, body_vertices, body_faces, rest_2d, panel_faces, sol
 
 def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, panel_faces=None, solver="vbd",
                dt=1 / 60, substeps=20, frames=30, density=0.18, device="cpu", iterations=10,
-               particle_radius=0.004, self_contact=False, material=None) -> dict:
+               particle_radius=0.004, self_contact=False, material=None, body_track=None) -> dict:
     """Simulate a cloth draping onto a static body with Newton, as a peer of our solver.
 
     Args:
@@ -193,6 +200,9 @@ def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, pane
         iterations: solver iterations per substep (VBD iterations; Style3D non-linear iterations).
         particle_radius: cloth-body contact distance and cloth thickness [m] (Newton's default is 0.1 m).
         self_contact: enable cloth self-collision (VBD particle self contact; Style3D's vertex-face/edge-edge terms).
+        body_track: optional (frames, Vb, 3) body positions at the end of every frame [m] (a moving body: the
+            mesh shape is moved linearly between frames at every substep and refit, since Newton's particle
+            contacts have no swept test); ``frames`` is then its length. ``body_vertices`` is the body before it.
         material: overrides of :data:`COTTON` keys. The defaults: tri_ke = tri_ka = 2e3 N/m, tri_kd = 1e-2,
             Style3D shear = 0.1 * tri_ke, bend_stiffness B = 1e-5 N m (Style3D edge_aniso_ke = (B, B, B); VBD
             edge_ke = 2 B / mean rest edge length, edge_kd = 1e-6), contact ke = 1e4 N/m, kd = 1e-2, mu = 0.4.
@@ -239,10 +249,25 @@ def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, pane
                 sim.collision.stiff_vf = sim.collision.stiff_ee = sim.collision.stiff_ef = 0.0
         states = [model.state(), model.state()]
         control = model.control()
+        if body_track is not None:
+            body_track = np.asarray(body_track, dtype=np.float32)
+            frames = len(body_track)
+            body_wp = model._mesh_keep_alive[0]
+            prev = wp.array(np.asarray(body_vertices, np.float32), dtype=wp.vec3)
+            nxt = wp.array(body_track[0], dtype=wp.vec3)
+
+        def move_body(frame: int):
+            if body_track is not None:
+                wp.copy(prev, nxt)
+                nxt.assign(body_track[frame])
 
         def simulate_frame():
             s0, s1 = states
-            for _ in range(substeps):
+            for j in range(substeps):
+                if body_track is not None:
+                    wp.launch(lerp_points, dim=len(prev), inputs=[prev, nxt, (j + 1) / substeps],
+                              outputs=[body_wp.points])
+                    body_wp.refit()
                 s0.clear_forces()
                 pipeline.collide(s0, contacts)
                 sim.step(s0, s1, control, contacts, sub_dt)
@@ -254,7 +279,7 @@ def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, pane
         wp.synchronize_device(device)
         t0 = time.perf_counter()
         setup_s = t0 - t_setup
-        simulate_frame()
+        simulate_frame()  # frame 0 (the track's first frame: nxt starts there)
         wp.synchronize_device(device)
         compile_s = time.perf_counter() - t0
 
@@ -269,9 +294,10 @@ def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, pane
                 graph = None
 
         times = []
-        for _ in range(frames - 1):
+        for k in range(1, frames):
             wp.synchronize_device(device)
             t0 = time.perf_counter()
+            move_body(k)
             if graph is not None:
                 wp.capture_launch(graph)
             else:
