@@ -326,3 +326,19 @@ def test_texture_stage_draws_the_textures_of_the_pair_stream(tiny_dataset):
         for step in (0, 5):
             assert torch.equal(s.texture_batch(3, step, seed=2), s.batch(3, step, seed=2).texture)
         assert not torch.equal(s.texture_batch(3, 0, seed=2), s.texture_batch(3, 1, seed=2))
+
+
+def test_default_config_is_the_devices_recipe():
+    import argparse
+
+    from unwarp.train import add_arguments, config_by_name, resolve_config_name
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    a = p.parse_args(["--data", "d", "--out", "o"])
+    assert a.config == "default"
+    assert resolve_config_name("default", "cpu") == "cpu" and resolve_config_name("default", "cuda") == "gpu"
+    assert resolve_config_name("smoke", "cuda") == "smoke"
+    assert config_by_name(resolve_config_name("default", "cpu")) == config_by_name("cpu")
+    with pytest.raises(UnwarpError, match="unknown training config 'nope'"):
+        config_by_name("nope")

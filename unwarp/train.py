@@ -127,6 +127,13 @@ CONFIGS = {
 }
 
 
+def resolve_config_name(name: str, device) -> str:
+    """``"default"`` is the recipe for ``device``: ``"gpu"`` on CUDA, ``"cpu"`` elsewhere; other names pass."""
+    if name == "default":
+        return "gpu" if torch.device(device).type == "cuda" else "cpu"
+    return name
+
+
 def config_by_name(name: str, **over) -> TrainConfig:
     if name not in CONFIGS:
         raise UnwarpError(f"unknown training config '{name}' (configs: {', '.join(CONFIGS)})")
@@ -658,7 +665,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", nargs="+", required=True, help="correspondence dataset folder(s) (train split)")
     p.add_argument("--stage", default="all",
                    help="all | texture,image,mapper,finetune | hybrid | e2e | unet (comma list)")
-    p.add_argument("--config", default="cpu", help=f"training recipe ({', '.join(CONFIGS)})")
+    p.add_argument("--config", default="default",
+                   help=f"training recipe: default (gpu on CUDA, else cpu), {', '.join(CONFIGS)}")
     p.add_argument("--smoke", action="store_true", help="the 'smoke' recipe (a minute on the CPU)")
     p.add_argument("--out", required=True, help="run folder (resumes what is there)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -682,8 +690,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_from_args(a) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
-    cfg = config_by_name("smoke" if a.smoke else a.config, seed=a.seed, batch=a.batch, texture_pool=a.pool,
-                         **parse_steps(a.steps, "smoke" if a.smoke else a.config))
+    name = "smoke" if a.smoke else resolve_config_name(a.config, a.device)
+    cfg = config_by_name(name, seed=a.seed, batch=a.batch, texture_pool=a.pool, **parse_steps(a.steps, name))
     dist, device = init_distributed(a.device)
     tr = Trainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, gap=a.gap,
                  hybrid_from=a.hybrid_from)
@@ -692,7 +700,7 @@ def run_from_args(a) -> None:
         if dist.main:
             print("planned steps:", cfg.steps, "hybrid", cfg.hybrid_steps)
     if dist.main:
-        print(f"{a.garment}: {tr.n_views} training views, config {'smoke' if a.smoke else a.config}, device "
+        print(f"{a.garment}: {tr.n_views} training views, config {name}, device "
               f"{device}" + (f", {dist.world} ranks (global batch {cfg.batch * dist.world})" if dist.world > 1 else "")
               + (f", gap views for {tr.gap['covered']} of them ({', '.join(tr.gap['banks'])})" if tr.gap else ""))
     tr.run(parse_stages(a.stage), max_seconds=None if a.max_minutes is None else 60 * a.max_minutes)
