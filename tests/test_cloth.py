@@ -343,8 +343,18 @@ def test_drape_save_load_and_cli(body, tmp_path, capsys):
     assert png.stat().st_size > 1000
     assert main(["simulate", "tshirt", "--out", str(tmp_path / "x.npz"), "--material", "silk"]) == 2
     assert "silk" in capsys.readouterr().err
-    with pytest.raises(SimulationError):
+    with pytest.raises(SimulationError, match="no such drape file"):
         Drape.load(tmp_path / "missing.npz")
+    (tmp_path / "notes.txt").write_text("hello, not a drape\n")
+    with pytest.raises(SimulationError, match="not a deepiron drape: it is a text file") as err:
+        Drape.load(tmp_path / "notes.txt")
+    assert "pickle" not in str(err.value)
+    np.savez(tmp_path / "other.npz", vertices=d.vertices)  # an .npz of something else
+    with pytest.raises(SimulationError, match="the archive lacks faces, uv"):
+        Drape.load(tmp_path / "other.npz")
+    # the CLI: one line, exit 2
+    assert main(["preview", str(tmp_path / "notes.txt"), "--out", str(tmp_path / "n.png")]) == 2
+    assert "not a deepiron drape" in capsys.readouterr().err
 
 
 def test_jacobi_solver_dresses_coarse_tshirt(body):

@@ -117,8 +117,19 @@ class Drape:
         p = Path(path)
         if not p.is_file():
             raise SimulationError(f"file {p}: no such drape file")
+        with open(p, "rb") as f:
+            head = f.read(4)
+        if head != b"PK\x03\x04":  # a drape is an .npz (zip) archive
+            kind = "an empty file" if not head else (
+                "a text file" if all(32 <= c < 127 or c in (9, 10, 13) for c in head) else "a binary file")
+            raise SimulationError(f"file {p}: not a deepiron drape: it is {kind}, not the .npz archive "
+                                  f"Drape.save writes")
+        need = ("vertices", "faces", "uv", "vertex_panel", "body_vertices", "body_faces", "pose", "report", "meta")
         try:
             with np.load(p, allow_pickle=False) as z:
+                missing = [k for k in need if k not in z.files]
+                if missing:
+                    raise SimulationError(f"file {p}: not a deepiron drape: the archive lacks {', '.join(missing)}")
                 d = {k: z[k] for k in z.files}
             return cls(vertices=d["vertices"].astype(np.float64), faces=d["faces"].astype(np.int64),
                        uv=d["uv"].astype(np.float64), vertex_panel=d["vertex_panel"].astype(np.int32),
