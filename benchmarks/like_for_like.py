@@ -44,12 +44,9 @@ from peer_compare import weld_map  # noqa: E402
 
 def body_track(body, pose, pose_frames: int, settle_frames: int) -> np.ndarray:
     """(pose_frames + settle_frames, Vb, 3) float32 body positions at the end of every frame [m]."""
-    from garmentsim.body.pose import slerp_rotations
-    from garmentsim.cloth.drape import _smoothstep
+    from garmentsim.cloth.drape import pose_transition
 
-    fr = np.asarray([_smoothstep((k + 1) / pose_frames) for k in range(pose_frames)])
-    rots = slerp_rotations(body.joint_rotations(None), body.joint_rotations(pose), fr)
-    tf = body.bone_transforms(rots)
+    rots, tf = pose_transition(body, pose, pose_frames)
     sk = body.skinner("cpu")
     frames = [sk.skin(tf[k], rotations=rots[k]).numpy().copy() for k in range(pose_frames)]
     frames += [frames[-1]] * settle_frames

@@ -252,7 +252,7 @@ def run_newton(vertices, faces, body_vertices, body_faces, *, rest_2d=None, pane
         if body_track is not None:
             body_track = np.asarray(body_track, dtype=np.float32)
             frames = len(body_track)
-            body_wp = model._mesh_keep_alive[0]
+            body_wp = model.shape_source[0].mesh  # the finalized wp.Mesh the collision pipeline reads
             prev = wp.array(np.asarray(body_vertices, np.float32), dtype=wp.vec3)
             nxt = wp.array(body_track[0], dtype=wp.vec3)
 

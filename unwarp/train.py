@@ -159,7 +159,10 @@ def code_version() -> str:
 
 
 # ------------------------------------------------------------------------------------------------ losses
-def chroma_of(x: torch.Tensor, pool: int = 4) -> torch.Tensor:
+CHROMA_POOL = 4  # texels: the colour term compares chroma averaged over blocks of this size
+
+
+def chroma_of(x: torch.Tensor, pool: int = CHROMA_POOL) -> torch.Tensor:
     """The chroma of ``x`` (N, 3, H, W): its deviation from the per-pixel channel mean, averaged over
     ``pool`` x ``pool`` texels (a fabric's colour lives in its low frequencies)."""
     c = x - x.mean(1, keepdim=True)
@@ -169,8 +172,9 @@ def chroma_of(x: torch.Tensor, pool: int = 4) -> torch.Tensor:
 def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor, *,
                  chroma_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
     """L1 + (1 - SSIM) + 0.5 * gradient L1 (+ ``chroma_weight`` * chroma L1), each averaged over ``mask``
-    (N or 1, 1, H, W). The chroma term (:func:`chroma_of`, 4 x 4 pooled) weighs the colour error on its own: in
-    plain RGB it is a small part of the error, and the autoencoders learn it last."""
+    (N or 1, 1, H, W). The chroma term (:func:`chroma_of`, :data:`CHROMA_POOL` pooled) weighs the colour error on
+    its own: in plain RGB it is a small part of the error, and the autoencoders learn it last. It counts the blocks
+    that lie wholly where ``mask`` is 1 (with a soft mask, the fully weighted ones)."""
     m = mask.expand(pred.shape[0], 1, *pred.shape[-2:])
     den = m.sum().clamp(min=1)
     l1 = ((pred - true).abs().mean(1, keepdim=True) * m).sum() / den
@@ -188,8 +192,7 @@ def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor, *,
     loss = l1 + (1 - ss) + 0.5 * g
     out = {"l1": float(l1.detach()), "ssim": float(ss.detach()), "grad": float(g.detach())}
     if chroma_weight > 0:
-        mp = F.avg_pool2d(m, 4)
-        cw = (mp > 0.99).float()
+        cw = (F.avg_pool2d(m, CHROMA_POOL) > 0.99).float()
         ch = ((chroma_of(pred) - chroma_of(true)).abs().mean(1, keepdim=True) * cw).sum() / cw.sum().clamp(min=1)
         loss = loss + chroma_weight * ch
         out["chroma"] = float(ch.detach())

@@ -145,6 +145,17 @@ def _smoothstep(t: float) -> float:
     return t * t * (3.0 - 2.0 * t)
 
 
+def pose_transition(body: Body, pose, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """The protocol's rest -> ``pose`` transition in ``frames`` frames: the joint rotations slerped along a
+    smoothstep, ending on the pose at the last frame. Returns the (frames, J, 3, 3) rotations and the (frames, J,
+    4, 4) bone transforms (for :meth:`Skinner.skin`) at the end of every frame."""
+    from ..body.pose import slerp_rotations
+
+    fractions = np.asarray([_smoothstep((k + 1) / frames) for k in range(frames)])
+    rots = slerp_rotations(body.joint_rotations(None), body.joint_rotations(pose), fractions)
+    return rots, body.bone_transforms(rots)
+
+
 def _progress(total: int, desc: str, enabled: bool):
     from tqdm.auto import tqdm
 
@@ -248,12 +259,7 @@ class _Sample:
         n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and self.pose.joints else 0
         self.n_pose = n_pose
         if n_pose:  # every frame's rotations and bone transforms in one batched call
-            from ..body.pose import slerp_rotations
-
-            fractions = [_smoothstep((k + 1) / n_pose) for k in range(n_pose)]
-            self.pose_rots = slerp_rotations(body.joint_rotations(None), body.joint_rotations(self.pose),
-                                             np.asarray(fractions))
-            self.pose_transforms = body.bone_transforms(self.pose_rots)
+            self.pose_rots, self.pose_transforms = pose_transition(body, self.pose, n_pose)
             self.skinner = body.skinner(dev)
         self.dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(self.seam) else 0.0)
         self.dress_max = max(cfg.dress_max_s, self.dress_min)
