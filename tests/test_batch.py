@@ -133,3 +133,67 @@ def test_dataset_batched_equals_one_by_one(tmp_path, body):
             assert za.files == zb.files
             for k in za.files:
                 assert np.array_equal(za[k], zb[k]), k
+
+
+# two poses of one dress, the same T-shirt left at rest, and the pants (a dress of their own)
+DRESS_JOBS = [dict(garment="tshirt", pose="walk", seed=5), dict(garment="tshirt", pose="arm-raised", seed=5),
+              dict(garment="tshirt", pose=None, seed=5), dict(garment="pants", pose="walk", seed=2)]
+
+
+def _reused_dress_equals_full_protocol(device, body):
+    from garmentsim.cloth.drape import _DRESSED
+
+    _DRESSED.clear()
+    many = simulate_many(DRESS_JOBS, body, resolution=RES, device=device, gates=coarse_gates(), reuse_dress=True)
+    assert len(_DRESSED) == 2  # one dress per distinct (garment, seed, material)
+    for job, d in zip(DRESS_JOBS, many, strict=True):
+        alone = simulate(job["garment"], body, job["pose"], resolution=RES, seed=job["seed"], device=device,
+                         gates=coarse_gates())
+        assert np.array_equal(alone.vertices, d.vertices), job
+        assert _metrics(alone) == _metrics(d), job
+        assert d.meta["dress_reused"] and not alone.meta["dress_reused"]
+    assert not np.array_equal(many[0].vertices, many[1].vertices)  # the poses differ, the dress is shared
+    # the cache serves a later call too, and a different seed is a different dress
+    again = simulate_many(DRESS_JOBS[:1] + [dict(DRESS_JOBS[0], seed=6)], body, resolution=RES, device=device,
+                          gates=coarse_gates(), reuse_dress=True)
+    assert np.array_equal(again[0].vertices, many[0].vertices) and len(_DRESSED) == 3
+    assert not np.array_equal(again[1].vertices, many[0].vertices)
+
+
+add_device_tests(globals(), _reused_dress_equals_full_protocol, "test_reused_dress_equals_full_protocol")
+
+
+def test_shared_dress_dataset(tmp_path, body):
+    from garmentsim.cloth import SimConfig
+    from garmentsim.render.dataset import generate
+
+    kw = dict(poses=3, views=1, res=32, resolution=RES, supersample=1, ao_rays=0, gates=coarse_gates(), body=body)
+    s = generate("tshirt", tmp_path / "shared", **kw)  # a new dataset shares one dress (seeded by the dataset seed)
+    rows = [json.loads(x) for x in (tmp_path / "shared" / "index.jsonl").read_text().splitlines()]
+    assert s.samples > 0 and all(r["dress_reused"] and r["drape_seed"] == 0 for r in rows)
+    assert json.loads((tmp_path / "shared" / "meta.json").read_text())["dress"] == "shared"
+    # a pose of it is the pose simulated alone with the dress seed
+    pose = rows[0]["pose"]
+    from garmentsim.body import Pose
+
+    alone = simulate("tshirt", body, Pose.from_dict(pose), resolution=RES, seed=0, gates=coarse_gates())
+    want, got = alone.report.to_dict(), dict(rows[0]["report"])
+    want.pop("wall_time_s"), got.pop("wall_time_s")
+    assert json.loads(json.dumps(want)) == got
+    # per pose: each pose dresses with its own id as the seed; a folder keeps the mode it was made with
+    generate("tshirt", tmp_path / "own", dress="per_pose", **kw)
+    rows = [json.loads(x) for x in (tmp_path / "own" / "index.jsonl").read_text().splitlines()]
+    assert all(not r["dress_reused"] and r["drape_seed"] == r["pose_id"] for r in rows)
+    assert "dress" not in json.loads((tmp_path / "own" / "meta.json").read_text())
+    generate("tshirt", tmp_path / "own", **dict(kw, poses=4))  # resumed without --dress: stays per pose
+    rows = [json.loads(x) for x in (tmp_path / "own" / "index.jsonl").read_text().splitlines()]
+    assert all(not r["dress_reused"] for r in rows)
+    with pytest.raises(SimulationError, match="other settings"):
+        generate("tshirt", tmp_path / "own", dress="shared", **kw)
+    with pytest.raises(SimulationError, match="dress must be one of"):
+        generate("tshirt", tmp_path / "bad", dress="twice", **kw)
+    # a dress that fails a dressing gate would fail every pose: three seeds tried, then one clear error
+    cfg = SimConfig(dress_min_s=0.3, dress_max_s=0.3, seam_close_s=0.02, weld_after_s=0.0, hold_s=0.2, pose_s=0.2,
+                    settle_max_s=0.1)
+    with pytest.raises(SimulationError, match="failed seam_gap while dressing.*seeds 0-2.*--dress per_pose"):
+        generate("tshirt", tmp_path / "open", sim_config=cfg, **kw)

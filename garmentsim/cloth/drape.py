@@ -233,16 +233,69 @@ def _placed_mesh(pattern, resolution: float, body: Body):
     return hit[1], hit[2]
 
 
+@dataclass(eq=False)
+class Dressed:
+    """A garment dressed on the body at rest: the solver state at the end of the protocol's dress phase, so that
+    many poses of one garment can start from one dress (:func:`simulate_many` with ``reuse_dress=True``). A sample
+    started from it goes on exactly as the full protocol goes on after that dress (bit for bit, same device).
+
+    Attributes:
+        key: What the dress depends on (pattern hash, resolution, body, material, seed, device, protocol, gap limit).
+        q: (V, 3) float32 positions [m]. qd: (V, 3) float32 velocities [m/s].
+        refused: (V,) bool the seam particles the weld refused (their seam was still open when it engaged).
+        ctrl: (CTRL_SIZE,) float32 the solver's switches for the sample at the end of the dress.
+        weld_gaps: (S,) float64 seam-pair gaps when the weld engaged [m] (None: no seams).
+        drops: Per-panel sinking while dressing [m].
+        frames: Frames the dress took. wall_time_s: Its wall time [s] (of the run that made it). static: Ended static.
+    """
+
+    key: tuple
+    q: np.ndarray
+    qd: np.ndarray
+    refused: np.ndarray
+    ctrl: np.ndarray
+    weld_gaps: np.ndarray | None
+    drops: dict
+    frames: int
+    wall_time_s: float
+    static: bool
+
+    def failed(self, gates: dict | None = None) -> list[str]:
+        """The dressing gates this dress fails already (``seam_gap``: a seam still open when the weld engaged;
+        ``slid``: a panel that sank while dressing), whatever the pose: every pose started from it would fail them."""
+        gates = GATES if gates is None else gates
+        out = []
+        if "seam_gap" in gates and self.weld_gaps is not None and len(self.weld_gaps) and \
+                1000.0 * float(self.weld_gaps.max()) > gates["seam_gap"][1]:
+            out.append("seam_gap")
+        if "slid" in gates and self.drops and 1000.0 * max(self.drops.values()) > gates["slid"][1]:
+            out.append("slid")
+        return out
+
+
+_DRESSED: dict = {}  # Dressed.key -> Dressed (at most 16; the body is held to check identity)
+
+
+def _dress_key(pattern, resolution: float, body: Body, job: dict, dev, cfg: SimConfig, gap_limit: float) -> tuple:
+    from .materials import get_material
+
+    mat = get_material(job.get("material"), pattern.name)
+    return (pattern.content_hash(), float(resolution), id(body), repr(sorted(mat.to_dict().items())),
+            int(job.get("seed", 0)), str(dev), repr(cfg), float(gap_limit))
+
+
 class _Sample:
     """One garment of a batch and its own protocol: dress, pose, settle, each phase ending on its own frame (static,
     or its length); the batch steps every sample at once and asks each what to set before the next frame."""
 
     PHASES = ("dress", "pose", "settle")
 
-    def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig):
+    def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig, *,
+                 dressed: Dressed | None = None, dress_key: tuple | None = None):
         import patterns
 
         self.index, self.body, self.cfg = index, body, cfg
+        self.dressed, self.dress_key = dressed, dress_key  # start from this dress / record the dress under this key
         self.pose = as_pose(job.get("pose", "walk")).clamped()
         self.seed = int(job.get("seed", 0))
         self.pattern = patterns.load(job.get("garment", "tshirt"))
@@ -279,6 +332,9 @@ class _Sample:
         mat = self.model.material
         self.phase, self.k, self.calm, self.t0 = phase, 0, 0, time.perf_counter()
         name = self.PHASES[phase]
+        if name == "dress" and self.dressed is not None:
+            self._restore(self.dressed)
+            return
         if name == "dress":
             self.limits = (int(round(self.dress_max * cfg.fps)), int(round(self.dress_min * cfg.fps)))
             solver.set_damping(cfg.settle_damping, sample=s)
@@ -290,6 +346,24 @@ class _Sample:
             solver.set_damping(cfg.settle_damping, sample=s)
             self.batch.collider.hold_still(s)
         self.bar = _progress(self.limits[0], f"{self.pattern.name} #{s}: {name}", self.batch.progress)
+
+    def _restore(self, d: Dressed) -> None:
+        """Start from a dress made before: its state and switches, its dress-phase records; then the next phase."""
+        solver, s = self.batch.solver, self.index
+        if d.q.shape != (self.b - self.a, 3):
+            raise SimulationError(f"the dress has {len(d.q)} vertices, the garment {self.b - self.a}")
+        self.batch.state.particle_q[self.a:self.b].assign(d.q)
+        self.batch.state.particle_qd[self.a:self.b].assign(d.qd)
+        group = self.batch.model.weld_group[self.a:self.b].numpy().copy()  # group ids are offset per sample
+        group[d.refused] = -1
+        solver.weld_group[self.a:self.b].assign(group)
+        solver._ctrl_np[s] = d.ctrl
+        solver._ctrl_dirty = True
+        self.weld_gaps, self.drops = d.weld_gaps, d.drops
+        self.report.frames["dress"], self.report.wall_time_s["dress"] = d.frames, d.wall_time_s
+        self.report.static["dress"] = d.static
+        solver.rebuild_cloth_bvh(sample=s)
+        self.start(1 if self.n_pose else 2)
 
     def before_frame(self) -> None:
         cfg, solver, s, k = self.cfg, self.batch.solver, self.index, self.k
@@ -337,6 +411,19 @@ class _Sample:
             solver.hold_attachments(False, sample=s)
             solver.set_friction(self.model.material.friction, sample=s)
             solver.rebuild_cloth_bvh(sample=s)  # the dressed shape is far from the flat placement
+            if self.dress_key is not None:  # kept for the poses that start from this dress
+                a, b = self.a, self.b
+                _DRESSED[self.dress_key] = (self.body, Dressed(
+                    key=self.dress_key, q=self.q().copy(), qd=self.batch.state.particle_qd[a:b].numpy().copy(),
+                    refused=(solver.weld_group[a:b].numpy() < 0) & (self.batch.model.weld_group[a:b].numpy() >= 0),
+                    ctrl=solver._ctrl_np[s].copy(),
+                    weld_gaps=None if self.weld_gaps is None else self.weld_gaps.copy(), drops=dict(self.drops),
+                    frames=self.k, wall_time_s=self.report.wall_time_s["dress"], static=static))
+                while len(_DRESSED) > 16:
+                    _DRESSED.pop(next(iter(_DRESSED)))
+                self.done = True  # a dress-only sample: it is frozen here
+                solver.set_active(False, sample=s)
+                return
             self.start(1 if self.n_pose else 2)
         elif name == "pose":
             solver.rebuild_cloth_bvh(sample=s)
@@ -399,9 +486,43 @@ class _Batch:
                 x.after_frame(int(counts[x.index, 0]), int(counts[x.index, 1]))
 
 
+def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict, size: int,
+                progress: bool) -> list[Dressed]:
+    """The dress of every job, from the cache or simulated: one dress-only sample per distinct dress, batched."""
+    import patterns
+
+    gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
+    keys = [_dress_key(patterns.load(j.get("garment", "tshirt")), resolution, body, j, dev, cfg, gap_limit)
+            for j in jobs]
+    todo = {}
+    for k, job in zip(keys, jobs, strict=True):
+        hit = _DRESSED.get(k)
+        if (hit is None or hit[0] is not body) and k not in todo:
+            todo[k] = job
+    items = list(todo.items())
+    for first in range(0, len(items), size):
+        chunk = items[first:first + size]
+        samples = [_Sample(i, job, body, resolution, dev, cfg, dress_key=k) for i, (k, job) in enumerate(chunk)]
+        _Batch(samples, resolution, dev, cfg, gates, progress).run(cfg)
+    return [_DRESSED[k][1] for k in keys]
+
+
+def dress_garment(garment="tshirt", body: Body | None = None, *, resolution: float = DEFAULT_RESOLUTION,
+                  device: str = "cpu", seed: int = 0, material: Material | str | None = None,
+                  config: SimConfig | None = None, gates: dict | None = None, progress: bool = False) -> Dressed:
+    """The garment dressed on the body at rest (the protocol's dress phase; see :class:`Dressed`), kept in memory:
+    :func:`simulate_many` with ``reuse_dress=True`` starts every pose of the same garment, seed and material from
+    it. Arguments as in :func:`simulate`."""
+    cfg = config or SimConfig()
+    body = Body.default() if body is None else body
+    gates = GATES if gates is None else gates
+    job = dict(garment=garment, seed=seed, material=material)
+    return _dress_many([job], body, resolution, wp.get_device(device), cfg, gates, 1, progress)[0]
+
+
 def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: float = DEFAULT_RESOLUTION,
                   device: str = "cpu", config: SimConfig | None = None, gates: dict | None = None,
-                  batch_size: int | None = None, progress: bool = False) -> list[Drape]:
+                  batch_size: int | None = None, progress: bool = False, reuse_dress: bool = False) -> list[Drape]:
     """Simulate several garments at once: every sample runs the protocol of :func:`simulate` (dress, pose, settle,
     each phase ending when that sample is static), all of them stepped together in the same kernel launches. On a GPU,
     where a frame's cost hardly grows with the number of particles, a batch of N costs about one sample's time.
@@ -417,6 +538,11 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
         gates: Gate limits (default :data:`report.GATES`).
         batch_size: Samples stepped together (default: all); larger lists run in consecutive batches.
         progress: tqdm bars per sample and phase.
+        reuse_dress: Dress each distinct garment (garment, seed, material) once and start all its poses from that
+            dress (the dress phase is the same for every pose: it happens on the body at rest). The dress is kept in
+            memory for later calls too (up to 16). Each drape is bit for bit the one :func:`simulate` gives for its
+            job; only the dress's frames are not simulated again (its report's dress time is the first run's, and
+            ``meta["dress_reused"]`` says so).
 
     Returns:
         The drapes, in the order of ``jobs``.
@@ -427,10 +553,17 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     dev = wp.get_device(device)
     size = max(int(batch_size or len(jobs)), 1)
     out: list[Drape] = []
+    dressed = [None] * len(jobs)
+    if reuse_dress:
+        dressed = _dress_many(jobs, body, resolution, dev, cfg, gates, size, progress)
     for first in range(0, len(jobs), size):
-        samples = [_Sample(k, job, body, resolution, dev, cfg) for k, job in enumerate(jobs[first:first + size])]
+        samples = [_Sample(k, job, body, resolution, dev, cfg, dressed=dressed[first + k])
+                   for k, job in enumerate(jobs[first:first + size])]
         batch = _Batch(samples, resolution, dev, cfg, gates, progress)
         batch.run(cfg)
         wp.synchronize_device(dev)
-        out += [x.drape(gates, dev) for x in samples]
+        for x in samples:
+            d = x.drape(gates, dev)
+            d.meta["dress_reused"] = x.dressed is not None
+            out.append(d)
     return out

@@ -69,6 +69,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--splits", default=None, help="comma-separated splits to simulate (e.g. train,val); default all")
     g.add_argument("--batch", type=int, default=None,
                    help="poses simulated together in one batched solver (default: 16 on a GPU, 1 on the CPU)")
+    g.add_argument("--dress", choices=("shared", "per_pose"), default=None,
+                   help="one dress at rest for every pose (shared, the default for a new dataset) or one per pose; a "
+                        "resumed dataset keeps its own")
     g.add_argument("--ray", action="store_true", help="one Ray task per pose shard (pip install '.[cluster]')")
     g.add_argument("--address", default=None, help="Ray cluster address with --ray ('auto': a running cluster)")
     g.add_argument("--jobs", type=int, default=None, help="shards with --ray (default: the cluster's CPUs)")
@@ -151,12 +154,12 @@ def _generate(args) -> None:
                            gpus_per_job=args.gpus_per_job, views=args.views, res=args.res,
                            device=_device(args.device), seed=args.seed, resolution=args.resolution,
                            splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
-                           batch_size=args.batch))
+                           batch_size=args.batch, dress=args.dress))
         return
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res,
                        device=_device(args.device), seed=args.seed, shard=(i, n), resolution=args.resolution,
                        progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
-                       batch_size=args.batch)
+                       batch_size=args.batch, dress=args.dress)
     print(summary)
 
 

@@ -2,7 +2,7 @@
 
 Layout of a dataset folder::
 
-    meta.json              garment, resolution, views, seed, pattern hash, code version
+    meta.json              garment, resolution, views, seed, pattern hash, dress mode, code version
     index.jsonl            one line per written sample: id, pose_id, view, split, shard, row, camera, lights, report
     failures.jsonl         poses whose drape failed a gate (excluded), with the failed gates
     shards/shard_<job>_<k>.npz   compressed arrays of up to ``shard_size`` samples
@@ -33,6 +33,8 @@ from ..errors import SimulationError
 from .raycast import Correspondence, Lights, Scene, render_correspondence
 
 SPLITS = ("train", "val", "test")
+#: how a dataset's poses are dressed: one dress on the body at rest for all poses, or one per pose
+DRESS_MODES = ("shared", "per_pose")
 
 
 def split_of(pose_id: int, seed: int = 0) -> str:
@@ -116,7 +118,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
              seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
              shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
-             start: int = 0, gates: dict | None = None, batch_size: int | None = None) -> GenerateSummary:
+             start: int = 0, gates: dict | None = None, batch_size: int | None = None,
+             dress: str | None = None) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -135,6 +138,11 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         batch_size: Poses simulated together in one batched solver (:func:`garmentsim.cloth.simulate_many`; each
             drape is bit for bit the one simulated alone). Default: 16 on a GPU, where a batch costs about one
             pose's time, 1 on the CPU, where it gains nothing.
+        dress: ``"shared"``: the garment is dressed on the body at rest once (seeded by ``seed``) and every pose
+            starts from that dress (:func:`simulate_many` with ``reuse_dress``: the dress is about 40 % of a pose's
+            frames, and the same for every pose); ``"per_pose"``: each pose dresses anew, seeded by its pose id.
+            Default: ``"shared"`` for a new dataset, and what the folder's ``meta.json`` says for one being resumed
+            (``"per_pose"`` for a dataset made before this setting existed).
     """
     from tqdm.auto import tqdm
 
@@ -149,8 +157,15 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     out = Path(out)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     pattern = patterns.load(garment)
+    if dress is None:
+        old_meta = out / "meta.json"
+        dress = json.loads(old_meta.read_text()).get("dress", "per_pose") if old_meta.exists() else "shared"
+    if dress not in DRESS_MODES:
+        raise SimulationError(f"dress must be one of {', '.join(DRESS_MODES)}, got '{dress}'")
     meta = {"garment": pattern.name, "pattern_hash": pattern.content_hash(), "res": res, "views": views,
             "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
+    if dress != "per_pose":  # a dataset made before the setting existed has no key, and is per pose
+        meta["dress"] = dress
     from .. import __version__
 
     claim_folder(out / "meta.json", meta, version=__version__, what="dataset", error=SimulationError)
@@ -210,7 +225,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                    "split": split_of(pose_id, seed), "camera": cam.to_dict(), "lights": lights.to_dict(),
                    "pose": pose.to_dict(), "report": drape.report.to_dict(), "device": str(drape.meta["device"]),
                    "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
-                   "code_version": drape.meta["code_version"], "seed": seed}
+                   "code_version": drape.meta["code_version"], "seed": seed, "drape_seed": drape.meta["seed"],
+                   "dress_reused": bool(drape.meta.get("dress_reused", False))}
             buf.append((pack_sample(corr), row))
         # a pose's views always share a shard, so a pose is either fully indexed or not at all
         if len(buf) >= shard_size:
@@ -218,19 +234,44 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         return views, 0
 
     size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
+    dress_seed = seed
+    if dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
+        from ..cloth.drape import dress_garment
+
+        for dress_seed in range(seed, seed + 3):
+            bad = dress_garment(pattern, body, resolution=resolution, device=device, seed=dress_seed,
+                                config=sim_config, gates=gates).failed(gates)
+            if not bad:
+                break
+        else:
+            raise SimulationError(f"the {pattern.name} failed {', '.join(bad)} while dressing on the body at rest with "
+                                  f"seeds {seed}-{seed + 2}; try --dress per_pose")
     limit = len(todo) if stop_after is None else min(len(todo), stop_after)
-    for first in range(0, limit, size):
-        ids = todo[first:min(first + size, limit)]
+
+    def sample_poses(ids: list[int]):
         rngs = [np.random.default_rng(pose_seed(seed, p)) for p in ids]  # each pose's own stream: pose, cameras
-        poses_ = [sample_pose(r, spread=spread, body=body) for r in rngs]
-        drapes = simulate_many([dict(garment=pattern, pose=p, seed=i) for p, i in zip(poses_, ids, strict=True)],
-                               body, resolution=resolution, device=device, config=sim_config, gates=gates)
+        return rngs, [sample_pose(r, spread=spread, body=body) for r in rngs]
+
+    # the next batch's poses (each checked against interpenetration on the host) are sampled by a thread while this
+    # batch simulates; each pose has its own random stream, so the poses are the same in any order
+    batches = [todo[first:min(first + size, limit)] for first in range(0, limit, size)]
+    sampler = ThreadPoolExecutor(max_workers=1)
+    ahead = sampler.submit(sample_poses, batches[0]) if batches else None
+    for k, ids in enumerate(batches):
+        rngs, poses_ = ahead.result()
+        if k + 1 < len(batches):
+            ahead = sampler.submit(sample_poses, batches[k + 1])
+        shared = dress == "shared"
+        drapes = simulate_many([dict(garment=pattern, pose=p, seed=dress_seed if shared else i)
+                                for p, i in zip(poses_, ids, strict=True)], body, resolution=resolution, device=device,
+                               config=sim_config, gates=gates, reuse_dress=shared)
         for pose_id, rng, pose, drape in zip(ids, rngs, poses_, drapes, strict=True):
             n_new += 1
             bar.update(1)
             n_samples_new, n_failed_new = _keep(drape, pose_id, rng, pose)
             n_samples += n_samples_new
             n_failed += n_failed_new
+    sampler.shutdown(wait=True)
     if stop_after is None or n_new < stop_after:
         flush()
     writer.shutdown(wait=True)
