@@ -63,8 +63,10 @@ class BodyCollider:
                                  dtype=wp.uint64, device=self.device)
 
     def _mesh(self, faces: np.ndarray):
+        # on CUDA the tree is built on the device (LBVH): the default builds it on the host, ~10 ms per body mesh,
+        # three meshes per sample of a batch; the closest-point queries do not depend on the tree's shape
         idx = wp.array(faces.astype(np.int32).ravel(), dtype=wp.int32, device=self.device)
-        return wp.Mesh(points=self.points, indices=idx)
+        return wp.Mesh(points=self.points, indices=idx, bvh_constructor="lbvh" if self.device.is_cuda else None)
 
     @property
     def sample_count(self) -> int:
@@ -290,7 +292,8 @@ class ClothSolver:
         self._graphs: dict = {}
         wp.copy(self.x, model.particle_q0)  # a BVH built on zeros would stay degenerate through every refit
         #: per sample, the BVH of its cloth triangles (indices into the shared positions)
-        self.cloth_meshes = [wp.Mesh(points=self.x, indices=idx) for idx in self._cloth_indices]
+        self.cloth_meshes = [wp.Mesh(points=self.x, indices=idx, bvh_constructor="lbvh" if dev.is_cuda else None)
+                             for idx in self._cloth_indices]
         self.cloth_mesh_ids = wp.array([m.id for m in self.cloth_meshes], dtype=wp.uint64, device=dev)
         self.use_graph = use_graph
 
