@@ -197,3 +197,23 @@ def test_shared_dress_dataset(tmp_path, body):
                     settle_max_s=0.1)
     with pytest.raises(SimulationError, match="failed seam_gap while dressing.*seeds 0-2.*--dress per_pose"):
         generate("tshirt", tmp_path / "open", sim_config=cfg, **kw)
+
+
+def test_dataset_poses_from_worker_processes(tmp_path, body, monkeypatch):
+    # on a GPU, pose sampling runs in worker processes ahead of the simulation; forced here on the CPU, the same
+    # dataset as sampling in this process
+    from garmentsim.render import dataset
+    from garmentsim.render.dataset import generate
+
+    kw = dict(poses=4, views=1, res=32, resolution=RES, supersample=1, ao_rays=0, gates=coarse_gates(), body=body,
+              batch_size=1)
+    generate("tshirt", tmp_path / "here", **kw)
+    used = []
+    monkeypatch.setattr(dataset, "_pose_workers", lambda device, n, size: used.append(n) or 2)
+    generate("tshirt", tmp_path / "workers", **kw)
+    assert used == [4]
+    rows = [[json.loads(x) for x in (tmp_path / d / "index.jsonl").read_text().splitlines()]
+            for d in ("here", "workers")]
+    for r in rows[0] + rows[1]:
+        r["report"].pop("wall_time_s")
+    assert rows[0] == rows[1] and len(rows[0]) > 0

@@ -108,7 +108,31 @@ def _skinning_kernel_is_linear_blend(device):
     np.testing.assert_allclose(out, body._skin_np(t), atol=2e-6)
 
 
-for _f in (_skinning_matches_anny, _rest_pose_returns_rest, _synthetic_smpl_poses, _skinning_kernel_is_linear_blend):
+def _batch_skinning_equals_one_by_one(device):
+    import warp as wp
+
+    from garmentsim.body.skinning import BatchSkinner, Skinner
+
+    body = Body.default()
+    sk = Skinner(body, device)
+    seqs = [np.stack([body.transforms(p) for p in ("walk", "crouch", "twist")]),
+            np.zeros((0, 4, 4)), np.stack([body.transforms(p) for p in ("arm-raised", "a-pose")])]
+    n = body.n_vertices
+    batch = BatchSkinner(sk, seqs, [0, n, 2 * n])
+    out = wp.zeros(3 * n, dtype=wp.vec3, device=device)
+    out.fill_(wp.vec3(7.0, 7.0, 7.0))
+    batch.skin(np.array([2, -1, 1]), out)
+    got = out.numpy()
+    assert np.array_equal(got[:n], sk.skin(seqs[0][2]).numpy())  # the same bits as skinning it alone
+    assert np.array_equal(got[2 * n:], sk.skin(seqs[2][1]).numpy())
+    assert (got[n:2 * n] == 7.0).all()  # frame -1: left as it was
+    batch.skin(np.array([0, -1, -1]), out)
+    assert np.array_equal(out.numpy()[:n], sk.skin(seqs[0][0]).numpy())
+    assert np.array_equal(out.numpy()[2 * n:], got[2 * n:])
+
+
+for _f in (_skinning_matches_anny, _rest_pose_returns_rest, _synthetic_smpl_poses, _skinning_kernel_is_linear_blend,
+           _batch_skinning_equals_one_by_one):
     add_device_tests(globals(), _f, "test" + _f.__name__)
 
 

@@ -324,6 +324,12 @@ class Body:
                 deltas[name] = h
         return deltas
 
+    def __getstate__(self) -> dict:
+        """Pickled without its per-device skinners (Warp arrays), e.g. for a pose-sampling worker process."""
+        state = dict(self.__dict__)
+        state["_skinners"] = {}
+        return state
+
     def skinner(self, device: str = "cpu"):
         """A per-device :class:`Skinner` holding this body's arrays in Warp (cached)."""
         from .skinning import Skinner

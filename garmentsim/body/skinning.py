@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kernels import skin_vertices
+from .kernels import skin_vertices, skin_vertices_batched
 
 
 class Skinner:
@@ -45,3 +45,41 @@ class Skinner:
                   inputs=[self.rest, self.bone_index, self.bone_weight, self.transforms], outputs=[out],
                   device=self.device)
         return out
+
+
+class BatchSkinner:
+    """Skins one body in several poses at once, each sample stepping through its own sequence of bone transforms,
+    uploaded to the device once: one launch per frame for all samples, no per-frame host-to-device copy of
+    transforms (a batched drape's pose transition). Bodies with pose correctives (SMPL) are not supported (their
+    rest shape changes per frame): skin those one at a time with :class:`Skinner`.
+
+    Args:
+        skinner: The body's :class:`Skinner` on the device (its rest, bone indices and weights).
+        transforms: Per sample, (F_s, J, 4, 4) transforms of its frames (F_s may be 0: a sample that never moves).
+        offsets: (S,) where each sample's vertices start in the output array.
+    """
+
+    def __init__(self, skinner: Skinner, transforms: list[np.ndarray], offsets):
+        if skinner.body.correctives is not None:
+            raise ValueError("BatchSkinner does not handle pose correctives; use Skinner per sample")
+        self.skinner = skinner
+        self.device = skinner.device
+        n_joints = max(len(skinner.body.joint_names), 1)
+        frames = max([len(t) for t in transforms] + [1])
+        all_t = np.zeros((len(transforms), frames, n_joints, 4, 4), np.float32)
+        for s, t in enumerate(transforms):
+            if len(t):
+                all_t[s, :len(t)] = np.asarray(t, np.float32)
+        self.transforms = wp.array(all_t, dtype=wp.mat44,
+                                   device=self.device)
+        self.offsets = wp.array(np.asarray(offsets, np.int32), dtype=wp.int32, device=self.device)
+        self.frame_np = np.full(len(transforms), -1, np.int32)
+        self.frame = wp.array(self.frame_np, dtype=wp.int32, device=self.device)
+
+    def skin(self, frames: np.ndarray, out: wp.array) -> None:
+        """Skin every sample ``s`` with ``frames[s] >= 0`` at that frame into ``out`` (the others untouched)."""
+        self.frame.assign(np.asarray(frames, np.int32))
+        sk = self.skinner
+        wp.launch(skin_vertices_batched, dim=(len(self.frame_np), sk.body.n_vertices),
+                  inputs=[sk.rest, sk.bone_index, sk.bone_weight, self.transforms, self.frame, self.offsets],
+                  outputs=[out], device=self.device)

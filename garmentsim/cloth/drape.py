@@ -384,7 +384,11 @@ class _Sample:
             solver.set_friction(cfg.dress_friction if closing else self.model.material.friction, sample=s)
             self.batch.collider.hold_still(s)
         elif name == "pose":
-            self.skinner.skin(self.pose_transforms[k], rotations=self.pose_rots[k], out=self.batch.collider.target(s))
+            target = self.batch.collider.target(s)
+            if self.batch.skin is not None:  # the batch skins every posing sample in one launch
+                self.batch.skin_frames[s] = k
+            else:
+                self.skinner.skin(self.pose_transforms[k], rotations=self.pose_rots[k], out=target)
 
     def after_frame(self, moving: int, bad: int) -> None:
         """Count the frame; end the phase when it is static (past its minimum) or at its length, or on a blow-up."""
@@ -465,6 +469,15 @@ class _Batch:
         self.collider = BodyCollider([x.body for x in samples], self.model.group_names, dev)
         self.state = self.solver.state()  # the solver's own arrays: stepped in place
         self.gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
+        # the pose transitions of every sample on the device once, skinned in one launch a frame (one body, no pose
+        # correctives); else each sample skins its own body every frame
+        body = samples[0].body
+        self.skin, self.skin_frames = None, np.full(len(samples), -1, np.int32)
+        if any(x.n_pose for x in samples) and body.correctives is None and all(x.body is body for x in samples):
+            from ..body.skinning import BatchSkinner
+
+            self.skin = BatchSkinner(body.skinner(dev), [x.pose_transforms if x.n_pose else np.zeros((0, 4, 4))
+                                                         for x in samples], self.collider.offsets[:-1])
         for x in samples:
             x.bind(self)
 
@@ -479,6 +492,9 @@ class _Batch:
                 break
             for x in live:
                 x.before_frame()
+            if self.skin is not None and (self.skin_frames >= 0).any():
+                self.skin.skin(self.skin_frames, self.collider.next_points)
+                self.skin_frames[:] = -1
             self.collider.update(cfg.substeps)  # the bodies that move this frame, all at once
             self.solver.step(self.state, self.state, self.collider, dt)
             counts = self.solver.sample_motion(self.state, cfg.static_tol)

@@ -122,6 +122,11 @@ class BodyCollider:
         self._moved.add(int(sample))
         return self._next[self.offsets[sample]:self.offsets[sample + 1]]
 
+    @property
+    def next_points(self) -> wp.array:
+        """(sum Vb,) vec3 where every body goes next [m] (write a sample's slice, then mark it with :meth:`target`)."""
+        return self._next
+
     def update(self, substeps: int = 1) -> None:
         """Move every body to its :meth:`target` in one pass: the per-substep displacement of all of them (0 for
         the bodies that did not move), then a refit of the meshes of those that did."""

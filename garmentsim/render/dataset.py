@@ -19,7 +19,7 @@ import hashlib
 import json
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,7 +148,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
 
     import patterns
 
-    from ..body import Body, sample_pose
+    from ..body import Body
     from ..cloth.drape import simulate_many
 
     i_job, n_jobs = shard
@@ -179,6 +179,18 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     next_shard = 1 + max([int(f.stem.rsplit("_", 1)[1]) for f in existing], default=-1)
     body = Body.default() if body is None else body
     t0 = time.perf_counter()
+    size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
+    limit = len(todo) if stop_after is None else min(len(todo), stop_after)
+    # forked before this job starts any thread (the bar's monitor, the shard writer), so that no lock is held in the
+    # children; they only run NumPy and igl, never the GPU
+    pool = None
+    workers = _pose_workers(device, -(-limit // max(size, 1)), size)
+    if workers:
+        import multiprocessing
+
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_init_pose_worker, initargs=(body, spread, seed))
+        pool.submit(int).result()  # starts every worker now
     buf: list[tuple[dict, dict]] = []  # (arrays, index row)
     n_samples = n_failed = n_new = 0
     bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
@@ -233,7 +245,6 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             flush()
         return views, 0
 
-    size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
     dress_seed = seed
     if dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
         from ..cloth.drape import dress_garment
@@ -246,32 +257,42 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         else:
             raise SimulationError(f"the {pattern.name} failed {', '.join(bad)} while dressing on the body at rest with "
                                   f"seeds {seed}-{seed + 2}; try --dress per_pose")
-    limit = len(todo) if stop_after is None else min(len(todo), stop_after)
 
-    def sample_poses(ids: list[int]):
-        rngs = [np.random.default_rng(pose_seed(seed, p)) for p in ids]  # each pose's own stream: pose, cameras
-        return rngs, [sample_pose(r, spread=spread, body=body) for r in rngs]
-
-    # the next batch's poses (each checked against interpenetration on the host) are sampled by a thread while this
-    # batch simulates; each pose has its own random stream, so the poses are the same in any order
+    # each pose has its own random stream (pose, then cameras and lights), so poses are the same in any order and
+    # process: on a GPU the next batches' poses (each checked against interpenetration on the host, ~30 ms) are
+    # sampled by worker processes while this batch simulates; on the CPU, where the simulation needs the cores,
+    # in this process
     batches = [todo[first:min(first + size, limit)] for first in range(0, limit, size)]
-    sampler = ThreadPoolExecutor(max_workers=1)
-    ahead = sampler.submit(sample_poses, batches[0]) if batches else None
-    for k, ids in enumerate(batches):
-        rngs, poses_ = ahead.result()
-        if k + 1 < len(batches):
-            ahead = sampler.submit(sample_poses, batches[k + 1])
-        shared = dress == "shared"
-        drapes = simulate_many([dict(garment=pattern, pose=p, seed=dress_seed if shared else i)
-                                for p, i in zip(poses_, ids, strict=True)], body, resolution=resolution, device=device,
-                               config=sim_config, gates=gates, reuse_dress=shared)
-        for pose_id, rng, pose, drape in zip(ids, rngs, poses_, drapes, strict=True):
-            n_new += 1
-            bar.update(1)
-            n_samples_new, n_failed_new = _keep(drape, pose_id, rng, pose)
-            n_samples += n_samples_new
-            n_failed += n_failed_new
-    sampler.shutdown(wait=True)
+    # up to two batches ahead, in chunks of a few poses per task
+    chunks = [[ids[i:i + 4] for i in range(0, len(ids), 4)] for ids in batches]
+    ahead: dict[int, list] = {}
+
+    def submit(k: int) -> None:
+        if pool is not None and k < len(batches) and k not in ahead:
+            ahead[k] = [pool.submit(_sample_poses_worker, c) for c in chunks[k]]
+
+    try:
+        for k, ids in enumerate(batches):
+            submit(k + 1), submit(k + 2)
+            if k in ahead:
+                parts = [f.result() for f in ahead.pop(k)]
+                rngs, poses_ = [r for p in parts for r in p[0]], [q for p in parts for q in p[1]]
+            else:
+                rngs, poses_ = _sample_poses(ids, body, spread, seed)
+            shared = dress == "shared"
+            jobs = [dict(garment=pattern, pose=p, seed=dress_seed if shared else i)
+                    for p, i in zip(poses_, ids, strict=True)]
+            drapes = simulate_many(jobs, body, resolution=resolution, device=device, config=sim_config, gates=gates,
+                                   reuse_dress=shared)
+            for pose_id, rng, pose, drape in zip(ids, rngs, poses_, drapes, strict=True):
+                n_new += 1
+                bar.update(1)
+                n_samples_new, n_failed_new = _keep(drape, pose_id, rng, pose)
+                n_samples += n_samples_new
+                n_failed += n_failed_new
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     if stop_after is None or n_new < stop_after:
         flush()
     writer.shutdown(wait=True)
@@ -280,6 +301,33 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     bar.close()
     return GenerateSummary(poses_done=n_new - n_failed, poses_skipped=len(mine) - len(todo), samples=n_samples,
                            failed=n_failed, seconds=time.perf_counter() - t0)
+
+
+def _sample_poses(ids: list[int], body, spread: float, seed: int):
+    """The poses of ``ids`` and their random streams (which go on to draw the cameras and lights)."""
+    from ..body import sample_pose
+
+    rngs = [np.random.default_rng(pose_seed(seed, p)) for p in ids]
+    return rngs, [sample_pose(r, spread=spread, body=body) for r in rngs]
+
+
+_WORKER: dict = {}
+
+
+def _init_pose_worker(body, spread: float, seed: int) -> None:
+    _WORKER.update(body=body, spread=spread, seed=seed)
+
+
+def _sample_poses_worker(ids: list[int]):
+    return _sample_poses(ids, _WORKER["body"], _WORKER["spread"], _WORKER["seed"])
+
+
+def _pose_workers(device: str, n_batches: int, size: int) -> int:
+    """Pose-sampling worker processes for a job: none on the CPU or for a single batch, else up to 4 (one per spare
+    core, leaving two for the simulation loop and the shard writer)."""
+    if n_batches < 2 or not wp.get_device(device).is_cuda:
+        return 0
+    return max(0, min(4, (os.cpu_count() or 1) - 2, size))
 
 
 class CorrespondenceDataset:

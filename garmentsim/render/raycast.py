@@ -98,9 +98,10 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals."""
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
+    # each face's normal added to its corners in face order, corner 0 first (the order of an np.add.at per corner,
+    # so the same sums), by bincount: several times faster than np.add.at
+    idx = f.T.ravel()
+    n = np.stack([np.bincount(idx, weights=np.tile(fn[:, c], 3), minlength=len(v)) for c in range(3)], axis=1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
