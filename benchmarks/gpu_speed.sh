@@ -17,20 +17,14 @@ export DEEPIRON_CACHE=$PWD/.gpu-cache PYTHONUNBUFFERED=1
 STEPS=${STEPS:-datagen,lfl,profile,drape,tests,batch}
 has() { [[ ",$STEPS," == *",$1,"* ]]; }
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee $OUT/gpu.txt
-if has datagen; then
-python3 - <<'PY' 2>&1 | grep -v "Warn\|Module" | tee $OUT/datagen.txt
-import json, tempfile
-from garmentsim import Body
-from garmentsim.render.dataset import generate
-b = Body.default()
-generate("tshirt", tempfile.mkdtemp(), poses=1, views=2, res=256, device="cuda:0", body=b, batch_size=1)  # compiles
-for n, bs, dress in ((128, 64, "shared"), (128, 64, "per_pose"), (128, 32, "shared"), (256, 128, "shared"),
-                     (4, 1, "per_pose")):
-    s = generate("tshirt", tempfile.mkdtemp(), poses=n, views=2, res=256, device="cuda:0", body=b, batch_size=bs,
-                 dress=dress)
-    print(json.dumps(dict(poses=n, batch=bs, dress=dress, samples=s.samples, failed=s.failed,
-                          seconds=round(s.seconds, 2), samples_per_s=round(s.samples / s.seconds, 2))), flush=True)
-PY
+if has datagen; then  # with OLD=dir: the same runs with that tree first, on the same machine
+  if [ -n "${OLD:-}" ]; then
+    PYTHONPATH=$HOME/site:$PWD/$OLD:$PWD/$OLD/benchmarks python3 benchmarks/bench_datagen.py --device cuda:0 \
+      --label old --runs 128:64:shared 2>&1 | grep "^{" | tee $OUT/datagen.txt
+  fi
+  python3 benchmarks/bench_datagen.py --device cuda:0 --label new \
+    --runs 128:64:shared,128:64:per_pose,256:128:shared,128:32:shared,4:1:per_pose 2>&1 | grep "^{" \
+    | tee -a $OUT/datagen.txt
 fi
 if has lfl; then
   python3 benchmarks/like_for_like.py --device cuda:0 --resolution 0.02 --all --ours 2,4,6,8 --vbd 1,2,5 \
