@@ -144,7 +144,9 @@ class Scene:
         pts = wp.array(np.asarray(v, np.float32), dtype=wp.vec3, device=self.device)
         idx = wp.array(np.asarray(f, np.int32).ravel(), dtype=wp.int32, device=self.device)
         self._keep += [pts, idx]
-        return wp.Mesh(points=pts, indices=idx)
+        # on CUDA the tree is built on the device (the default builds it on the host: ~10 ms for the body, per scene);
+        # the closest hit along a ray does not depend on the tree
+        return wp.Mesh(points=pts, indices=idx, bvh_constructor="lbvh" if self.device.is_cuda else None)
 
     @classmethod
     def from_drapes(cls, drapes, device="cpu") -> Scene:
@@ -233,7 +235,10 @@ def render_correspondence(scene: Scene, camera: Camera, *, lights: Lights | None
     h, w = camera.height, camera.width
     arrays = render_correspondence_device(scene, camera, lights=lights, supersample=supersample, ao_rays=ao_rays,
                                           ao_radius=ao_radius, seed=seed)
-    img = {k: a.numpy().reshape((h, w) + tuple(a.numpy().shape[1:])) for k, a in arrays.items()}
+    img = {}
+    for k, a in arrays.items():  # one copy to the host per field
+        x = a.numpy()
+        img[k] = x.reshape((h, w) + x.shape[1:])
     img["garment_id"] = img["garment_id"].astype(np.int8)
     return Correspondence(**img, camera=camera, lights=lights)
 
