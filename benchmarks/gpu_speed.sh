@@ -23,7 +23,7 @@ if has datagen; then  # with OLD=dir: the same runs with that tree first, on the
       --label old --runs 128:64:shared 2>&1 | grep "^{" | tee $OUT/datagen.txt
   fi
   python3 benchmarks/bench_datagen.py --device cuda:0 --label new \
-    --runs 128:64:shared,128:64:per_pose,256:128:shared,128:32:shared,4:1:per_pose 2>&1 | grep "^{" \
+    --runs ${RUNS:-128:64:shared,128:64:per_pose,256:128:shared} 2>&1 | grep "^{" \
     | tee -a $OUT/datagen.txt
 fi
 if has lfl; then
