@@ -31,6 +31,12 @@ def main() -> None:
     for run in a.runs.split(","):
         n, bs, dress = run.split(":")
         kw = {} if dress == "default" else {"dress": dress}
+        try:  # every run makes its own dress (the warm-up's is not reused)
+            from garmentsim.cloth.drape import _DRESSED
+
+            _DRESSED.clear()
+        except ImportError:  # an older tree without the shared dress
+            pass
         s = generate("tshirt", tempfile.mkdtemp(), poses=int(n), views=2, res=256, device=a.device, body=body,
                      batch_size=int(bs), **kw)
         print(json.dumps(dict(label=a.label, poses=int(n), batch=int(bs), dress=dress, samples=s.samples,

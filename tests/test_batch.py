@@ -140,10 +140,47 @@ DRESS_JOBS = [dict(garment="tshirt", pose="walk", seed=5), dict(garment="tshirt"
               dict(garment="tshirt", pose=None, seed=5), dict(garment="pants", pose="walk", seed=2)]
 
 
-def _reused_dress_equals_full_protocol(device, body):
+@pytest.fixture
+def fresh_dresses():
     from garmentsim.cloth.drape import _DRESSED
 
     _DRESSED.clear()
+    yield _DRESSED
+    _DRESSED.clear()
+
+
+def test_dress_cache_evicts_only_after_a_call(body, fresh_dresses, monkeypatch):
+    # more distinct dresses in one call than the cache holds: every job still gets its own dress
+    from garmentsim.cloth import drape
+
+    monkeypatch.setattr(drape, "DRESS_CACHE", 2)
+    jobs = [dict(garment="tshirt", pose=None, seed=s) for s in range(3)]
+    many = simulate_many(jobs, body, resolution=0.08, gates=coarse_gates(), reuse_dress=True,
+                         config=drape.SimConfig(dress_min_s=0.5, dress_max_s=0.5, settle_max_s=0.05))
+    assert len(many) == 3 and len(fresh_dresses) == 2
+    assert not np.array_equal(many[0].vertices, many[2].vertices)
+    # a hit is the most recently used: asking for seed 1 again keeps it when seed 3 comes in
+    simulate_many(jobs[1:2] + [dict(garment="tshirt", pose=None, seed=3)], body, resolution=0.08,
+                  gates=coarse_gates(), reuse_dress=True,
+                  config=drape.SimConfig(dress_min_s=0.5, dress_max_s=0.5, settle_max_s=0.05))
+    assert sorted(k[4] for k in fresh_dresses) == [1, 3]
+
+
+def test_a_blown_up_dress_fails():
+    from garmentsim.cloth.drape import Dressed
+
+    d = Dressed(key=(), q=np.full((3, 3), np.nan, np.float32), qd=np.zeros((3, 3), np.float32),
+                refused=np.zeros(3, bool), ctrl=np.zeros(4, np.float32), weld_gaps=np.array([np.nan]),
+                drops={"a": float("nan")}, frames=1, wall_time_s=0.0, static=False)
+    assert d.failed() == ["nan"]
+    d.q[:] = 0.0
+    d.weld_gaps = np.array([0.004])
+    d.drops = {"a": 0.01}
+    assert d.failed() == ["seam_gap"]
+
+
+def _reused_dress_equals_full_protocol(device, body, fresh_dresses):
+    _DRESSED = fresh_dresses
     many = simulate_many(DRESS_JOBS, body, resolution=RES, device=device, gates=coarse_gates(), reuse_dress=True)
     assert len(_DRESSED) == 2  # one dress per distinct (garment, seed, material)
     for job, d in zip(DRESS_JOBS, many, strict=True):
@@ -163,7 +200,7 @@ def _reused_dress_equals_full_protocol(device, body):
 add_device_tests(globals(), _reused_dress_equals_full_protocol, "test_reused_dress_equals_full_protocol")
 
 
-def test_shared_dress_dataset(tmp_path, body):
+def test_shared_dress_dataset(tmp_path, body, fresh_dresses, monkeypatch):
     from garmentsim.cloth import SimConfig
     from garmentsim.render.dataset import generate
 
@@ -188,8 +225,20 @@ def test_shared_dress_dataset(tmp_path, body):
     generate("tshirt", tmp_path / "own", **dict(kw, poses=4))  # resumed without --dress: stays per pose
     rows = [json.loads(x) for x in (tmp_path / "own" / "index.jsonl").read_text().splitlines()]
     assert all(not r["dress_reused"] for r in rows)
-    with pytest.raises(SimulationError, match="other settings"):
+    with pytest.raises(SimulationError, match="made with --dress per_pose, not shared"):
         generate("tshirt", tmp_path / "own", dress="shared", **kw)
+    with pytest.raises(SimulationError, match="made with --dress shared, not per_pose"):
+        generate("tshirt", tmp_path / "shared", dress="per_pose", **kw)
+    # a resumed shared dataset goes on with the dress seed its rows name: no new dress check
+    from garmentsim.cloth import drape
+
+    fresh_dresses.clear()
+    monkeypatch.setattr(drape, "dress_garment", lambda *a, **k: pytest.fail("the dress was checked again"))
+    generate("tshirt", tmp_path / "shared", **dict(kw, poses=5))
+    rows = [json.loads(x) for x in (tmp_path / "shared" / "index.jsonl").read_text().splitlines()]
+    assert {r["drape_seed"] for r in rows} == {0} and len({r["pose_id"] for r in rows}) > 3
+    assert [k[4] for k in fresh_dresses] == [0]
+    monkeypatch.undo()
     with pytest.raises(SimulationError, match="dress must be one of"):
         generate("tshirt", tmp_path / "bad", dress="twice", **kw)
     # a dress that fails a dressing gate would fail every pose: three seeds tried, then one clear error

@@ -325,7 +325,7 @@ class Body:
         return deltas
 
     def __getstate__(self) -> dict:
-        """Pickled without its per-device skinners (Warp arrays), e.g. for a pose-sampling worker process."""
+        """Pickled without its per-device skinners (Warp arrays), e.g. into a Ray task."""
         state = dict(self.__dict__)
         state["_skinners"] = {}
         return state

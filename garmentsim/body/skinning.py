@@ -70,16 +70,24 @@ class BatchSkinner:
         for s, t in enumerate(transforms):
             if len(t):
                 all_t[s, :len(t)] = np.asarray(t, np.float32)
-        self.transforms = wp.array(all_t, dtype=wp.mat44,
-                                   device=self.device)
+        self.transforms = wp.array(all_t, dtype=wp.mat44, device=self.device)
         self.offsets = wp.array(np.asarray(offsets, np.int32), dtype=wp.int32, device=self.device)
-        self.frame_np = np.full(len(transforms), -1, np.int32)
-        self.frame = wp.array(self.frame_np, dtype=wp.int32, device=self.device)
+        self.lengths = np.array([len(t) for t in transforms], np.int64)
+        self.frame = wp.full(len(transforms), -1, dtype=wp.int32, device=self.device)
 
     def skin(self, frames: np.ndarray, out: wp.array) -> None:
-        """Skin every sample ``s`` with ``frames[s] >= 0`` at that frame into ``out`` (the others untouched)."""
-        self.frame.assign(np.asarray(frames, np.int32))
+        """Skin every sample ``s`` with ``frames[s] >= 0`` at that frame into ``out`` (the others untouched).
+
+        Args:
+            frames: (S,) int frame of each sample's sequence (-1: leave it).
+            out: (sum V,) vec3 positions of every sample's body [m], sample s from its offset on.
+        """
+        frames = np.asarray(frames, np.int32)
+        if (frames >= self.lengths).any():
+            s = int(np.flatnonzero(frames >= self.lengths)[0])
+            raise ValueError(f"sample {s}: frame {frames[s]} of a sequence of {self.lengths[s]}")
+        self.frame.assign(frames)
         sk = self.skinner
-        wp.launch(skin_vertices_batched, dim=(len(self.frame_np), sk.body.n_vertices),
+        wp.launch(skin_vertices_batched, dim=(len(self.lengths), sk.body.n_vertices),
                   inputs=[sk.rest, sk.bone_index, sk.bone_weight, self.transforms, self.frame, self.offsets],
                   outputs=[out], device=self.device)

@@ -8,6 +8,5 @@ from .report import GATES, DrapeReport, measure_drape
 from .solver import BodyCollider, ClothSolver
 
 __all__ = ["BodyCollider", "ClothModel", "ClothSolver", "ClothState", "DEFAULT_RESOLUTION", "Drape", "DrapeReport",
-           "Dressed", "dress_garment",
-           "GATES", "GarmentBuilder", "MATERIALS", "Material", "SimConfig", "concatenate_models", "get_material",
-           "measure_drape", "simulate", "simulate_many"]
+           "Dressed", "GATES", "GarmentBuilder", "MATERIALS", "Material", "SimConfig", "concatenate_models",
+           "dress_garment", "get_material", "measure_drape", "simulate", "simulate_many"]

@@ -265,6 +265,8 @@ class Dressed:
         ``slid``: a panel that sank while dressing), whatever the pose: every pose started from it would fail them."""
         gates = GATES if gates is None else gates
         out = []
+        if not np.isfinite(self.q).all():  # a blow-up: every pose from it would fail
+            return ["nan"]
         if "seam_gap" in gates and self.weld_gaps is not None and len(self.weld_gaps) and \
                 1000.0 * float(self.weld_gaps.max()) > gates["seam_gap"][1]:
             out.append("seam_gap")
@@ -273,10 +275,13 @@ class Dressed:
         return out
 
 
-_DRESSED: dict = {}  # Dressed.key -> Dressed (at most 16; the body is held to check identity)
+_DRESSED: dict = {}  # Dressed.key -> (body, Dressed); least recently used first, at most DRESS_CACHE entries
+DRESS_CACHE = 16
 
 
 def _dress_key(pattern, resolution: float, body: Body, job: dict, dev, cfg: SimConfig, gap_limit: float) -> tuple:
+    """What a dress depends on: the pattern, mesh resolution, body (its identity, checked against the cached body),
+    material, seed, device, protocol settings and the seam-gap limit (the weld refuses seams above it)."""
     from .materials import get_material
 
     mat = get_material(job.get("material"), pattern.name)
@@ -417,14 +422,12 @@ class _Sample:
             solver.rebuild_cloth_bvh(sample=s)  # the dressed shape is far from the flat placement
             if self.dress_key is not None:  # kept for the poses that start from this dress
                 a, b = self.a, self.b
-                _DRESSED[self.dress_key] = (self.body, Dressed(
+                self.made_dress = Dressed(
                     key=self.dress_key, q=self.q().copy(), qd=self.batch.state.particle_qd[a:b].numpy().copy(),
                     refused=(solver.weld_group[a:b].numpy() < 0) & (self.batch.model.weld_group[a:b].numpy() >= 0),
                     ctrl=solver._ctrl_np[s].copy(),
                     weld_gaps=None if self.weld_gaps is None else self.weld_gaps.copy(), drops=dict(self.drops),
-                    frames=self.k, wall_time_s=self.report.wall_time_s["dress"], static=static))
-                while len(_DRESSED) > 16:
-                    _DRESSED.pop(next(iter(_DRESSED)))
+                    frames=self.k, wall_time_s=self.report.wall_time_s["dress"], static=static)
                 self.done = True  # a dress-only sample: it is frozen here
                 solver.set_active(False, sample=s)
                 return
@@ -510,17 +513,27 @@ def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimCo
     gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
     keys = [_dress_key(patterns.load(j.get("garment", "tshirt")), resolution, body, j, dev, cfg, gap_limit)
             for j in jobs]
+    found: dict = {}
     todo = {}
     for k, job in zip(keys, jobs, strict=True):
         hit = _DRESSED.get(k)
-        if (hit is None or hit[0] is not body) and k not in todo:
-            todo[k] = job
+        if hit is not None and hit[0] is body:
+            found[k] = hit[1]
+            _DRESSED[k] = _DRESSED.pop(k)  # most recently used last
+        elif k not in todo:
+            todo[k] = dict(job, pose=None)  # the dress does not depend on the pose: no pose transition to set up
     items = list(todo.items())
     for first in range(0, len(items), size):
         chunk = items[first:first + size]
         samples = [_Sample(i, job, body, resolution, dev, cfg, dress_key=k) for i, (k, job) in enumerate(chunk)]
         _Batch(samples, resolution, dev, cfg, gates, progress).run(cfg)
-    return [_DRESSED[k][1] for k in keys]
+        for x in samples:
+            found[x.dress_key] = x.made_dress
+            _DRESSED.pop(x.dress_key, None)
+            _DRESSED[x.dress_key] = (body, x.made_dress)
+    while len(_DRESSED) > DRESS_CACHE:  # only now: this call's dresses are all in hand
+        _DRESSED.pop(next(iter(_DRESSED)))
+    return [found[k] for k in keys]
 
 
 def dress_garment(garment="tshirt", body: Body | None = None, *, resolution: float = DEFAULT_RESOLUTION,

@@ -20,6 +20,7 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,7 +120,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
              shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
              start: int = 0, gates: dict | None = None, batch_size: int | None = None,
-             dress: str | None = None) -> GenerateSummary:
+             dress: str | None = None, pose_workers: int | None = None) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -142,7 +143,10 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             starts from that dress (:func:`simulate_many` with ``reuse_dress``: the dress is about 40 % of a pose's
             frames, and the same for every pose); ``"per_pose"``: each pose dresses anew, seeded by its pose id.
             Default: ``"shared"`` for a new dataset, and what the folder's ``meta.json`` says for one being resumed
-            (``"per_pose"`` for a dataset made before this setting existed).
+            (``"per_pose"`` for a dataset made before this setting existed); a resumed dataset refuses the other
+            mode, and a shared dress goes on with the dress seed its poses were made with.
+        pose_workers: Processes that sample the next batches' poses while one simulates (None: up to 4 on a GPU,
+            none on the CPU; 0: none, e.g. inside a Ray task that has its own CPU share).
     """
     from tqdm.auto import tqdm
 
@@ -157,11 +161,13 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     out = Path(out)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     pattern = patterns.load(garment)
-    if dress is None:
-        old_meta = out / "meta.json"
-        dress = json.loads(old_meta.read_text()).get("dress", "per_pose") if old_meta.exists() else "shared"
+    old_meta = out / "meta.json"
+    made = json.loads(old_meta.read_text()).get("dress", "per_pose") if old_meta.exists() else None
+    dress = (made or "shared") if dress is None else dress
     if dress not in DRESS_MODES:
         raise SimulationError(f"dress must be one of {', '.join(DRESS_MODES)}, got '{dress}'")
+    if made is not None and dress != made:
+        raise SimulationError(f"folder {out} holds a dataset made with --dress {made}, not {dress}; use another --out")
     meta = {"garment": pattern.name, "pattern_hash": pattern.content_hash(), "res": res, "views": views,
             "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
     if dress != "per_pose":  # a dataset made before the setting existed has no key, and is per pose
@@ -181,72 +187,11 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     t0 = time.perf_counter()
     size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
     limit = len(todo) if stop_after is None else min(len(todo), stop_after)
-    # forked before this job starts any thread (the bar's monitor, the shard writer), so that no lock is held in the
-    # children; they only run NumPy and igl, never the GPU
-    pool = None
-    workers = _pose_workers(device, -(-limit // max(size, 1)), size)
-    if workers:
-        import multiprocessing
-
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_init_pose_worker, initargs=(body, spread, seed))
-        pool.submit(int).result()  # starts every worker now
-    buf: list[tuple[dict, dict]] = []  # (arrays, index row)
-    n_samples = n_failed = n_new = 0
-    bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
-
-    # shards are compressed and written by one background thread (zlib releases the GIL), in order, while the next
-    # poses simulate; a shard's rows are indexed only once its file is in place
-    writer = ThreadPoolExecutor(max_workers=1)
-    pending: list = []
-
-    def write_shard(name: str, arrays: dict, rows: list[dict]) -> None:
-        atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
-        _append_jsonl(index_file, rows)
-
-    def flush():
-        nonlocal next_shard, buf
-        for f in pending:  # a failed write stops the job at the next shard, not at its end
-            if f.done() and f.exception() is not None:
-                writer.shutdown(wait=True)
-                raise f.exception()
-        if not buf:
-            return
-        name = f"shard_{i_job:03d}of{n_jobs:03d}_{next_shard:05d}.npz"
-        arrays = {}
-        for k in buf[0][0]:
-            arrays[k] = np.stack([a[k] for a, _ in buf])
-        rows = [dict(row, shard=name, row=row_i) for row_i, (_, row) in enumerate(buf)]
-        pending.append(writer.submit(write_shard, name, arrays, rows))
-        next_shard += 1
-        buf = []
-
-    def _keep(drape, pose_id: int, rng, pose) -> tuple[int, int]:
-        """Index a failed pose, or render a passed one's views into the buffer; -> (samples added, failures)."""
-        if not drape.report.passed:
-            _append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
-                                       "report": drape.report.to_dict(), "pose": pose.to_dict()}])
-            return 0, 1
-        scene = Scene.from_drapes([drape], device)
-        for view in range(views):
-            cam = sample_camera(body, drape.body_vertices, pattern.name, rng, res, view, views)
-            lights = Lights.random(rng, cam)
-            corr = render_correspondence(scene, cam, lights=lights, supersample=supersample, ao_rays=ao_rays,
-                                         seed=pose_id * 16 + view)
-            row = {"id": f"{pose_id:07d}_{view}", "pose_id": pose_id, "view": view,
-                   "split": split_of(pose_id, seed), "camera": cam.to_dict(), "lights": lights.to_dict(),
-                   "pose": pose.to_dict(), "report": drape.report.to_dict(), "device": str(drape.meta["device"]),
-                   "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
-                   "code_version": drape.meta["code_version"], "seed": seed, "drape_seed": drape.meta["seed"],
-                   "dress_reused": bool(drape.meta.get("dress_reused", False))}
-            buf.append((pack_sample(corr), row))
-        # a pose's views always share a shard, so a pose is either fully indexed or not at all
-        if len(buf) >= shard_size:
-            flush()
-        return views, 0
-
     dress_seed = seed
-    if dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
+    made_with = [r["drape_seed"] for r in read_jsonl(index_file) if r.get("dress_reused")]
+    if dress == "shared" and made_with:  # a resumed dataset goes on with the dress its poses were made from
+        dress_seed = int(made_with[0])
+    elif dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
         from ..cloth.drape import dress_garment
 
         for dress_seed in range(seed, seed + 3):
@@ -257,25 +202,95 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         else:
             raise SimulationError(f"the {pattern.name} failed {', '.join(bad)} while dressing on the body at rest with "
                                   f"seeds {seed}-{seed + 2}; try --dress per_pose")
+    # forked before this job starts any thread (the bar's monitor, the shard writer), so that no lock is held in the
+    # children; they run NumPy, igl and the CPU skinning kernel (compiled and its arrays built here first), never the
+    # GPU
+    pool = None
+    workers = _pose_workers(device, -(-limit // max(size, 1)), size) if pose_workers is None else int(pose_workers)
+    if workers > 0 and -(-limit // max(size, 1)) > 1:
+        import multiprocessing
 
-    # each pose has its own random stream (pose, then cameras and lights), so poses are the same in any order and
-    # process: on a GPU the next batches' poses (each checked against interpenetration on the host, ~30 ms) are
-    # sampled by worker processes while this batch simulates; on the CPU, where the simulation needs the cores,
-    # in this process
-    batches = [todo[first:min(first + size, limit)] for first in range(0, limit, size)]
-    # up to two batches ahead, in chunks of a few poses per task
-    chunks = [[ids[i:i + 4] for i in range(0, len(ids), 4)] for ids in batches]
-    ahead: dict[int, list] = {}
-
-    def submit(k: int) -> None:
-        if pool is not None and k < len(batches) and k not in ahead:
-            ahead[k] = [pool.submit(_sample_poses_worker, c) for c in chunks[k]]
-
+        _sample_poses(todo[:1], body, spread, seed)  # the CPU skinner and the interpenetration tables, before forking
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_init_pose_worker, initargs=(body, spread, seed))
+        pool.submit(int).result()  # starts every worker now
     try:
+        buf: list[tuple[dict, dict]] = []  # (arrays, index row)
+        n_samples = n_failed = n_new = 0
+        bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
+
+        # shards are compressed and written by one background thread (zlib releases the GIL), in order, while the next
+        # poses simulate; a shard's rows are indexed only once its file is in place
+        writer = ThreadPoolExecutor(max_workers=1)
+        pending: list = []
+
+        def write_shard(name: str, arrays: dict, rows: list[dict]) -> None:
+            atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
+            _append_jsonl(index_file, rows)
+
+        def flush():
+            nonlocal next_shard, buf
+            for f in pending:  # a failed write stops the job at the next shard, not at its end
+                if f.done() and f.exception() is not None:
+                    writer.shutdown(wait=True)
+                    raise f.exception()
+            if not buf:
+                return
+            name = f"shard_{i_job:03d}of{n_jobs:03d}_{next_shard:05d}.npz"
+            arrays = {}
+            for k in buf[0][0]:
+                arrays[k] = np.stack([a[k] for a, _ in buf])
+            rows = [dict(row, shard=name, row=row_i) for row_i, (_, row) in enumerate(buf)]
+            pending.append(writer.submit(write_shard, name, arrays, rows))
+            next_shard += 1
+            buf = []
+
+        def _keep(drape, pose_id: int, rng, pose) -> tuple[int, int]:
+            """Index a failed pose, or render a passed one's views into the buffer; -> (samples added, failures)."""
+            if not drape.report.passed:
+                _append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
+                                           "report": drape.report.to_dict(), "pose": pose.to_dict()}])
+                return 0, 1
+            scene = Scene.from_drapes([drape], device)
+            for view in range(views):
+                cam = sample_camera(body, drape.body_vertices, pattern.name, rng, res, view, views)
+                lights = Lights.random(rng, cam)
+                corr = render_correspondence(scene, cam, lights=lights, supersample=supersample, ao_rays=ao_rays,
+                                             seed=pose_id * 16 + view)
+                row = {"id": f"{pose_id:07d}_{view}", "pose_id": pose_id, "view": view,
+                       "split": split_of(pose_id, seed), "camera": cam.to_dict(), "lights": lights.to_dict(),
+                       "pose": pose.to_dict(), "report": drape.report.to_dict(), "device": str(drape.meta["device"]),
+                       "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
+                       "code_version": drape.meta["code_version"], "seed": seed, "drape_seed": drape.meta["seed"],
+                       "dress_reused": bool(drape.meta.get("dress_reused", False))}
+                buf.append((pack_sample(corr), row))
+            # a pose's views always share a shard, so a pose is either fully indexed or not at all
+            if len(buf) >= shard_size:
+                flush()
+            return views, 0
+
+        # each pose has its own random stream (pose, then cameras and lights), so poses are the same in any order and
+        # process: on a GPU the next batches' poses (each checked against interpenetration on the host, ~30 ms) are
+        # sampled by worker processes while this batch simulates; on the CPU, where the simulation needs the cores,
+        # in this process
+        batches = [todo[first:min(first + size, limit)] for first in range(0, limit, size)]
+        # up to two batches ahead, in chunks of a few poses per task
+        chunks = [[ids[i:i + 4] for i in range(0, len(ids), 4)] for ids in batches]
+        ahead: dict[int, list] = {}
+
+        def submit(k: int) -> None:
+            if pool is not None and k < len(batches) and k not in ahead:
+                ahead[k] = [pool.submit(_sample_poses_worker, c) for c in chunks[k]]
+
         for k, ids in enumerate(batches):
             submit(k + 1), submit(k + 2)
-            if k in ahead:
-                parts = [f.result() for f in ahead.pop(k)]
+            try:
+                parts = [f.result() for f in ahead.pop(k)] if k in ahead else None
+            except BrokenProcessPool:  # a worker died (e.g. out of memory): sample here from now on
+                pool.shutdown(wait=False, cancel_futures=True)
+                pool, parts = None, None
+                ahead.clear()
+            if parts is not None:
                 rngs, poses_ = [r for p in parts for r in p[0]], [q for p in parts for q in p[1]]
             else:
                 rngs, poses_ = _sample_poses(ids, body, spread, seed)
@@ -315,19 +330,25 @@ _WORKER: dict = {}
 
 
 def _init_pose_worker(body, spread: float, seed: int) -> None:
+    """A pose-sampling worker's start: its job's body and settings; Ctrl-C is left to the parent (which stops it)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _WORKER.update(body=body, spread=spread, seed=seed)
 
 
 def _sample_poses_worker(ids: list[int]):
+    """:func:`_sample_poses` in a worker: (random streams, poses) of ``ids``, pickled back to the job."""
     return _sample_poses(ids, _WORKER["body"], _WORKER["spread"], _WORKER["seed"])
 
 
 def _pose_workers(device: str, n_batches: int, size: int) -> int:
     """Pose-sampling worker processes for a job: none on the CPU or for a single batch, else up to 4 (one per spare
-    core, leaving two for the simulation loop and the shard writer)."""
+    core this process may use, leaving two for the simulation loop and the shard writer)."""
     if n_batches < 2 or not wp.get_device(device).is_cuda:
         return 0
-    return max(0, min(4, (os.cpu_count() or 1) - 2, size))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(0, min(4, cores - 2, size))
 
 
 class CorrespondenceDataset:

@@ -57,6 +57,7 @@ def generate_ray(garment: str, out: str | os.PathLike, *, poses: int, jobs: int 
     out = Path(out)
     kw = dict(kw)
     kw.pop("shard", None)
+    kw.setdefault("pose_workers", 0)  # a task keeps to its own CPU share: no pose-sampling processes of its own
     if gpus_per_job > 0:
         kw["device"] = "cuda:0"
     # claim the folder once, before the tasks race for it (no poses: writes meta.json only)
