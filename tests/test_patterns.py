@@ -395,3 +395,69 @@ def test_resolution_beyond_memory_is_refused_before_meshing():
     with pytest.raises(PatternError, match=r"resolution 0.0001 m: the tshirt mesh would have about [\d,]+ vertices"):
         patterns.mesh_pattern(p, 0.0001)  # refused up front (meshing it would run for minutes)
     assert estimate_vertex_count(p, 0.0001) > max_mesh_vertices()
+
+
+def _mirrored(panel: dict) -> dict:
+    """A GarmentCode panel's mirror image across the body's midline (x -> -x), as its files draw right halves."""
+    out = json.loads(json.dumps(panel))
+    out["translation"][0] = -out["translation"][0]
+    out["vertices"] = [[-x, y] for x, y in out["vertices"]]
+    for e in out["edges"]:
+        if "curvature" in e:
+            e["curvature"]["params"] = [[t, -o] for t, o in e["curvature"]["params"]]
+    if "rotation" in out:
+        out["rotation"] = [out["rotation"][0], -out["rotation"][1], -out["rotation"][2]]
+    return out
+
+
+def _gc_hoody():
+    """A GarmentCode-style hooded top: the shirt's torso halves on both sides, and a hood of two side panels in
+    the body's sagittal planes at the sides of the head (rotated +-90 degrees about the vertical), each sewn to its
+    side's front neckline."""
+    half = _gc_shirt_half()["pattern"]["panels"]
+    hood = {"translation": [10.8, 149.4, -11.6], "rotation": [0.0, 90.0, 0.0],
+            "vertices": [[0.0, 0.0], [-22.0, 0.0], [-22.0, 36.0], [0.0, 36.0]],
+            "edges": [{"endpoints": [0, 1]}, {"endpoints": [1, 2]}, {"endpoints": [2, 3]}, {"endpoints": [3, 0]}]}
+    panels = {"left_btorso": half["left_btorso"], "left_ftorso": half["left_ftorso"], "left_hood": hood,
+              "right_btorso": _mirrored(half["left_btorso"]), "right_ftorso": _mirrored(half["left_ftorso"]),
+              "right_hood": _mirrored(hood)}
+    stitches = []
+    for side in ("left", "right"):
+        stitches += [[{"panel": f"{side}_ftorso", "edge": 4}, {"panel": f"{side}_btorso", "edge": 2}],
+                     [{"panel": f"{side}_ftorso", "edge": 1}, {"panel": f"{side}_btorso", "edge": 5}],
+                     [{"panel": f"{side}_ftorso", "edge": 5}, {"panel": f"{side}_hood", "edge": 0}]]
+    stitches += [[{"panel": "left_ftorso", "edge": 6}, {"panel": "right_ftorso", "edge": 6}],
+                 [{"panel": "left_btorso", "edge": 0}, {"panel": "right_btorso", "edge": 0}],
+                 [{"panel": "left_hood", "edge": 2}, {"panel": "right_hood", "edge": 2}]]
+    spec = _gc_shirt_half()
+    spec["pattern"] = {"panels": panels, "stitches": stitches, "panel_order": list(panels)}
+    return spec
+
+
+def test_garmentcode_hood_stays_at_the_sides_of_the_head(tmp_path):
+    # the fit moves a hood only vertically (to its neckline's height): moved sideways to its neckline's middle, the
+    # right panel of GarmentCode's hoody crossed the body's axis, was cleared off the head to the left, and the hood
+    # fell onto the left shoulder
+    from garmentsim import Body
+    from garmentsim.cloth.fit import attach_to_core, body_landmarks, core_panels, fit_placement
+    from garmentsim.cloth.report import panel_region
+
+    p = patterns.load(_write(tmp_path, _gc_hoody(), "hoody_specification.json"))
+    assert panel_region("left_hood", p.panels["left_hood"].label) == "head"
+    m = patterns.mesh_pattern(p, 0.03)
+    body = Body.default()
+    core = core_panels(m, m.positions_3d, 0.0)
+    assert [n for n, c in zip(m.panel_names, core, strict=True) if not c] == ["left_hood", "right_hood"]
+    moved = attach_to_core(m, m.positions_3d, core)
+    for side in ("left", "right"):
+        sel = m.vertex_panel == m.panel_names.index(f"{side}_hood")
+        np.testing.assert_allclose(moved[sel, :2], m.positions_3d[sel, :2])  # x and depth kept
+        pairs = m.seam_pairs[np.isin(m.seam_stitch, [k for k, st in enumerate(p.stitches)
+                                                    if {st.a.panel, st.b.panel} == {f"{side}_ftorso",
+                                                                                   f"{side}_hood"}])]
+        own, partner = (pairs[:, 1], pairs[:, 0]) if sel[pairs[0, 1]] else (pairs[:, 0], pairs[:, 1])
+        assert moved[own, 2].mean() == pytest.approx(moved[partner, 2].mean(), abs=1e-9)  # at its neckline's height
+    pos = fit_placement(m, body)
+    lm = body_landmarks(body)
+    x = {n: pos[m.vertex_panel == i, 0].mean() - lm["axis_x"] for i, n in enumerate(m.panel_names)}
+    assert x["left_hood"] > 0.08 and x["right_hood"] < -0.08, x  # each on its own side of the head

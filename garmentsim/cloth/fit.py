@@ -74,7 +74,12 @@ def core_panels(pm, positions: np.ndarray, axis_x: float, tol: float = 0.03) -> 
 
 def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
     """Move every other panel (sleeves, cuffs, collars) sideways and vertically so that its vertices stitched to the
-    core panels sit where their partners are; depth (y) is kept. Panels attached only to moved panels follow."""
+    core panels sit where their partners are; depth (y) is kept. Panels attached only to moved panels follow. A hood
+    (a panel of the head region) moves only vertically: its panels hang at the sides of the head where the pattern
+    puts them (a sideways move would bring a side panel, flat, to the middle of the neckline it is sewn to, and
+    across the body's axis)."""
+    from .report import panel_region
+
     pos = positions.copy()
     placed = core.copy()
     vp = pm.vertex_panel
@@ -91,6 +96,9 @@ def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
                 continue
             d = pos[partner].mean(0) - pos[own].mean(0)
             d[1] = 0.0
+            name = pm.panel_names[pid]
+            if panel_region(name, pm.pattern.panels[name].label) == "head":
+                d[0] = 0.0
             pos[vp == pid] += d
             placed[pid] = moved = True
         if not moved:
