@@ -461,3 +461,26 @@ def test_garmentcode_hood_stays_at_the_sides_of_the_head(tmp_path):
     lm = body_landmarks(body)
     x = {n: pos[m.vertex_panel == i, 0].mean() - lm["axis_x"] for i, n in enumerate(m.panel_names)}
     assert x["left_hood"] > 0.08 and x["right_hood"] < -0.08, x  # each on its own side of the head
+
+
+def test_garmentcode_back_collar_is_not_the_bodice_top(tmp_path):
+    # a back collar reaches the midline like a bodice; taken for the bodice's top it put GarmentCode's open jacket a
+    # collar's height too low, and the jacket slid to the hips
+    from garmentsim import Body
+    from garmentsim.cloth.fit import body_landmarks, core_panels, fit_placement
+
+    spec = _gc_shirt_half()
+    collar = {"translation": [0.0, 141.0, -20.0], "rotation": [0.0, 0.0, 0.0],
+              "vertices": [[-7.0, 0.0], [7.0, 0.0], [7.0, 6.0], [-7.0, 6.0]],
+              "edges": [{"endpoints": [0, 1]}, {"endpoints": [1, 2]}, {"endpoints": [2, 3]}, {"endpoints": [3, 0]}]}
+    spec["pattern"]["panels"]["collar_back"] = collar
+    spec["pattern"]["panel_order"].append("collar_back")
+    p = patterns.load(_write(tmp_path, spec, "jacket_specification.json"))
+    m = patterns.mesh_pattern(p, 0.03)
+    core = core_panels(m, m.positions_3d, 0.0)
+    assert dict(zip(m.panel_names, core.tolist(), strict=True)) == {
+        "left_btorso": True, "left_ftorso": True, "left_sleeve_f": False, "collar_back": False}
+    body = Body.default()
+    pos = fit_placement(m, body)
+    bodice = np.isin(m.vertex_panel, [m.panel_names.index("left_btorso"), m.panel_names.index("left_ftorso")])
+    assert pos[bodice, 2].max() == pytest.approx(body_landmarks(body)["neck"] + 0.01, abs=1e-9)

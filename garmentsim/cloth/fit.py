@@ -63,12 +63,19 @@ def clear_panels(pm, positions: np.ndarray, body, clearance: float = 0.025, step
     return out
 
 
+#: Names of panels that may reach the midline but are attached to the garment's body, not part of it
+ATTACHED_NAMES = ("collar", "lapel", "hood")
+
+
 def core_panels(pm, positions: np.ndarray, axis_x: float, tol: float = 0.03) -> np.ndarray:
-    """(P,) bool: panels that reach the body's midline (bodices, skirt and pants pieces)."""
+    """(P,) bool: panels that reach the body's midline (bodices, skirt and pants pieces), except collars, lapels and
+    hoods: a back collar reaches the midline too, and taken as the bodice's top it would put the bodice a collar's
+    height too low."""
     out = np.zeros(len(pm.panel_names), bool)
-    for pid in range(len(pm.panel_names)):
+    for pid, name in enumerate(pm.panel_names):
         x = positions[pm.vertex_panel == pid, 0]
-        out[pid] = x.min() <= axis_x + tol and x.max() >= axis_x - tol
+        attached = any(k in name.lower() for k in ATTACHED_NAMES)
+        out[pid] = not attached and x.min() <= axis_x + tol and x.max() >= axis_x - tol
     return out
 
 
