@@ -176,7 +176,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
 
     claim_folder(out / "meta.json", meta, version=__version__, what="dataset", error=SimulationError)
     index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
-    done = {r["pose_id"] for r in read_jsonl(index_file)} | {r["pose_id"] for r in read_jsonl(fail_file)}
+    indexed = read_jsonl(index_file)
+    done = {r["pose_id"] for r in indexed} | {r["pose_id"] for r in read_jsonl(fail_file)}
     if splits is not None and not set(splits) <= set(SPLITS):
         raise SimulationError(f"unknown split in {list(splits)} ({', '.join(SPLITS)})")
     mine = [p for p in range(start, poses) if p % n_jobs == i_job and (splits is None or split_of(p, seed) in splits)]
@@ -188,7 +189,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     size = batch_size or (16 if wp.get_device(device).is_cuda else 1)
     limit = len(todo) if stop_after is None else min(len(todo), stop_after)
     dress_seed = seed
-    made_with = [r["drape_seed"] for r in read_jsonl(index_file) if r.get("dress_reused")]
+    made_with = [r["drape_seed"] for r in indexed if r.get("dress_reused")]
     if dress == "shared" and made_with:  # a resumed dataset goes on with the dress its poses were made from
         dress_seed = int(made_with[0])
     elif dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
@@ -206,8 +207,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     # children; they run NumPy, igl and the CPU skinning kernel (compiled and its arrays built here first), never the
     # GPU
     pool = None
-    workers = _pose_workers(device, -(-limit // max(size, 1)), size) if pose_workers is None else int(pose_workers)
-    if workers > 0 and -(-limit // max(size, 1)) > 1:
+    n_batches = -(-limit // max(size, 1))
+    workers = _pose_workers(device, n_batches, size) if pose_workers is None else int(pose_workers)
+    if workers > 0 and n_batches > 1:
         import multiprocessing
 
         _sample_poses(todo[:1], body, spread, seed)  # the CPU skinner and the interpenetration tables, before forking
