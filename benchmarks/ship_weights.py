@@ -49,6 +49,7 @@ def main():
         man["files"][dst.name] = dict(garment=garment, method=method, kind=ck["kind"], stage=ck["stage"],
                                       step=ck["step"], config=ck["config"], device=ck["device"],
                                       commit=ck["code_version"], n_views=ck["n_views"], bytes=size,
+                                      pattern_hash=ck.get("pattern_hash"),
                                       sha256=hashlib.sha256(dst.read_bytes()).hexdigest(), source=str(path))
         man["methods"].setdefault(garment, {})[method] = {"file": dst.name}
     for item in a.also:

@@ -60,7 +60,7 @@ def main():
 
             Path(args.pictures).mkdir(parents=True, exist_ok=True)
             save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)),
-                       Path(args.pictures) / f"{args.garment}_seed{seed}.png")
+                       Path(args.pictures) / f"{Path(args.garment).stem}_seed{seed}.png")
     recs = [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
     passed = [not r["report"]["failed"] for r in recs]
     print(f"{args.garment}: {sum(passed)}/{len(recs)} pass ({100 * np.mean(passed):.0f} %), "

@@ -402,3 +402,15 @@ def test_solver_state_steps_in_place(body):
         b.step(sb, sb, col, 1 / 60)
     assert np.array_equal(sa.particle_q.numpy(), sb.particle_q.numpy())
     assert not np.array_equal(sa.particle_q.numpy(), model.particle_q0.numpy())
+
+
+def test_a_renamed_copy_of_a_builtin_keeps_its_material(tmp_path):
+    """A copy of the pants saved under another name is still drafted pants: denim by default, not jersey."""
+    from garmentsim.cloth.materials import get_material
+
+    f = patterns.load("pants").save(tmp_path / "my_jeans.json")
+    copy = patterns.load(f)
+    assert copy.name == "my_jeans"
+    assert get_material(None, copy).name == "denim" == get_material(None, patterns.load("pants")).name
+    assert get_material(None, patterns.load("tshirt")).name == "cotton_jersey"
+    assert GarmentBuilder(patterns.mesh_pattern(copy, 0.06)).material.name == "denim"

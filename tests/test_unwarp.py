@@ -202,6 +202,7 @@ def test_smoke_training_lowers_loss_and_resumes_exactly(tiny_dataset, tmp_path):
     first = full._loss(full._model_for("texture").eval(), "texture", 0)[0]
     assert ck["metrics"]["loss"] < float(first.detach())
     assert ck["config"]["steps"]["texture"] == 30 and ck["stage"] == "texture" and ck["garment"] == "tshirt"
+    assert ck["pattern_hash"] == patterns.load("tshirt").content_hash()  # the draft whose atlas it learned
     assert hist
     # interrupted after ~12 steps, then resumed: the same weights as the uninterrupted run
     part = Trainer(cfg, "tshirt", None, tmp_path / "part", views=views, progress=False)
@@ -227,6 +228,15 @@ def test_smoke_training_lowers_loss_and_resumes_exactly(tiny_dataset, tmp_path):
 
     w = export_weights(full.ckpt_path("finetune"), tmp_path / "w16.pt")
     assert all(v.dtype == torch.float16 for v in torch.load(w, weights_only=False)["model"].values())
+    from unwarp.predict import LearnedPredictor
+
+    assert LearnedPredictor(w).pattern_hash == ck["pattern_hash"]
+    # a checkpoint of another draft of the pattern is not resumed into
+    other = load_checkpoint(full.ckpt_path("texture"))
+    other["pattern_hash"] = "0123456789abcdef"
+    torch.save(other, full.ckpt_path("texture"))
+    with pytest.raises(UnwarpError, match="another draft of the 'tshirt' pattern"):
+        full.run_stage("texture")
     b = full.synth.batch(1, 0)
     rgba = np.concatenate([b.image[0].permute(1, 2, 0).numpy(), b.mask[0].permute(1, 2, 0).numpy()], -1)
     Image.fromarray((rgba * 255).astype(np.uint8)).save(tmp_path / "photo.png")
@@ -342,3 +352,23 @@ def test_default_config_is_the_devices_recipe():
     assert config_by_name(resolve_config_name("default", "cpu")) == config_by_name("cpu")
     with pytest.raises(UnwarpError, match="unknown training config 'nope'"):
         config_by_name("nope")
+
+
+def test_folders_of_another_pattern_draft_are_refused(tiny_dataset, tiny_testset, tmp_path):
+    """A dataset or test set made from another draft of the garment indexes that draft's atlas: refused by name."""
+    import shutil
+
+    from unwarp.data import ViewBank
+    from unwarp.protocol import TestSet
+
+    assert len(ViewBank.from_datasets([tiny_dataset])) > 0 and len(TestSet(tiny_testset)) > 0  # the installed draft
+    for src, what, open_it in ((tiny_dataset, "dataset", lambda p: ViewBank.from_datasets([p])),
+                               (tiny_testset, "test set", TestSet)):
+        dst = tmp_path / what.replace(" ", "_")
+        shutil.copytree(src, dst)
+        meta = json.loads((dst / "meta.json").read_text())
+        assert meta["pattern_hash"] == patterns.load("tshirt").content_hash()
+        meta["pattern_hash"] = "0123456789abcdef"
+        (dst / "meta.json").write_text(json.dumps(meta))
+        with pytest.raises(UnwarpError, match=rf"{dst}: a {what} of another draft of the 'tshirt' pattern"):
+            open_it(dst)

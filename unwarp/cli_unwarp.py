@@ -126,6 +126,13 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
         else:
             raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, unwarper, unet, hybrid, "
                               "NAME=FILE.pt)")
+    import patterns
+
+    installed = patterns.load(garment).content_hash()
+    for m in out:
+        if getattr(m, "pattern_hash", None) not in (None, installed):
+            print(f"note: {m.name} was trained on another draft of the {garment} pattern (pattern hash "
+                  f"{m.pattern_hash}, installed {installed}): its atlas is that draft's", file=sys.stderr)
     return out
 
 

@@ -89,6 +89,31 @@ def crop_to_garment(image: torch.Tensor, mask: torch.Tensor, res: int, *, margin
 
 
 # ------------------------------------------------------------------------------------------------ views
+def check_pattern_hash(folder: str | os.PathLike, meta: dict, what: str, remake: str) -> None:
+    """Refuse a folder made from another draft of its garment's pattern than the one installed.
+
+    Its correspondences index that draft's atlas: read against another draft's atlas, a texel would land on the wrong
+    place (or off its panel) without any error. Folders that record no ``pattern_hash`` (older ones) are not checked.
+
+    Args:
+        folder: The dataset / test set / gap bank folder (for the message). meta: Its ``meta.json``.
+        what: What the folder is, e.g. ``"dataset"``. remake: The command that makes it again.
+    """
+    import patterns
+    from patterns.errors import DeepironError
+
+    want = meta.get("pattern_hash")
+    if want is None:
+        return
+    try:
+        have = patterns.load(meta["garment"]).content_hash()
+    except DeepironError:
+        return  # a garment of a specification file not installed by name: nothing to compare against
+    if have != want:
+        raise UnwarpError(f"folder {folder}: a {what} of another draft of the '{meta['garment']}' pattern (pattern "
+                          f"hash {want}, installed {have}); make it again with `{remake}`")
+
+
 def dataset_rows(path: str | os.PathLike, splits=None) -> list[dict]:
     """The index rows of a dataset folder (``deepiron dataset generate``), optionally of some splits only."""
     from patterns.io_utils import read_jsonl
@@ -189,6 +214,7 @@ class ViewBank:
                 garment = meta["garment"]
             elif meta["garment"] != garment:
                 raise UnwarpError(f"folder {p}: holds garment '{meta['garment']}', the others '{garment}'")
+            check_pattern_hash(p, meta, "dataset", "deepiron dataset generate")
             rows = [r for r in rows if r["pose_id"] not in seen]
             by_shard: dict[str, list[dict]] = {}
             for r in rows:

@@ -134,6 +134,9 @@ def load_gapbank(paths, garment: str) -> dict[tuple[int, int], tuple[np.ndarray,
         meta = json.loads((p / "meta.json").read_text())
         if meta["garment"] != garment:
             raise UnwarpError(f"folder {p}: a gap bank of garment '{meta['garment']}', training '{garment}'")
+        from .data import check_pattern_hash
+
+        check_pattern_hash(p, meta, "gap bank", "deepiron gapbank build")
         if res is not None and meta["res"] != res:
             raise UnwarpError(f"folder {p}: gap banks of texel grids {res} and {meta['res']} cannot be mixed")
         res = meta["res"]

@@ -148,7 +148,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
     cases_file = out / "cases.jsonl"
     done = {c["pose_id"] for c in read_cases(out, check=False)}
     ids = test_pose_ids(n_poses, seed=seed)
-    base_material = get_material(None, pattern.name)
+    base_material = get_material(None, pattern)
     for pose_id in tqdm(ids, desc=f"{pattern.name} reference drapes", disable=None if progress else True):
         if pose_id in done:
             continue
@@ -226,6 +226,9 @@ class TestSet:
             raise UnwarpError(f"folder {self.path}: test set has no finished cases")
         self.meta = json.loads((self.path / "meta.json").read_text())
         self.garment = self.meta["garment"]
+        from .data import check_pattern_hash
+
+        check_pattern_hash(self.path, self.meta, "test set", "deepiron testset build")
         self._refs: dict[int, Reference] = {}
 
     def __len__(self) -> int:

@@ -275,6 +275,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = progress and self.dist.main
         self.atlas = patterns.Atlas(patterns.load(garment))
+        self.pattern_hash = self.atlas.pattern.content_hash()  # the draft whose atlas the weights learn
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != self.atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
@@ -445,6 +446,10 @@ class Trainer:
             ck = load_checkpoint(path, self.device)
             if _config_differs(ck["config"], asdict(self.cfg)) or ck["garment"] != self.garment:
                 raise UnwarpError(f"file {path}: a checkpoint of another config or garment; use another --out")
+            if ck.get("pattern_hash", self.pattern_hash) != self.pattern_hash:
+                raise UnwarpError(f"file {path}: a checkpoint of another draft of the '{self.garment}' pattern "
+                                  f"(pattern hash {ck['pattern_hash']}, installed {self.pattern_hash}); use another "
+                                  "--out")
             if stage == HYBRID and (ck.get("gap") or {}).get("banks") != (self.gap or {}).get("banks"):
                 raise UnwarpError(f"file {path}: a hybrid trained on other projections ({ck.get('gap')}); use "
                                   "another --out")
@@ -501,7 +506,8 @@ class Trainer:
         kind = {"unet": "DirectUNet", HYBRID: "HybridUnwarper"}.get(stage, "TextureUnwarper")
         payload = dict(kind=kind, stage=stage, step=step, fusion_res=self.cfg.atlas_res,
                        total_steps=total, config=asdict(self.cfg), model_config=self.mcfg.to_dict(),
-                       garment=self.garment, atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res,
+                       garment=self.garment, pattern_hash=self.pattern_hash, atlas_res=self.cfg.atlas_res,
+                       image_res=self.cfg.image_res,
                        metrics=metrics, history=history, code_version=code_version(), n_views=self.n_views,
                        device=str(self.device), model=model.state_dict(),
                        optimizer=opt.state_dict() if step < total else None,

@@ -171,7 +171,7 @@ class GarmentBuilder:
                  positions: np.ndarray | None = None):
         self.pattern_mesh = pattern_mesh
         self.body = body
-        self.material = get_material(material, pattern_mesh.pattern.name)
+        self.material = get_material(material, pattern_mesh.pattern)
         self.positions = np.asarray(pattern_mesh.positions_3d if positions is None else positions, np.float64)
         if self.positions.shape != (pattern_mesh.n_vertices, 3):
             raise SimulationError(f"positions must be ({pattern_mesh.n_vertices}, 3), got {self.positions.shape}")

@@ -284,7 +284,7 @@ def _dress_key(pattern, resolution: float, body: Body, job: dict, dev, cfg: SimC
     material, seed, device, protocol settings and the seam-gap limit (the weld refuses seams above it)."""
     from .materials import get_material
 
-    mat = get_material(job.get("material"), pattern.name)
+    mat = get_material(job.get("material"), pattern)
     return (pattern.content_hash(), float(resolution), id(body), repr(sorted(mat.to_dict().items())),
             int(job.get("seed", 0)), str(dev), repr(cfg), float(gap_limit))
 

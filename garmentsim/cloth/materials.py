@@ -48,11 +48,25 @@ MATERIALS = {
 DEFAULT_MATERIAL = {"tshirt": "cotton_jersey", "pants": "denim"}
 
 
-def get_material(m: Material | str | None, garment: str | None = None) -> Material:
+def garment_kind(pattern) -> str:
+    """The built-in garment a pattern is a draft of (``"tshirt"``, ``"pants"``), from its specification's
+    ``properties.deepiron.garment`` (kept when the file is copied, renamed or edited), else its name."""
+    own = (getattr(pattern, "properties", None) or {}).get("deepiron") or {}
+    return str(own.get("garment", pattern.name))
+
+
+def get_material(m: Material | str | None, garment=None) -> Material:
+    """The material ``m`` (a :class:`Material`, a preset name, or None for the garment's default).
+
+    Args:
+        m: Material, preset name or None. garment: A :class:`patterns.Pattern` (its :func:`garment_kind` picks the
+            default: denim for pants, cotton jersey otherwise) or a garment name.
+    """
     if isinstance(m, Material):
         return m
     if m is None:
-        m = DEFAULT_MATERIAL.get(garment or "", "cotton_jersey")
+        kind = garment if isinstance(garment, str) or garment is None else garment_kind(garment)
+        m = DEFAULT_MATERIAL.get(kind or "", "cotton_jersey")
     if m not in MATERIALS:
         raise SimulationError(f"unknown material '{m}' (presets: {', '.join(MATERIALS)})")
     return MATERIALS[m]
