@@ -47,7 +47,8 @@ def main():
         t = time.perf_counter()
         d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
                      config=SimConfig(method=args.method))
-        rec = {"seed": seed, "garment": args.garment, "resolution": args.resolution, "device": args.device,
+        rec = {"seed": seed, "garment": args.garment, "pattern_hash": d.meta["pattern_hash"],
+               "resolution": args.resolution, "device": args.device,
                "method": args.method,
                "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
                "report": d.report.to_dict()}

@@ -414,3 +414,26 @@ def test_a_renamed_copy_of_a_builtin_keeps_its_material(tmp_path):
     assert get_material(None, copy).name == "denim" == get_material(None, patterns.load("pants")).name
     assert get_material(None, patterns.load("tshirt")).name == "cotton_jersey"
     assert GarmentBuilder(patterns.mesh_pattern(copy, 0.06)).material.name == "denim"
+
+
+def test_bending_springs_are_scaled_for_meshes_finer_than_2cm():
+    """A bending spring of fixed stiffness resists a curvature with an energy per area falling as h**4: finer meshes
+    get stiffer springs, the 2 cm mesh is unchanged, coarser meshes keep the 2 cm springs."""
+    from garmentsim.cloth.builder import bend_scale
+
+    assert bend_scale(0.02) == 1.0 and bend_scale(0.03) == 1.0 and bend_scale(0.05) == 1.0
+    assert bend_scale(0.01) == pytest.approx(1 / 16) and bend_scale(0.015) == pytest.approx(0.75**4)
+
+
+def test_fine_pants_dress_closes_its_inseams(body):
+    """At 1 cm, with bending springs as soft as the 2 cm mesh's per spring, the hem corners of the inseams folded
+    over while the seams closed (7-81 mm open in four dresses of four); scaled, every inseam closes."""
+    from garmentsim.cloth.drape import dress_garment
+
+    pat = patterns.load("pants")
+    pm = patterns.mesh_pattern(pat, 0.01)
+    d = dress_garment("pants", body, resolution=0.01, seed=1)
+    legs = [k for k, s in enumerate(pat.stitches) if pat.panels[s.a.panel].edge_length(s.a.edge) > 0.5]
+    assert len(legs) == 4  # both legs' inseams (60 cm onto 59) and the outseams below the hips (68 cm)
+    gaps = d.weld_gaps[np.isin(pm.seam_stitch, legs)]
+    assert gaps.max() < 0.003, f"a leg seam {1000 * gaps.max():.1f} mm open when the weld engaged"

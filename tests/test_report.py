@@ -218,7 +218,7 @@ def test_body_offset_covers_the_edge_sagitta():
     for res in (0.02, 0.03, 0.05):
         pm = patterns.mesh_pattern(patterns.load("tshirt"), res)
         off[res] = body_offset(GarmentBuilder(pm, body).finalize("cpu"))
-    assert off[0.02] == pytest.approx(0.004) and 0.0045 < off[0.03] < 0.0058 and off[0.05] == pytest.approx(0.006)
+    assert off[0.02] == pytest.approx(0.004) and 0.0045 < off[0.03] < 0.006 and off[0.05] == pytest.approx(0.006)
 
 
 def test_seam_junctions_find_corners_that_cannot_lie_flat():
@@ -246,7 +246,9 @@ def test_seam_junctions_find_corners_that_cannot_lie_flat():
     assert len(bad) == 2 and all(j.expected == 180.0 and sorted(j.panels) == ["p0", "p1"] for j in bad)
     shear = np.degrees(np.arctan2(10.0, 30.0))
     assert sorted(j.excess for j in bad) == [pytest.approx(-shear, abs=0.5), pytest.approx(shear, abs=0.5)]
-    # the built-in pants: the waistline's side-seam corners add up to 265 degrees (the torn-edge samples' corners)
-    pants = seam_junctions(patterns.mesh_pattern(patterns.load("pants"), 0.02), min_excess=60.0)
+    # the built-in pants (draft 2): the waistline's side-seam corners add up to 205 degrees at this mesh (draft 1's
+    # added up to 265, where its torn-edge samples tore), and no other corner on an edge is 20 degrees off
+    pants = seam_junctions(patterns.mesh_pattern(patterns.load("pants"), 0.02), min_excess=20.0)
     sides = [j for j in pants if j.expected == 180.0]
-    assert len(sides) == 2 and all(j.total == pytest.approx(265.0, abs=3.0) for j in sides)
+    assert len(sides) == 2 and all(j.total == pytest.approx(205.0, abs=3.0) for j in sides)
+    assert all(sorted(j.panels) in (["back_l", "front_l"], ["back_r", "front_r"]) for j in sides)

@@ -146,7 +146,8 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
     claim_folder(out / "meta.json", meta, version=__version__, what="test set", error=UnwarpError)
     body = Body.default() if body is None else body
     cases_file = out / "cases.jsonl"
-    done = {c["pose_id"] for c in read_cases(out, check=False)}
+    left_file = out / "left_out.jsonl"  # poses whose reference drape failed every try, with what each try failed
+    done = {c["pose_id"] for c in read_cases(out, check=False)} | {r["pose_id"] for r in read_jsonl(left_file)}
     ids = test_pose_ids(n_poses, seed=seed)
     base_material = get_material(None, pattern)
     for pose_id in tqdm(ids, desc=f"{pattern.name} reference drapes", disable=None if progress else True):
@@ -155,14 +156,23 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         rng = np.random.default_rng(pose_seed(seed, pose_id))
         pose = sample_pose(rng, spread=0.5, body=body)  # the same pose the dataset generator samples for this id
         prng = _rng("protocol", seed, pose_id)
+        tries = []
         for attempt in range(4):
             material = perturb_material(base_material, prng)
             drape = simulate(pattern, body, pose, resolution=ref_res, material=material,
                              seed=10_000_019 + pose_id * 7 + attempt, config=sim_config, gates=gates)
             if drape.report.passed:
                 break
-        else:
-            continue  # a pose whose reference drape fails every try is left out (and logged in meta)
+            r = drape.report
+            tries.append(dict(attempt=attempt, failed=r.failed, stretch_max=r.stretch_max, stretch_p999=r.stretch_p999,
+                              seam_gap_at_weld_mm=r.seam_gap_at_weld_mm))
+        else:  # a pose whose reference drape fails every try is left out, and says why
+            with open(left_file, "a") as fh:
+                fh.write(json.dumps(dict(pose_id=pose_id, tries=tries)) + "\n")
+            if progress:
+                tqdm.write(f"{pattern.name}: test pose {pose_id} left out, its reference drape failed "
+                           f"{', '.join(sorted({g for t in tries for g in t['failed']}))} in all {len(tries)} tries")
+            continue
         cam = sample_camera(body, drape.body_vertices, pattern.name, prng, res, int(prng.integers(0, 4)), 4)
         lights = Lights.random(prng, cam)
         corr = render_correspondence(Scene.from_drapes([drape]), cam, lights=lights, supersample=2, ao_rays=4,

@@ -12,6 +12,24 @@ from .materials import Material, get_material
 from .model import BEND, SEAM, STRETCH, ClothModel, constraint_adjacency
 
 SEAM_COMPLIANCE = 1.0e-6  # m/N: seams are nearly rigid once closed
+#: The mesh resolution [m] at which a material's ``bend_stiffness`` holds as given (see :func:`bend_scale`).
+BEND_REFERENCE_RESOLUTION = 0.02
+
+
+def bend_scale(resolution: float) -> float:
+    """Factor on the bending springs' compliance of a mesh of edge length ``resolution`` [m].
+
+    A bending spring joins the two vertices opposite an interior edge; folding the two triangles by an angle
+    ``theta`` shortens it by about ``a * theta**2 / 4`` (``a`` ~ the edge length ``h``), and a curvature ``kappa``
+    folds each hinge by ``kappa * h``, so a spring of fixed stiffness resists a given curvature with an energy per
+    area that falls as ``h**4``: at 1 cm the same material would be 16 times softer in bending than at 2 cm, and
+    the pants' hem corners fold over while their seams close. Finer meshes than the reference get their springs
+    stiffened by ``(reference / h)**4`` (compliance times ``(h / reference)**4``), so they bend as the 2 cm mesh
+    does; the reference mesh is unchanged, bit for bit. Coarser meshes keep the reference stiffness: their
+    triangles cannot fold finer than their own size, which stiffens them already, and softening them by up to
+    ``(h / reference)**4`` (40 times at 5 cm) would let them crumple.
+    """
+    return min(1.0, (float(resolution) / BEND_REFERENCE_RESOLUTION) ** 4)
 
 
 def interior_edges(faces: np.ndarray) -> np.ndarray:
@@ -128,7 +146,7 @@ def _topology(pm, mat: Material) -> dict:
     stretch_c = e_rest**2 / (mat.stretch_stiffness * e_area)
     bend = interior_edges(faces)
     b_rest = np.linalg.norm(rest[bend[:, 2]] - rest[bend[:, 3]], axis=1)
-    bend_c = np.full(len(bend), 1.0 / mat.bend_stiffness)
+    bend_c = np.full(len(bend), bend_scale(pm.resolution) / mat.bend_stiffness)
     seams = pm.seam_pairs.astype(np.int64)
     ci = np.concatenate([edges[:, 0], bend[:, 2], seams[:, 0]])
     cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])

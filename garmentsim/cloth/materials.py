@@ -17,8 +17,9 @@ class Material:
         stretch_stiffness: In-plane (stretch and shear) stiffness of the sheet [N/m]; each mesh edge is a spring of
             ``k_e = stretch_stiffness * A_e / L_e^2`` [N/m] (``A_e``: the rest area it stands for, a third of each
             triangle beside it; ``L_e``: its rest length), solved as the XPBD compliance ``1 / k_e`` [m/N].
-        bend_stiffness: Stiffness of the bending springs [N/m]: one spring across every interior edge, between the
-            two vertices opposite it, resisting the fold of the two triangles.
+        bend_stiffness: Stiffness of the bending springs [N/m] of a 2 cm mesh: one spring across every interior
+            edge, between the two vertices opposite it, resisting the fold of the two triangles; finer meshes get
+            stiffer springs so that they bend alike (:func:`garmentsim.cloth.builder.bend_scale`).
         friction: Coulomb friction coefficient against the body.
         damping: Velocity damping rate [1/s].
         thickness: Collision offset between cloth layers, and the least offset from the body [m] (a coarse mesh

@@ -84,11 +84,11 @@ def tshirt() -> Pattern:
         edges=[
             ("hem", None, [], "hem"),
             ("side_l", None, [], None),
-            ("armhole_l", "quadratic", [(18.6, 34.0)], None),
+            ("armhole_l", "cubic", [(19.0, 28.5), (18.5, 33.0)], None),
             ("shoulder_l", None, [], None),
             ("neck", "cubic", [(7.5, 43.0), (-7.5, 43.0)], "neckline"),
             ("shoulder_r", None, [], None),
-            ("armhole_r", "quadratic", [(-18.6, 34.0)], None),
+            ("armhole_r", "cubic", [(-18.5, 33.0), (-19.0, 28.5)], None),
             ("side_r", None, [], None),
         ],
     )
@@ -99,7 +99,7 @@ def tshirt() -> Pattern:
     sleeve = Draft(
         pts=[(0, 0), (-16.0, -10.0), (-15.0, -17.5), (0, -19.0)],
         edges=[
-            ("cap", "cubic", [(-7.5, 0.0), (-15.5, -5.0)], None),
+            ("cap", "cubic", [(-7.5, 0.0), (-10.06, -9.2)], None),
             ("underarm", None, [], None),
             ("hem", None, [], "hem"),
             ("top", None, [], None),
@@ -152,7 +152,7 @@ def pants() -> Pattern:
             ("inseam", "quadratic", [(-1.5, -55.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
-            ("hip", "quadratic", [(24.0, -7.0)], None),
+            ("hip", "cubic", [(23.6, -9.0), (18.5, -5.0)], None),
             ("waist", None, [], "waistband"),
             ("crotch", "cubic", [(0.0, -16.0), (-1.5, -25.5)], None),
         ],
@@ -163,7 +163,7 @@ def pants() -> Pattern:
             ("inseam", "quadratic", [(-5.0, -56.0)], None),
             ("hem", None, [], "hem"),
             ("outseam", None, [], None),
-            ("hip", "quadratic", [(25.0, -7.0)], None),
+            ("hip", "cubic", [(24.6, -9.0), (17.7, -4.94)], None),
             ("waist", None, [], "waistband"),
             ("crotch", "cubic", [(0.0, -15.0), (-3.0, -27.0)], None),
         ],

@@ -1,0 +1,70 @@
+"""Figure: the same seeded poses draped on two drafts of each built-in garment, coloured by edge strain.
+
+Each cloth vertex is coloured by the largest strain of its edges (0 % dark, 40 % and above, the torn-edge limit,
+bright), so a torn corner shows as a bright spot; each tile's label gives the draft, the seed, the worst edge and
+the gates it fails.
+
+    git show 406c116:patterns/library/pants.json > /tmp/draft1/pants.json   # (and tshirt.json)
+    python benchmarks/draft_compare.py --old /tmp/draft1 --seeds 0,4 --out docs/images/sweeps/draft_compare.png
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+
+def vertex_strain(drape) -> np.ndarray:
+    """(V,) largest strain of each vertex's edges (length over rest length, minus 1) of a drape."""
+    f = drape.faces
+    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    flat = drape.pattern_mesh.rest_2d  # (V, 2) the flat pattern [m]
+    rest = np.linalg.norm(flat[e[:, 0]] - flat[e[:, 1]], axis=1)
+    s = np.linalg.norm(drape.vertices[e[:, 0]] - drape.vertices[e[:, 1]], axis=1) / rest - 1.0
+    out = np.zeros(len(drape.vertices))
+    np.maximum.at(out, e[:, 0], s)
+    np.maximum.at(out, e[:, 1], s)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--old", required=True, help="folder with the earlier drafts' tshirt.json and pants.json")
+    ap.add_argument("--garments", default="tshirt,pants")
+    ap.add_argument("--seeds", default="0,4")
+    ap.add_argument("--view", default="front")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    wp.config.log_level = wp.LOG_ERROR
+    from garmentsim import Body, sample_pose, simulate
+    from garmentsim.viz import BODY_COLOR, grid, render_views, save_image
+
+    body = Body.default()
+    tiles, labels = [], []
+    for g in args.garments.split(","):
+        for seed in map(int, args.seeds.split(",")):
+            pose = sample_pose(np.random.default_rng(seed), spread=0.5, body=body)
+            for draft, spec in (("draft 1", Path(args.old) / f"{g}.json"), ("draft 2", g)):
+                d = simulate(str(spec), body, pose, seed=seed)
+                s = vertex_strain(d)
+                z = d.vertices[:, 2]
+                tiles.append(render_views(
+                    [dict(vertices=d.body_vertices, faces=d.body_faces, color=BODY_COLOR),
+                     dict(vertices=d.vertices, faces=d.faces, scalars=np.clip(s, 0, 0.4), cmap="inferno",
+                          clim=(0, 0.4), show_scalar_bar=False)],
+                    views=(args.view,), size=(300, 420),
+                    target=(0.0, float(d.vertices[:, 1].mean()), float(0.5 * (z.min() + z.max()))),
+                    distance=1.9 * float(max(z.max() - z.min(), 0.6)) + 0.8))
+                r = d.report
+                labels.append(f"{g} {draft}, seed {seed}\nworst edge {100 * r.stretch_max:.0f} %, "
+                              f"p99.9 {100 * r.stretch_p999:.0f} %\n" + (", ".join(r.failed) or "passes"))
+                print(labels[-1].replace("\n", "; "), flush=True)
+    save_image(grid(tiles, cols=4, labels=labels), args.out)
+    print("wrote", args.out)
+
+
+if __name__ == "__main__":
+    main()
