@@ -226,8 +226,10 @@ def _simulate_default_protocol(device):
     # the whole protocol (dress, pose, settle, report) on the device, with the default SimConfig: the dress phase
     # stops between its 1 s minimum and 3 s cap (60-180 frames), and before the cap only once it is static; on a
     # GPU machine the _cuda_0 variant runs the whole drape with graph capture
-    d = simulate("tshirt", Body.default(), "walk", resolution=0.05, device=device)
-    r = d.report  # a 5 cm mesh is too coarse for the strain gates in "walk": they are not this test's subject
+    # 4 cm: at 5 cm the Jacobi sweeps (CUDA) leave draft 2's right sleeve top seam 12 mm open (draft 1's closed;
+    # 4 and 3 cm close it, 1.0 mm); a mesh this coarse is too coarse for the strain gates in "walk" either way
+    d = simulate("tshirt", Body.default(), "walk", resolution=0.04, device=device)
+    r = d.report
     assert r.finite and r.penetration_max_mm < 10.0 and r.seam_gap_max_mm < 3.0, r.summary()
     assert 60 <= r.frames["dress"] <= 180
     assert r.static["dress"] or r.frames["dress"] == 180

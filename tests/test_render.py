@@ -237,21 +237,21 @@ def test_dataset_interrupted_shard_write_resumes(body, tmp_path, monkeypatch):
     ref = tmp_path / "ref"
     generate("tshirt", ref, **kw)
     out = tmp_path / "ds"
-    real = np.savez_compressed
+    real = dataset._write_bytes
     calls = {"n": 0}
 
-    def dies_on_second(path, **arrays):
+    def dies_on_second(path, data):
         calls["n"] += 1
         if calls["n"] == 2:
             with open(path, "wb") as fh:
-                fh.write(b"PK\x03\x04 half a shard")
+                fh.write(data[: len(data) // 2])  # half a shard
             raise OSError("disk full")
-        real(path, **arrays)
+        real(path, data)
 
-    monkeypatch.setattr(dataset.np, "savez_compressed", dies_on_second)
+    monkeypatch.setattr(dataset, "_write_bytes", dies_on_second)
     with pytest.raises(OSError, match="disk full"):
         generate("tshirt", out, **kw)
-    monkeypatch.setattr(dataset.np, "savez_compressed", real)
+    monkeypatch.setattr(dataset, "_write_bytes", real)
     names = {p.name for p in (out / "shards").iterdir()}
     rows = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
     assert {r["shard"] for r in rows} <= names and not any(n.startswith(".") for n in names)  # no temp left

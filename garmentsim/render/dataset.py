@@ -16,6 +16,7 @@ appear in training: ``split = train | val | test`` from a hash of the pose id (8
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import time
@@ -221,13 +222,22 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         n_samples = n_failed = n_new = 0
         bar = tqdm(total=len(todo), desc=f"{pattern.name} poses", disable=None if progress else True, unit="pose")
 
-        # shards are compressed and written by one background thread (zlib releases the GIL), in order, while the next
-        # poses simulate; a shard's rows are indexed only once its file is in place
+        # shards are compressed in background threads, several at once (zlib releases the GIL; one thread was the
+        # critical path on a GPU, 2.2 s a shard), and written and indexed by one more thread in order while the next
+        # poses simulate, so the shards and the index rows keep their order whatever the timing; a shard's rows
+        # are indexed only once its file is in place
+        compressor = ThreadPoolExecutor(max_workers=max(1, min(4, (os.cpu_count() or 2) - 1)))
         writer = ThreadPoolExecutor(max_workers=1)
         pending: list = []
 
-        def write_shard(name: str, arrays: dict, rows: list[dict]) -> None:
-            atomic_write(out / "shards" / name, lambda tmp: np.savez_compressed(tmp, **arrays))
+        def compress(arrays: dict) -> bytes:
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **arrays)
+            return buf.getvalue()
+
+        def write_shard(name: str, packed, rows: list[dict]) -> None:
+            data = packed.result()
+            atomic_write(out / "shards" / name, lambda tmp: _write_bytes(tmp, data))
             _append_jsonl(index_file, rows)
 
         def flush():
@@ -235,6 +245,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             for f in pending:  # a failed write stops the job at the next shard, not at its end
                 if f.done() and f.exception() is not None:
                     writer.shutdown(wait=True)
+                    compressor.shutdown(wait=True)
                     raise f.exception()
             if not buf:
                 return
@@ -243,7 +254,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             for k in buf[0][0]:
                 arrays[k] = np.stack([a[k] for a, _ in buf])
             rows = [dict(row, shard=name, row=row_i) for row_i, (_, row) in enumerate(buf)]
-            pending.append(writer.submit(write_shard, name, arrays, rows))
+            pending.append(writer.submit(write_shard, name, compressor.submit(compress, arrays), rows))
             next_shard += 1
             buf = []
 
@@ -313,11 +324,18 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     if stop_after is None or n_new < stop_after:
         flush()
     writer.shutdown(wait=True)
+    compressor.shutdown(wait=True)
     for f in pending:
         f.result()  # a failed write raises here
     bar.close()
     return GenerateSummary(poses_done=n_new - n_failed, poses_skipped=len(mine) - len(todo), samples=n_samples,
                            failed=n_failed, seconds=time.perf_counter() - t0)
+
+
+def _write_bytes(path, data: bytes) -> None:
+    """Write a compressed shard's bytes to ``path`` (the temp file :func:`atomic_write` renames into place)."""
+    with open(path, "wb") as fh:
+        fh.write(data)
 
 
 def _sample_poses(ids: list[int], body, spread: float, seed: int):
