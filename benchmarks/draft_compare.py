@@ -1,8 +1,8 @@
 """Figure: the same seeded poses draped on two drafts of each built-in garment, coloured by edge strain.
 
-Each cloth vertex is coloured by the largest strain of its edges (0 % dark, 40 % and above, the torn-edge limit,
-bright), so a torn corner shows as a bright spot; each tile's label gives the draft, the seed, the worst edge and
-the gates it fails.
+Each cloth vertex is coloured by the largest strain of its edges (turbo: 0 % blue, 20 % green-yellow, 40 % and
+above, the torn-edge limit, dark red), so a torn corner shows as a red spot; each tile's label gives the draft, the
+seed, the worst edge and the gates it fails.
 
     git show 406c116:patterns/library/pants.json > /tmp/draft1/pants.json   # (and tshirt.json)
     python benchmarks/draft_compare.py --old /tmp/draft1 --seeds 0,4 --out docs/images/sweeps/draft_compare.png
@@ -35,7 +35,7 @@ def main():
     ap.add_argument("--old", required=True, help="folder with the earlier drafts' tshirt.json and pants.json")
     ap.add_argument("--garments", default="tshirt,pants")
     ap.add_argument("--seeds", default="0,4")
-    ap.add_argument("--view", default="front")
+    ap.add_argument("--views", default="front,side")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     wp.config.log_level = wp.LOG_ERROR
@@ -53,16 +53,16 @@ def main():
                 z = d.vertices[:, 2]
                 tiles.append(render_views(
                     [dict(vertices=d.body_vertices, faces=d.body_faces, color=BODY_COLOR),
-                     dict(vertices=d.vertices, faces=d.faces, scalars=np.clip(s, 0, 0.4), cmap="inferno",
+                     dict(vertices=d.vertices, faces=d.faces, scalars=np.clip(s, 0, 0.4), cmap="turbo",
                           clim=(0, 0.4), show_scalar_bar=False)],
-                    views=(args.view,), size=(300, 420),
+                    views=tuple(args.views.split(",")), size=(260, 400),
                     target=(0.0, float(d.vertices[:, 1].mean()), float(0.5 * (z.min() + z.max()))),
                     distance=1.9 * float(max(z.max() - z.min(), 0.6)) + 0.8))
                 r = d.report
                 labels.append(f"{g} {draft}, seed {seed}\nworst edge {100 * r.stretch_max:.0f} %, "
                               f"p99.9 {100 * r.stretch_p999:.0f} %\n" + (", ".join(r.failed) or "passes"))
                 print(labels[-1].replace("\n", "; "), flush=True)
-    save_image(grid(tiles, cols=4, labels=labels), args.out)
+    save_image(grid(tiles, cols=2, labels=labels), args.out)
     print("wrote", args.out)
 
 
