@@ -372,3 +372,26 @@ def test_folders_of_another_pattern_draft_are_refused(tiny_dataset, tiny_testset
         (dst / "meta.json").write_text(json.dumps(meta))
         with pytest.raises(UnwarpError, match=rf"{dst}: a {what} of another draft of the 'tshirt' pattern"):
             open_it(dst)
+
+
+def test_testset_build_records_left_out_poses_and_does_not_retry_them(tmp_path, monkeypatch):
+    """A pose whose reference drape fails every try is written to left_out.jsonl with what each try failed; a resumed
+    build does not simulate it again, and a test set with no finished case is refused by name."""
+    import garmentsim
+    from unwarp.protocol import TestSet, build_testset
+
+    never = dict(coarse_gates(), torn_edge=("stretch_max", 0.0))  # every drape has an edge stretched a little
+    out = tmp_path / "ts"
+    build_testset("tshirt", out, n_poses=1, res=32, reference_resolution=0.05, progress=False, gates=never)
+    rows = [json.loads(x) for x in (out / "left_out.jsonl").read_text().splitlines()]
+    assert len(rows) == 1 and len(rows[0]["tries"]) == 4
+    assert all("torn_edge" in t["failed"] and t["stretch_max"] > 0.0 for t in rows[0]["tries"])
+    assert not (out / "cases.jsonl").exists() or not (out / "cases.jsonl").read_text().strip()
+
+    def no_simulation(*a, **k):
+        raise AssertionError("a left-out pose was simulated again")
+
+    monkeypatch.setattr(garmentsim, "simulate", no_simulation)  # build_testset imports it from garmentsim
+    build_testset("tshirt", out, n_poses=1, res=32, reference_resolution=0.05, progress=False, gates=never)
+    with pytest.raises(UnwarpError, match="no finished cases"):
+        TestSet(out)

@@ -38,8 +38,9 @@ class LearnedPredictor:
         self.meta = {k: v for k, v in ck.items() if k not in ("model", "optimizer", "scheduler", "history")}
         self.garment = ck["garment"]
         # the pattern draft it was trained on: the file's own record, else the manifest's for a shipped file
-        self.pattern_hash = ck.get("pattern_hash") or shipped_manifest().get("files", {}).get(
-            Path(path).name if Path(path).resolve().parent == WEIGHTS_DIR.resolve() else None, {}).get("pattern_hash")
+        self.pattern_hash = ck.get("pattern_hash")
+        if self.pattern_hash is None and Path(path).resolve().parent == WEIGHTS_DIR.resolve():
+            self.pattern_hash = shipped_manifest().get("files", {}).get(Path(path).name, {}).get("pattern_hash")
         self.kind = ck["kind"]
         cfg = UnwarperConfig.from_dict(ck["model_config"])
         if self.kind == "HybridUnwarper":
