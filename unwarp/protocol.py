@@ -3,7 +3,8 @@
 In a real photo the folds come from the real cloth and the pose from an estimate. So a test image is never rendered
 from the drape a method is given:
 
-* **reference drapes**: each test-split pose simulated at a finer mesh (1 cm) with a perturbed material (stretch and
+* **reference drapes**: each test-split pose simulated at a finer mesh (1.5 cm: 1.8x the vertices of the 2 cm mesh a
+  method drapes; see ``REFERENCE_RESOLUTION_NOTE``) with a perturbed material (stretch and
   bend stiffness x [0.5, 2], density +-30 %, friction +-50 %) and another seed; the test view is rendered from it;
 * **what a method gets** (:class:`TestInput`): the image, its garment mask, the garment, the **known pose** = true
   pose + N(0, 3 deg) on every joint angle, and the **known camera** = true camera + 1 cm / 1 deg noise. A method that
@@ -33,8 +34,13 @@ from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
 
+#: Why the references are 1.5 cm and not 1 cm: at 1 cm the patterns' seam junctions (the T-shirt's sleeve-cap top,
+#: the pants' crotch point) tear a corner edge above the ``torn_edge`` gate in most test poses, and the inseams of
+#: the 1 cm pants do not always close while dressing (docs/drape.md); at 1.5 cm the references pass the gates.
+REFERENCE_RESOLUTION_NOTE = "1 cm references fail the drape gates at the seam junctions; 1.5 cm pass"
+
 PROTOCOL = {
-    "reference_resolution": 0.01,  # m
+    "reference_resolution": 0.015,  # m (see REFERENCE_RESOLUTION_NOTE)
     "stiffness_factor": (0.5, 2.0),  # stretch and bend stiffness, log-uniform
     "density_factor": (0.7, 1.3),
     "friction_factor": (0.5, 1.5),
@@ -123,7 +129,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         garment: ``"tshirt"`` or ``"pants"`` (or a specification file).
         out: Test-set folder.
         n_poses: Test poses. seed: Dataset seed (poses and their split). res: Test image size (default 256).
-        reference_resolution: Reference mesh edge [m] (default 1 cm; tests use coarser ones).
+        reference_resolution: Reference mesh edge [m] (default 1.5 cm; tests use coarser ones).
         gates: The drape gates a reference drape must pass (default ``garmentsim.cloth.GATES``).
     """
     from tqdm.auto import tqdm

@@ -307,7 +307,9 @@ class _Sample:
         self.pm, placed = _placed_mesh(self.pattern, resolution, body)
         rng = np.random.default_rng(self.seed)
         self.positions = placed + rng.normal(scale=1e-4, size=placed.shape)
-        self.model = GarmentBuilder(self.pm, body, material=job.get("material"), positions=self.positions).finalize(dev)
+        # built on the host: the batch concatenates every sample's arrays there and uploads them once
+        self.model = GarmentBuilder(self.pm, body, material=job.get("material"),
+                                    positions=self.positions).finalize("cpu")
         self.seam = self.model.seam_pairs_np
         self.report = DrapeReport()
         self.weld_gaps = None

@@ -250,7 +250,7 @@ def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray
     from ..body.body import PART_NAMES
 
     gates = GATES if gates is None else gates
-    dev = model.device
+    dev = body_mesh.device  # the model may live elsewhere (a batch builds its samples' models on the host)
     rep = DrapeReport()
     rep.finite = bool(np.all(np.isfinite(q)))
     rep.edge_count = int(len(model.edges))
@@ -278,9 +278,9 @@ def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray
     wp.launch(K.count_segment_hits, dim=len(e), inputs=[qa, edges, body_mesh.id, none], outputs=[hits], device=dev)
     outside = sd_np > 0.0
     rep.body_crossing_edges = int((hits.numpy().astype(bool) & outside[e[:, 0]] & outside[e[:, 1]]).sum())
-    cloth = wp.Mesh(points=qa, indices=wp.array(model.faces.astype(np.int32).ravel(), dtype=wp.int32, device=dev))
-    wp.launch(K.count_segment_hits, dim=len(e), inputs=[qa, edges, cloth.id, model.tri_indices],
-              outputs=[hits], device=dev)
+    tri = wp.array(model.faces.astype(np.int32), dtype=wp.int32, device=dev)
+    cloth = wp.Mesh(points=qa, indices=tri.flatten())
+    wp.launch(K.count_segment_hits, dim=len(e), inputs=[qa, edges, cloth.id, tri], outputs=[hits], device=dev)
     rep.self_intersections = int(hits.numpy().sum())
     k = max(rep.edge_count, 1) / 1000.0
     rep.body_crossing_per_kedge = rep.body_crossing_edges / k
