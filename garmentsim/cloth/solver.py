@@ -165,14 +165,24 @@ def body_offset(model: ClothModel, sample: int = 0) -> float:
     bows through it when its sagitta is larger (a 3.4 cm edge: 4.1 mm); the report counts such edges as body
     crossings. Beyond 1.5 x (edges over ~4 cm) a larger offset would make the garment a size too small. In a
     batched model, of sample ``sample`` (its own material and edges)."""
+    return body_offsets(model)[sample]
+
+
+def body_offsets(model: ClothModel) -> list[float]:
+    """:func:`body_offset` of every sample of ``model``, in one pass over its edges (a batch of N samples would
+    otherwise scan all of them N times)."""
     mats = model.sample_materials or [model.material]
-    t = float(mats[sample].thickness)
-    rest = model.edge_rest
-    if model.sample_count > 1:
-        a, b = model.sample_particles[sample], model.sample_particles[sample + 1]
-        rest = rest[(model.edges[:, 0] >= a) & (model.edges[:, 0] < b)]
-    long_edge = float(np.percentile(rest, 99)) if len(rest) else 0.0
-    return min(max(t, 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS)), 1.5 * t)
+    n = model.sample_count
+    edge_sample = np.searchsorted(np.asarray(model.sample_particles), model.edges[:, 0], side="right") - 1
+    order = np.argsort(edge_sample, kind="stable")
+    bounds = np.searchsorted(edge_sample[order], np.arange(n + 1))
+    out = []
+    for s in range(n):
+        t = float(mats[s].thickness)
+        rest = model.edge_rest[order[bounds[s]:bounds[s + 1]]]
+        long_edge = float(np.percentile(rest, 99)) if len(rest) else 0.0
+        out.append(min(max(t, 1.25 * long_edge**2 / (8.0 * LIMB_RADIUS)), 1.5 * t))
+    return out
 
 
 class ClothSolver:
@@ -228,8 +238,8 @@ class ClothSolver:
         self.model = model
         n_samples = model.sample_count
         #: per sample, the distance [m] particles keep from the body
-        self.body_offsets = [float(body_offset(model, s) if body_thickness is None else body_thickness)
-                             for s in range(n_samples)]
+        self.body_offsets = (body_offsets(model) if body_thickness is None
+                             else [float(body_thickness)] * n_samples)
         self.body_thickness = self.body_offsets[0]
         dev = model.device
         if method == "auto":
