@@ -122,6 +122,14 @@ def test_protocol_never_hands_the_reference_drape(tiny_testset):
     assert ts.cases[0]["material"]["name"].endswith("~perturbed")
 
 
+def test_protocol_references_are_finer_than_what_a_method_drapes():
+    # the reality gap of the mesh: the default reference drape is finer than the pipeline's default drape
+    from garmentsim.cloth.drape import DEFAULT_RESOLUTION
+    from unwarp.protocol import PROTOCOL
+
+    assert PROTOCOL["reference_resolution"] < DEFAULT_RESOLUTION
+
+
 def test_eval_cli_writes_every_file(tiny_testset, tmp_path):
     from PIL import Image
 

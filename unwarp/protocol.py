@@ -4,8 +4,9 @@ In a real photo the folds come from the real cloth and the pose from an estimate
 from the drape a method is given:
 
 * **reference drapes**: each test-split pose simulated at a finer mesh (1.5 cm: 1.8x the vertices of the 2 cm mesh a
-  method drapes; see ``REFERENCE_RESOLUTION_NOTE``) with a perturbed material (stretch and
-  bend stiffness x [0.5, 2], density +-30 %, friction +-50 %) and another seed; the test view is rendered from it;
+  method drapes; 1 cm drapes tear at the seam junctions of the current patterns, docs/drape.md) with a perturbed
+  material (stretch and bend stiffness x [0.5, 2], density +-30 %, friction +-50 %) and another seed; the test view
+  is rendered from it;
 * **what a method gets** (:class:`TestInput`): the image, its garment mask, the garment, the **known pose** = true
   pose + N(0, 3 deg) on every joint angle, and the **known camera** = true camera + 1 cm / 1 deg noise. A method that
   uses geometry simulates its own drape from the known pose with the pipeline's defaults.
@@ -34,13 +35,10 @@ from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
 
-#: Why the references are 1.5 cm and not 1 cm: at 1 cm the patterns' seam junctions (the T-shirt's sleeve-cap top,
-#: the pants' crotch point) tear a corner edge above the ``torn_edge`` gate in most test poses, and the inseams of
-#: the 1 cm pants do not always close while dressing (docs/drape.md); at 1.5 cm the references pass the gates.
-REFERENCE_RESOLUTION_NOTE = "1 cm references fail the drape gates at the seam junctions; 1.5 cm pass"
-
 PROTOCOL = {
-    "reference_resolution": 0.015,  # m (see REFERENCE_RESOLUTION_NOTE)
+    # m; not 1 cm: there the patterns' seam junctions (the T-shirt's sleeve-cap top, the pants' crotch point) tear a
+    # corner edge above the torn_edge gate in most test poses, and the 1 cm pants' inseams do not always close
+    "reference_resolution": 0.015,
     "stiffness_factor": (0.5, 2.0),  # stretch and bend stiffness, log-uniform
     "density_factor": (0.7, 1.3),
     "friction_factor": (0.5, 1.5),
