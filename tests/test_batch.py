@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import warp as wp
 
 import patterns
 from garmentsim import SimulationError
@@ -266,3 +267,50 @@ def test_dataset_poses_from_worker_processes(tmp_path, body, monkeypatch):
     for r in rows[0] + rows[1]:
         r["report"].pop("wall_time_s")
     assert rows[0] == rows[1] and len(rows[0]) > 0
+
+
+@wp.kernel
+def _closest_body_points(ids: wp.array2d(dtype=wp.uint64), group: int, q: wp.array2d(dtype=wp.vec3),
+                         out: wp.array2d(dtype=wp.vec3)):
+    s, k = wp.tid()
+    hit = wp.mesh_query_point_no_sign(ids[s, group], q[s, k], 2.0)
+    if hit.result:
+        out[s, k] = wp.mesh_eval_position(ids[s, group], hit.face, hit.u, hit.v)
+
+
+def _closest(col: BodyCollider, probes: np.ndarray, device: str) -> np.ndarray:
+    q = wp.array(probes, dtype=wp.vec3, device=device)
+    out = wp.zeros(q.shape, dtype=wp.vec3, device=device)
+    for g in range(len(col.group_names)):
+        wp.launch(_closest_body_points, dim=q.shape, inputs=[col.mesh_ids, g, q], outputs=[out], device=device)
+    return out.numpy()
+
+
+def _collider_follows_the_bodies(device):
+    """A batch's bodies moved in one pass (on CUDA: every sample's refits as one captured graph, replayed frame after
+    frame) give each sample the closest body points of a collider built on the moved bodies."""
+    from garmentsim import sample_pose
+
+    body = Body.default()
+    groups = [(), ("arm.R",), ("arm.L",)]
+    n = 5  # a frame that moves one of five takes the per-sample refits, one that moves all the batched one
+    rng = np.random.default_rng(0)
+    posed = [body.pose(sample_pose(rng, spread=0.5, body=body)).astype(np.float32) for _ in range(n)]
+    probes = np.stack([body.rest_vertices[rng.choice(body.n_vertices, 16)] + rng.normal(scale=0.02, size=(16, 3))
+                       for _ in range(n)]).astype(np.float32)
+    col = BodyCollider([body] * n, groups, device)
+    frames = [posed, [body.rest_vertices.astype(np.float32)] * n, posed[::-1]]
+    for f, verts in enumerate(frames):
+        moved = range(n) if f != 1 else [2]  # every sample (the batched refit), then one (its own refit)
+        for s in moved:
+            col.target(s).assign(verts[s])
+        col.update(substeps=10)
+        expect = [verts[s] if s in moved else (frames[f - 1][s] if f else body.rest_vertices) for s in range(n)]
+        frames[f] = expect
+        fresh = BodyCollider([body] * n, groups, device, vertices=list(expect))
+        got, want = _closest(col, probes, device), _closest(fresh, probes, device)
+        assert np.abs(got - want).max() < 1e-6, f"frame {f}"
+        assert np.abs(col.points.numpy() - np.concatenate(expect)).max() == 0.0
+
+
+add_device_tests(globals(), _collider_follows_the_bodies, "test_collider_follows_the_bodies")

@@ -11,6 +11,37 @@ from ..errors import SimulationError
 from . import kernels as K
 from .model import ClothModel, ClothState
 
+#: CUDA streams a batch's mesh refits are spread over (:func:`capture_refits`)
+REFIT_STREAMS = 16
+
+
+def capture_refits(meshes: list, device):
+    """A CUDA graph that refits every ``wp.Mesh`` of ``meshes`` (over points that stay where they are) on replay.
+
+    A refit is a chain of small launches that leaves the GPU mostly idle (~50 us for a body mesh, one at a time); the
+    graph forks them over :data:`REFIT_STREAMS` streams, so independent meshes refit side by side (128 samples' 384
+    body meshes: 2.5 ms a frame against 24.7 one by one on an H100, ``benchmarks/bench_collider.py``). A refit
+    recomputes each mesh's bounds from its points whatever the stream, so queries give the same results."""
+    device = wp.get_device(device)
+    streams = _STREAMS.setdefault(device.ordinal, [])
+    while len(streams) < min(REFIT_STREAMS, len(meshes)):
+        streams.append(wp.Stream(device))
+    streams = streams[:min(REFIT_STREAMS, len(meshes))]
+    with wp.ScopedCapture(device=device) as cap:
+        main = wp.get_stream(device)
+        start = main.record_event()
+        for st in streams:
+            st.wait_event(start)
+        for k, m in enumerate(meshes):
+            with wp.ScopedStream(streams[k % len(streams)], sync_enter=False, sync_exit=False):
+                m.refit()
+        for st in streams:
+            main.wait_stream(st)
+    return cap.graph
+
+
+_STREAMS: dict[int, list] = {}  # CUDA ordinal -> the streams of capture_refits, made once
+
 
 class BodyCollider:
     """The bodies of one or more samples as moving collision objects: per sample, one ``wp.Mesh`` per collision
@@ -47,6 +78,7 @@ class BodyCollider:
         self.disp = wp.zeros_like(self.points)
         self._next = wp.clone(self.points)  # where each body goes next (== points for the bodies that stay)
         self._moved: set[int] = set()
+        self._refit_graph = None  # CUDA: every collision mesh's refit, captured once (:meth:`refit_all`)
         self.group_names = list(group_names)
         self.meshes = []
         for s, body in enumerate(self.bodies):
@@ -129,19 +161,41 @@ class BodyCollider:
 
     def update(self, substeps: int = 1) -> None:
         """Move every body to its :meth:`target` in one pass: the per-substep displacement of all of them (0 for
-        the bodies that did not move), then a refit of the meshes of those that did."""
+        the bodies that did not move), then a refit of the meshes of those that did (on CUDA, when a quarter of the
+        samples or more moved: every sample's, as one captured graph, :meth:`refit_all`)."""
         if not self._moved:
             return
         wp.launch(K.sub_points, dim=len(self.points), inputs=[self._next, self.points, 1.0 / max(substeps, 1)],
                   outputs=[self.disp], device=self.device)
         wp.copy(self.points, self._next)
+        if self._refit_all_pays():
+            self.refit_all()
+        else:
+            for s in sorted(self._moved):
+                for m in self.meshes[s]:
+                    m.refit()
         for s in sorted(self._moved):
-            for m in self.meshes[s]:
-                m.refit()
             full = self._full.get(s)
             if full is not None:
                 full.refit()
         self._moved.clear()
+
+    def _refit_all_pays(self) -> bool:
+        # each refit costs the host ~40 us of native calls and three launches; a CUDA graph of every sample's refits
+        # costs one launch, and refitting a body that did not move recomputes the same bounds (the same queries)
+        return self.device.is_cuda and self.sample_count > 1 and 4 * len(self._moved) >= self.sample_count
+
+    def refit_all(self) -> None:
+        """Refit the collision meshes of every sample (not the report meshes of :meth:`full_mesh`); on CUDA one
+        captured graph of all of them (captured on the first call), replayed."""
+        if not self.device.is_cuda:
+            for row in self.meshes:
+                for m in row:
+                    m.refit()
+            return
+        if self._refit_graph is None:
+            self._refit_graph = capture_refits([m for row in self.meshes for m in row], self.device)
+        wp.capture_launch(self._refit_graph)
 
     def hold_still(self, sample: int | None = None) -> None:
         """The body (of ``sample``, or every body) stops moving: its per-substep displacement becomes 0."""
@@ -311,6 +365,7 @@ class ClothSolver:
                              for idx in self._cloth_indices]
         self.cloth_mesh_ids = wp.array([m.id for m in self.cloth_meshes], dtype=wp.uint64, device=dev)
         self.use_graph = use_graph
+        self._cloth_refit = None  # CUDA, several samples: every cloth BVH's refit in one graph (capture_refits)
 
     # ------------------------------------------------------------------ controls
     def _rows(self, sample: int | None):
@@ -328,6 +383,7 @@ class ClothSolver:
             self.cloth_meshes[s] = wp.Mesh(points=self.x, indices=self._cloth_indices[s],
                                            bvh_constructor="lbvh" if self.device.is_cuda else None)
         self.cloth_mesh_ids.assign(np.array([m.id for m in self.cloth_meshes], dtype=np.uint64))
+        self._cloth_refit = None
 
     def _set(self, index: int, value: float, sample: int | None = None) -> None:
         value = np.float32(value)
@@ -403,9 +459,14 @@ class ClothSolver:
         if self._ctrl_dirty:
             self.ctrl.assign(self._ctrl_np)
             self._ctrl_dirty = False
-        if self.self_collision:  # the cloth BVHs on the frame's start positions, outside the graph
-            for mesh in self.cloth_meshes:
-                mesh.refit()
+        if self.self_collision:  # the cloth BVHs on the frame's start positions, outside the frame's graph
+            if self.device.is_cuda and len(self.cloth_meshes) > 1:
+                if self._cloth_refit is None:  # captured again after a rebuild (new meshes)
+                    self._cloth_refit = capture_refits(self.cloth_meshes, self.device)
+                wp.capture_launch(self._cloth_refit)
+            else:
+                for mesh in self.cloth_meshes:
+                    mesh.refit()
         if self.use_graph:
             # keyed on the collider object itself (the cache holds it): a graph records its arrays' addresses, and
             # an id() could be reused by a new collider after the old one is freed
