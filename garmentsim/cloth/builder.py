@@ -154,8 +154,13 @@ def _topology(pm, mat: Material) -> dict:
     c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
     c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
     c_type = c_type.astype(np.int8)
-    # sorted by graph color: the constraints of one color share no particle (Gauss-Seidel solves a color at once)
-    colors = greedy_colors(ci, cj, n)
+    # sorted by graph color: the constraints of one color share no particle and no seam group (Gauss-Seidel solves a
+    # color at once, and a welded group moves as one particle: each group is colored as its first member)
+    weld, w_off, w_mem = seam_groups(seams, n)
+    rep = np.arange(n)
+    on = weld >= 0
+    rep[on] = w_mem[w_off[weld[on]]]
+    colors = greedy_colors(rep[ci], rep[cj], n)
     order = np.lexsort((np.arange(len(ci)), colors))
     ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))
     first_seam = len(edges) + len(bend)
@@ -165,7 +170,6 @@ def _topology(pm, mat: Material) -> dict:
     adj_off, adj = constraint_adjacency(ci, cj, n)  # the Jacobi gather: 2c (first particle) or 2c + 1 (second)
     groups, group_names = collision_groups(pm)
     ex_off, ex_f = self_collision_exclusions(faces, n, seams, rings=3)
-    weld, w_off, w_mem = seam_groups(seams, n)
     out = dict(mass=mass, edges=edges, e_rest=e_rest, seams=seams, ci=ci, cj=cj, c_rest=c_rest, c_comp=c_comp,
                c_type=c_type, seam_slot=seam_slot, color_offsets=color_offsets, adj_off=adj_off, adj=adj,
                groups=groups, group_names=group_names, ex_off=ex_off, ex_f=ex_f, weld=weld, w_off=w_off, w_mem=w_mem)

@@ -361,9 +361,7 @@ class _Sample:
             raise SimulationError(f"the dress has {len(d.q)} vertices, the garment {self.b - self.a}")
         self.batch.state.particle_q[self.a:self.b].assign(d.q)
         self.batch.state.particle_qd[self.a:self.b].assign(d.qd)
-        group = self.batch.model.weld_group[self.a:self.b].numpy().copy()  # group ids are offset per sample
-        group[d.refused] = -1
-        solver.weld_group[self.a:self.b].assign(group)
+        solver.weld_seams(True, refuse=d.refused, sample=s)  # the dress's refusals (its switches come next)
         solver._ctrl_np[s] = d.ctrl
         solver._ctrl_dirty = True
         self.weld_gaps, self.drops = d.weld_gaps, d.drops

@@ -66,9 +66,21 @@ def integrate_particles(
 
 
 @wp.func
+def welded_group(i: int, weld_group: wp.array(dtype=wp.int32), sample: wp.array(dtype=wp.int32),
+                 ctrl: wp.array2d(dtype=wp.float32)) -> int:
+    """The seam group particle ``i`` is welded into now (its sample's weld on and its group not refused), else -1."""
+    g = weld_group[i]
+    if g >= 0 and ctrl[sample[i], CTRL_WELD] > 0.0:
+        return g
+    return -1
+
+
+@wp.func
 def constraint_delta(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
@@ -83,17 +95,25 @@ def constraint_delta(
 ):
     """XPBD step of distance constraint ``c`` from the current positions and its multiplier ``lam[c]`` (0 on the
     first sweep): returns ``dlambda * n`` (particle i moves by ``w_i`` times it, particle j by ``-w_j`` times it)
-    [m kg] and the new multiplier [N s^2]; writes nothing."""
+    [m kg] and the new multiplier [N s^2]; writes nothing. A welded particle stands for its whole seam group: its
+    inverse mass is the group's (``weld_inv_mass``, one over the members' summed mass), and a constraint inside one
+    welded group (its seam) does nothing."""
     i = con_i[c]
     j = con_j[c]
+    gi = welded_group(i, weld_group, sample, ctrl)
+    gj = welded_group(j, weld_group, sample, ctrl)
     wi = inv_mass[i]
     wj = inv_mass[j]
+    if gi >= 0:
+        wi = weld_inv_mass[i]
+    if gj >= 0:
+        wj = weld_inv_mass[j]
     lc = float(0.0)
     if first == 0:
         lc = lam[c]
     d = q[i] - q[j]
     length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0:
+    if length < 1.0e-9 or wi + wj == 0.0 or (gi >= 0 and gi == gj):
         return wp.vec3(0.0, 0.0, 0.0), lc
     r = rest[c]
     alpha = compliance[c] / (dt * dt)
@@ -107,6 +127,8 @@ def constraint_delta(
 def solve_distance_constraints(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
@@ -124,7 +146,9 @@ def solve_distance_constraints(
     them per particle.
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,) [1/kg].
+        q: (V,) positions [m]. inv_mass: (V,) [1/kg]. weld_inv_mass: (V,) [1/kg] the inverse mass of each seam
+            particle's group (one over the members' summed mass). weld_group: (V,) seam group, -1 off seams or
+            where the weld refused the group; a group is welded while its sample's ``CTRL_WELD`` is on.
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
             ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
         sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
@@ -133,9 +157,25 @@ def solve_distance_constraints(
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
     c = wp.tid()
-    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam, sample,
+                               ctrl, c, first, dt, lam)
     lam[c] = lnew
     corr[c] = n
+
+
+@wp.func
+def gather_corrections(adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),
+                       corr: wp.array(dtype=wp.vec3), p: int) -> wp.vec3:
+    """The sum of particle ``p``'s constraint corrections, in its adjacency order."""
+    total = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(adj_offsets[p], adj_offsets[p + 1]):
+        e = adj[k]
+        c = e >> 1
+        if (e & 1) == 0:
+            total = total + corr[c]
+        else:
+            total = total - corr[c]
+    return total
 
 
 @wp.kernel
@@ -144,6 +184,13 @@ def apply_constraint_corrections(
     q_older: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_relax: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
+    weld_offsets: wp.array(dtype=wp.int32),
+    weld_members: wp.array(dtype=wp.int32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
     corr: wp.array(dtype=wp.vec3),
@@ -151,27 +198,36 @@ def apply_constraint_corrections(
     q_out: wp.array(dtype=wp.vec3),
 ):
     """Gather the constraint corrections of each particle (Jacobi), in a fixed order, with Chebyshev
-    acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``.
+    acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``. A welded particle gathers the
+    corrections of every member of its group (members in group order), scaled by the group's inverse mass, so the
+    group moves as one particle.
 
     Args:
         q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
             ``omega`` is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles
             with many constraints, which Jacobi would otherwise over-correct).
+        weld_inv_mass, weld_relax: (V,) the inverse mass [1/kg] and the relaxation of each particle while the
+            seams are welded (of its group for a seam particle). weld_group: (V,) seam group or -1.
+            weld_offsets: (G+1,) CSR offsets. weld_members: (M,) particles. sample: (V,) each particle's sample.
+            ctrl: (N, CTRL_SIZE) run-time switches (weld).
         adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
             ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
         omega: Chebyshev weight of this sweep (1: plain Jacobi).
         q_out: (V,) out, corrected positions.
     """
     i = wp.tid()
-    total = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(adj_offsets[i], adj_offsets[i + 1]):
-        e = adj[k]
-        c = e >> 1
-        if (e & 1) == 0:
-            total = total + corr[c]
-        else:
-            total = total - corr[c]
-    x = q[i] + total * (inv_mass[i] * relax[i])
+    g = welded_group(i, weld_group, sample, ctrl)
+    if g >= 0:
+        total = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(weld_offsets[g], weld_offsets[g + 1]):
+            total = total + gather_corrections(adj_offsets, adj, corr, weld_members[k])
+        x = q[i] + total * (weld_inv_mass[i] * weld_relax[i])
+    else:
+        welded = ctrl[sample[i], CTRL_WELD] > 0.0
+        r = relax[i]
+        if welded:
+            r = weld_relax[i]
+        x = q[i] + gather_corrections(adj_offsets, adj, corr, i) * (inv_mass[i] * r)
     if omega != 1.0:
         x = q_older[i] + (x - q_older[i]) * omega
     q_out[i] = x
@@ -181,6 +237,10 @@ def apply_constraint_corrections(
 def solve_distance_constraints_colored(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
+    weld_offsets: wp.array(dtype=wp.int32),
+    weld_members: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
@@ -193,16 +253,60 @@ def solve_distance_constraints_colored(
     dt: float,
     lam: wp.array(dtype=wp.float32),
 ):
-    """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle), updating both particles
-    in place. Arguments as :func:`sweep_constraints_jacobi`; ``offset`` is the color's first constraint, ``lam``
-    (C,) the multipliers, updated in place."""
+    """Gauss-Seidel XPBD: the distance constraints of one color (they share no particle, and no seam group: the
+    coloring treats a group as one vertex), updating both particles in place; a welded particle's correction moves
+    every member of its group. Arguments as :func:`solve_distance_constraints` and
+    :func:`apply_constraint_corrections`; ``offset`` is the color's first constraint, ``lam`` (C,) the multipliers,
+    updated in place."""
     c = wp.tid() + offset
-    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam, sample,
+                               ctrl, c, first, dt, lam)
     lam[c] = lnew
     i = con_i[c]
     j = con_j[c]
-    q[i] = q[i] + inv_mass[i] * n
-    q[j] = q[j] - inv_mass[j] * n
+    gi = welded_group(i, weld_group, sample, ctrl)
+    gj = welded_group(j, weld_group, sample, ctrl)
+    if gi >= 0:
+        di = weld_inv_mass[i] * n
+        for k in range(weld_offsets[gi], weld_offsets[gi + 1]):
+            m = weld_members[k]
+            q[m] = q[m] + di
+    else:
+        q[i] = q[i] + inv_mass[i] * n
+    if gj >= 0:
+        dj = weld_inv_mass[j] * n
+        for k in range(weld_offsets[gj], weld_offsets[gj + 1]):
+            m = weld_members[k]
+            q[m] = q[m] - dj
+    else:
+        q[j] = q[j] - inv_mass[j] * n
+
+
+@wp.func
+def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float32),
+                  weld_inv_mass: wp.array(dtype=wp.float32), weld_group: wp.array(dtype=wp.int32),
+                  adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),
+                  con_i: wp.array(dtype=wp.int32), con_j: wp.array(dtype=wp.int32), rest: wp.array(dtype=wp.float32),
+                  compliance: wp.array(dtype=wp.float32), is_seam: wp.array(dtype=wp.int32),
+                  sample: wp.array(dtype=wp.int32), ctrl: wp.array2d(dtype=wp.float32), first: int, dt: float,
+                  lam_in: wp.array(dtype=wp.float32), p: int, writer: int, lam_out: wp.array(dtype=wp.float32)
+                  ) -> wp.vec3:
+    """The sum of particle ``p``'s constraint steps in its adjacency order (each computed from the same positions);
+    the multipliers of the constraints ``p`` is first in are written when ``p`` is ``writer`` (the thread's own
+    particle), so each is written once."""
+    total = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(adj_offsets[p], adj_offsets[p + 1]):
+        e = adj[k]
+        c = e >> 1
+        dn, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam,
+                                    sample, ctrl, c, first, dt, lam_in)
+        if (e & 1) == 0:
+            total = total + dn
+            if p == writer:
+                lam_out[c] = lnew
+        else:
+            total = total - dn
+    return total
 
 
 @wp.kernel
@@ -211,6 +315,11 @@ def sweep_constraints_jacobi(
     q_older: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_relax: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
+    weld_offsets: wp.array(dtype=wp.int32),
+    weld_members: wp.array(dtype=wp.int32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
@@ -228,27 +337,31 @@ def sweep_constraints_jacobi(
     q_out: wp.array(dtype=wp.vec3),
 ):
     """One Jacobi sweep in one launch, one thread per particle: each particle computes the step of each of its
-    constraints from the same positions (a constraint is computed by both its particles, identically) and sums them
-    in a fixed order, with Chebyshev acceleration: the positions of :func:`solve_distance_constraints` followed by
-    :func:`apply_constraint_corrections`, whose arguments these are, less ``corr`` and plus:
+    constraints (of every member of its group, when welded) from the same positions (a constraint is computed by
+    each thread that needs it, identically) and sums them in a fixed order, with Chebyshev acceleration: the
+    positions of :func:`solve_distance_constraints` followed by :func:`apply_constraint_corrections`, whose
+    arguments these are, less ``corr`` and plus:
 
     Args:
         lam_in: (C,) multipliers after the previous sweep [N s^2]. lam_out: (C,) out, after this one, written by each
             constraint's first particle (a second buffer: the other particle still reads ``lam_in``).
     """
     i = wp.tid()
-    total = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(adj_offsets[i], adj_offsets[i + 1]):
-        e = adj[k]
-        c = e >> 1
-        dn, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first,
-                                    dt, lam_in)
-        if (e & 1) == 0:
-            total = total + dn
-            lam_out[c] = lnew
-        else:
-            total = total - dn
-    x = q[i] + total * (inv_mass[i] * relax[i])
+    g = welded_group(i, weld_group, sample, ctrl)
+    if g >= 0:
+        total = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(weld_offsets[g], weld_offsets[g + 1]):
+            total = total + gather_deltas(q, inv_mass, weld_inv_mass, weld_group, adj_offsets, adj, con_i, con_j, rest,
+                                          compliance, is_seam, sample, ctrl, first, dt, lam_in, weld_members[k], i,
+                                          lam_out)
+        x = q[i] + total * (weld_inv_mass[i] * weld_relax[i])
+    else:
+        r = relax[i]
+        if ctrl[sample[i], CTRL_WELD] > 0.0:
+            r = weld_relax[i]
+        total = gather_deltas(q, inv_mass, weld_inv_mass, weld_group, adj_offsets, adj, con_i, con_j, rest, compliance,
+                              is_seam, sample, ctrl, first, dt, lam_in, i, i, lam_out)
+        x = q[i] + total * (inv_mass[i] * r)
     if omega != 1.0:
         x = q_older[i] + (x - q_older[i]) * omega
     q_out[i] = x

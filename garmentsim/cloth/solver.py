@@ -208,6 +208,25 @@ class BodyCollider:
 METHODS = ("gauss-seidel", "jacobi", "jacobi-fused")
 
 
+def weld_inverse_masses(inv_mass: np.ndarray, group: np.ndarray, offsets: np.ndarray,
+                        members: np.ndarray) -> np.ndarray:
+    """(V,) float32 [1/kg]: for each seam particle, one over its group's summed mass (a welded group moves as one
+    particle of that mass); the particle's own inverse mass elsewhere.
+
+    Args:
+        inv_mass: (V,) [1/kg]. group: (V,) seam group or -1. offsets: (G+1,) CSR offsets of ``members`` (M,).
+    """
+    w = np.asarray(inv_mass, np.float64)
+    out = w.copy()
+    if len(members):
+        g = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+        mass = np.zeros(len(offsets) - 1)
+        np.add.at(mass, g, 1.0 / w[members])
+        on = np.asarray(group) >= 0
+        out[on] = 1.0 / mass[np.asarray(group)[on]]
+    return out.astype(np.float32)
+
+
 #: [m] the tightest body curvature a garment edge spans: an upper arm near the armpit
 LIMB_RADIUS = 0.035
 
@@ -319,6 +338,12 @@ class ClothSolver:
         self.x = wp.zeros(n, dtype=wp.vec3, device=dev)
         #: (V,) int32 the seam group each particle welds with (-1: none); :meth:`weld_seams` can leave groups out
         self.weld_group = wp.clone(model.weld_group)
+        self._weld_group_np = model.weld_group.numpy().copy()
+        #: (V,) float32 [1/kg] one over the summed mass of each seam particle's group (its own inverse mass off seams):
+        #: a welded group is one particle in the sweeps
+        self.weld_inv_mass = wp.array(weld_inverse_masses(model.particle_inv_mass.numpy(), self._weld_group_np,
+                                                          model.weld_offsets.numpy(), model.weld_members.numpy()),
+                                      dtype=wp.float32, device=dev)
         first = np.asarray(model.seam_pairs_np, np.int64).reshape(-1, 2)[:, 0]
         #: (N,) bool, per sample: has it seams to weld (known on the host, so the weld switch reads no device array)
         self._has_seams = [bool(((first >= a) & (first < b)).any())
@@ -341,6 +366,7 @@ class ClothSolver:
         self.corr = wp.zeros(n_con, dtype=wp.vec3, device=dev)
         self.relaxation = float(relaxation)
         self.relax = wp.zeros(n, dtype=wp.float32, device=dev)
+        self.weld_relax = wp.zeros(n, dtype=wp.float32, device=dev)  # the same while the seams are welded
         self._relax_h = None
         self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -428,7 +454,10 @@ class ClothSolver:
         if refuse is not None:
             g = m.weld_group[a:b].numpy().copy()
             g[np.asarray(refuse, bool)] = -1
-            self.weld_group[a:b].assign(g)  # in place: a captured graph sees it
+            if (g != self._weld_group_np[a:b]).any():
+                self.weld_group[a:b].assign(g)  # in place: a captured graph sees it
+                self._weld_group_np[a:b] = g
+                self._relax_h = None  # the welded relaxation depends on which groups weld
         for row in range(m.sample_count) if sample is None else [int(sample)]:
             self._set(K.CTRL_WELD, 1.0 if on and self._has_seams[row] else 0.0, row)
 
@@ -505,19 +534,34 @@ class ClothSolver:
         Where neighbors move against each other (the checkerboard mode), plain Jacobi moves a particle by about
         ``G_i`` times its error: up to ~5x for a stiff fabric, which diverges. Scaling by ``1 / G_i`` bounds that gain
         by ``relaxation`` (stable below 2), whatever the stiffness, mass ratio or number of constraints at the
-        particle (a particle with ``G_i < 1`` keeps ``relaxation``)."""
+        particle (a particle with ``G_i < 1`` keeps ``relaxation``). :attr:`weld_relax` is the same for the welded
+        garment, where each welded group is one particle (its members' constraints, its summed mass)."""
         if self._relax_h == h:
             return
         m = self.model
         w = m.particle_inv_mass.numpy().astype(np.float64)
         ci, cj = m.con_i.numpy(), m.con_j.numpy()
         alpha = m.con_compliance.numpy().astype(np.float64) / (h * h)
-        denom = w[ci] + w[cj] + alpha
-        share = np.zeros(len(w))
-        np.add.at(share, ci, np.where(denom > 0, w[ci] / np.maximum(denom, 1e-30), 0.0))
-        np.add.at(share, cj, np.where(denom > 0, w[cj] / np.maximum(denom, 1e-30), 0.0))
-        self.relax.assign((self.relaxation / np.maximum(share, 1.0)).astype(np.float32))
+        self.relax.assign(self._relaxation(w, ci, cj, alpha, np.arange(len(w))))
+        group, off, mem = self._weld_group_np, m.weld_offsets.numpy(), m.weld_members.numpy()
+        rep = np.arange(len(w))
+        on = group >= 0
+        rep[on] = mem[off[group[on]]]  # each welded particle stands for its group's first member
+        w_weld = np.where(on, self.weld_inv_mass.numpy().astype(np.float64), w)
+        self.weld_relax.assign(self._relaxation(w_weld, ci, cj, alpha, rep))
         self._relax_h = h
+
+    def _relaxation(self, w: np.ndarray, ci: np.ndarray, cj: np.ndarray, alpha: np.ndarray, rep: np.ndarray):
+        """(V,) float32 ``relaxation / max(G, 1)`` of each particle's representative ``rep`` (inverse masses ``w``
+        per particle, constraints inside one representative left out)."""
+        a, b = rep[ci], rep[cj]
+        keep = a != b
+        a, b, wa, wb, al = a[keep], b[keep], w[ci[keep]], w[cj[keep]], alpha[keep]
+        denom = wa + wb + al
+        share = np.zeros(len(w))
+        np.add.at(share, a, np.where(denom > 0, wa / np.maximum(denom, 1e-30), 0.0))
+        np.add.at(share, b, np.where(denom > 0, wb / np.maximum(denom, 1e-30), 0.0))
+        return (self.relaxation / np.maximum(share[rep], 1.0)).astype(np.float32)
 
     def _frame(self, body: BodyCollider, dt: float) -> None:
         m = self.model
@@ -547,7 +591,8 @@ class ClothSolver:
                 for it in range(self.iterations):
                     for c in range(len(offs) - 1):
                         wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
-                                  inputs=[self.x, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest,
+                                  inputs=[self.x, m.particle_inv_mass, self.weld_inv_mass, self.weld_group,
+                                          m.weld_offsets, m.weld_members, m.con_i, m.con_j, m.con_rest,
                                           m.con_compliance, m.con_is_seam, smp, self.ctrl, offs[c],
                                           1 if it == 0 else 0, h], outputs=[self.lam], device=dev)
                 cur = self.x
@@ -557,19 +602,24 @@ class ClothSolver:
                 for it in range(self.iterations):
                     if self.method == "jacobi-fused":
                         wp.launch(K.sweep_constraints_jacobi, dim=n,
-                                  inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
-                                          m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                  inputs=[cur, older, m.particle_inv_mass, self.relax, self.weld_inv_mass,
+                                          self.weld_relax, self.weld_group, m.weld_offsets, m.weld_members,
+                                          m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j, m.con_rest,
+                                          m.con_compliance,
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
                                           lam_in], outputs=[lam_out, nxt], device=dev)
                         lam_in, lam_out = lam_out, lam_in
                     else:
                         wp.launch(K.solve_distance_constraints, dim=n_con,
-                                  inputs=[cur, m.particle_inv_mass, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                  inputs=[cur, m.particle_inv_mass, self.weld_inv_mass, self.weld_group, m.con_i,
+                                          m.con_j, m.con_rest, m.con_compliance,
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
                                   outputs=[self.lam, self.corr], device=dev)
                         wp.launch(K.apply_constraint_corrections, dim=n,
-                                  inputs=[cur, older, m.particle_inv_mass, self.relax, m.particle_con_offsets,
-                                          m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
+                                  inputs=[cur, older, m.particle_inv_mass, self.relax, self.weld_inv_mass,
+                                          self.weld_relax, self.weld_group, m.weld_offsets, m.weld_members, smp,
+                                          self.ctrl, m.particle_con_offsets, m.particle_cons, self.corr,
+                                          self._omega[it]], outputs=[nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, smp, m.tri_indices, self.candidates,
