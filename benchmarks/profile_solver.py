@@ -64,20 +64,20 @@ def main():
     timed("kernel integrate_particles", lambda: wp.launch(
         K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass, smp, s.gravity, s.ctrl, h],
         outputs=[s.q_prev, s.y], device=dev))
-    weld = [s.weld_inv_mass, s.weld_relax, s.weld_group, m.weld_offsets, m.weld_members]
+    weld = [s._group, m.weld_offsets, m.weld_members]
     timed(f"kernel sweep_constraints_jacobi ({n_con} constraints)", lambda: wp.launch(
         K.sweep_constraints_jacobi, dim=n,
-        inputs=[s.x, s.w, m.particle_inv_mass, s.relax, *weld, m.particle_con_offsets, m.particle_cons, m.con_i,
-                m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
+        inputs=[s.x, s.w, s._w, s._relax, *weld, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
+                m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
         outputs=[s._lam_next, s.y], device=dev))
     timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
         K.solve_distance_constraints, dim=n_con,
-        inputs=[s.x, m.particle_inv_mass, s.weld_inv_mass, s.weld_group, m.con_i, m.con_j, m.con_rest,
-                m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h], outputs=[s.lam, s.corr], device=dev))
+        inputs=[s.x, s._w, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h],
+        outputs=[s.lam, s.corr], device=dev))
     timed("kernel apply_constraint_corrections", lambda: wp.launch(
         K.apply_constraint_corrections, dim=n,
-        inputs=[s.x, s.w, m.particle_inv_mass, s.relax, *weld, smp, s.ctrl, m.particle_con_offsets, m.particle_cons,
-                s.corr, 1.5], outputs=[s.y], device=dev))
+        inputs=[s.x, s.w, s._w, s._relax, *weld, m.particle_con_offsets, m.particle_cons, s.corr, 1.5],
+        outputs=[s.y], device=dev))
     if dev != "cpu":  # the two Jacobi variants' frames, each in its own graph
         for method in ("jacobi", "jacobi-fused"):
             sj = ClothSolver(m, method=method)
@@ -88,9 +88,8 @@ def main():
     offs = m.color_offsets
     timed(f"kernel solve_distance_constraints_colored (all {len(offs) - 1} colors)", lambda: [wp.launch(
         K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
-        inputs=[s.y, m.particle_inv_mass, s.weld_inv_mass, s.weld_group, m.weld_offsets, m.weld_members, m.con_i,
-                m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, offs[c], 0, h], outputs=[s.lam],
-        device=dev) for c in range(len(offs) - 1)])
+        inputs=[s.y, s._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl,
+                offs[c], 0, h], outputs=[s.lam], device=dev) for c in range(len(offs) - 1)])
     timed("kernel find_body_contacts", lambda: wp.launch(
         K.find_body_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, smp, m.vertex_group, col.mesh_ids, col.disp,
                                              s.body_query_dist],

@@ -80,7 +80,7 @@ def _kernel_distance_constraint(device):
     relax = wp.ones(2, dtype=wp.float32, device=device)
     no_group = wp.full(2, -1, dtype=wp.int32, device=device)  # no seams: nothing welds
     w_off, w_mem = wp.zeros(1, dtype=wp.int32, device=device), wp.zeros(0, dtype=wp.int32, device=device)
-    weld = [w, relax, no_group, w_off, w_mem]
+    weld = [no_group, w_off, w_mem]
     out = wp.zeros_like(q)
 
     def sweep():
@@ -93,11 +93,10 @@ def _kernel_distance_constraint(device):
     # the two-launch sweep (every constraint, then every particle's gather) gives the same positions
     corr = wp.zeros(1, dtype=wp.vec3, device=device)
     lam2, out2 = wp.zeros(1, dtype=wp.float32, device=device), wp.zeros_like(q)
-    wp.launch(K.solve_distance_constraints, dim=1,
-              inputs=[q, w, w, no_group, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3], outputs=[lam2, corr],
-              device=device)
-    wp.launch(K.apply_constraint_corrections, dim=2,
-              inputs=[q, q, w, relax, *weld, smp, ctrl, off, adj, corr, 1.0], outputs=[out2], device=device)
+    wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, w, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3],
+              outputs=[lam2, corr], device=device)
+    wp.launch(K.apply_constraint_corrections, dim=2, inputs=[q, q, w, relax, *weld, off, adj, corr, 1.0],
+              outputs=[out2], device=device)
     np.testing.assert_array_equal(out2.numpy(), x)
     assert lam2.numpy()[0] == lam_out.numpy()[0]
     assert np.linalg.norm(x[1] - x[0]) == pytest.approx(0.2, abs=1e-6)
@@ -118,48 +117,50 @@ def _kernel_welded_group_moves_as_one(device):
     """A welded seam group is one particle in every sweep: particles 0 and 1 (mass 1 each) are one group, particle
     2 (mass 1) is tied to 0 by a stiff constraint 0.1 m too long. Welded, the group (mass 2) moves a third of the
     error and both its members move; unwelded, particle 0 alone moves half of it. Gauss-Seidel, the two-launch
-    Jacobi and the fused Jacobi sweep agree."""
+    Jacobi and the fused Jacobi sweep agree; ``select_weld_state`` gives the sweeps their masses and groups."""
     f32, i32 = wp.float32, wp.int32
+
+    def arr(x, dtype):
+        return wp.array(np.array(x, np.float32 if dtype is f32 else np.int32), dtype=dtype, device=device)
+
     q = wp.array(np.array([[0, 0, 0], [0, 0.001, 0], [0.3, 0, 0]], np.float32), dtype=wp.vec3, device=device)
-    w = wp.ones(3, dtype=f32, device=device)
-    w_weld = wp.array(np.array([0.5, 0.5, 1.0], np.float32), dtype=f32, device=device)
-    relax = wp.ones(3, dtype=f32, device=device)
-    group = wp.array(np.array([0, 0, -1], np.int32), dtype=i32, device=device)
-    w_off = wp.array(np.array([0, 2], np.int32), dtype=i32, device=device)
-    w_mem = wp.array(np.array([0, 1], np.int32), dtype=i32, device=device)
-    # constraint 0: 0-2, the stretched one; constraint 1: the seam 0-1 (inside the group: nothing while welded)
-    ci = wp.array(np.array([0, 0], np.int32), dtype=i32, device=device)
-    cj = wp.array(np.array([2, 1], np.int32), dtype=i32, device=device)
-    rest = wp.array(np.array([0.2, 0.0], np.float32), dtype=f32, device=device)
-    comp = wp.zeros(2, dtype=f32, device=device)
-    seam = wp.array(np.array([0, 1], np.int32), dtype=i32, device=device)
+    ones = wp.ones(3, dtype=f32, device=device)
+    w_weld, weld_group = arr([0.5, 0.5, 1.0], f32), arr([0, 0, -1], i32)
+    w_off, w_mem = arr([0, 2], i32), arr([0, 1], i32)
+    # constraint 0: 0-2, the stretched one; constraint 1: the seam 0-1 (inside the group: it moves the group by
+    # +w n and -w n)
+    ci, cj = arr([0, 0], i32), arr([2, 1], i32)
+    rest, comp, seam = arr([0.2, 0.0], f32), wp.zeros(2, dtype=f32, device=device), arr([0, 1], i32)
     smp = wp.zeros(3, dtype=i32, device=device)
-    off = wp.array(np.array([0, 2, 3, 4], np.int32), dtype=i32, device=device)
-    adj = wp.array(np.array([0, 2, 3, 1], np.int32), dtype=i32, device=device)
+    off, adj = arr([0, 2, 3, 4], i32), arr([0, 2, 3, 1], i32)
     x0 = q.numpy()
     for welded in (True, False):
         c = np.zeros((1, K.CTRL_SIZE), np.float32)
         c[0, K.CTRL_WELD] = 1.0 if welded else 0.0
         ctrl = wp.array(c, dtype=f32, device=device)
-        weld = [w_weld, relax, group, w_off, w_mem]
+        w, relax, group = wp.zeros(3, dtype=f32, device=device), wp.zeros_like(ones), wp.zeros(3, dtype=i32,
+                                                                                               device=device)
+        wp.launch(K.select_weld_state, dim=3, inputs=[ones, ones, w_weld, ones, weld_group, smp, ctrl],
+                  outputs=[w, relax, group], device=device)
+        assert group.numpy().tolist() == ([0, 0, -1] if welded else [-1, -1, -1])
+        assert w.numpy().tolist() == ([0.5, 0.5, 1.0] if welded else [1.0, 1.0, 1.0])
+        weld = [group, w_off, w_mem]
         results = []
         gs = wp.clone(q)  # Gauss-Seidel: the stretched constraint alone (the seam is its own color)
         wp.launch(K.solve_distance_constraints_colored, dim=1,
-                  inputs=[gs, w, w_weld, group, w_off, w_mem, ci, cj, rest, comp, seam, smp, ctrl, 0, 1, 1e-3],
+                  inputs=[gs, w, *weld, ci, cj, rest, comp, seam, smp, ctrl, 0, 1, 1e-3],
                   outputs=[wp.zeros(2, dtype=f32, device=device)], device=device)
         results.append(gs.numpy())
-        corr, lam = wp.zeros(2, dtype=wp.vec3, device=device), wp.zeros(2, dtype=f32, device=device)
-        sel = wp.array(np.array([0], np.int32), dtype=i32, device=device)  # the first constraint only
-        wp.launch(K.solve_distance_constraints, dim=1,
-                  inputs=[q, w, w_weld, group, sel, wp.array(np.array([2], np.int32), dtype=i32, device=device),
-                          rest, comp, seam, smp, ctrl, 1, 1e-3], outputs=[lam, corr], device=device)
+        corr, lam = wp.zeros(1, dtype=wp.vec3, device=device), wp.zeros(1, dtype=f32, device=device)
+        wp.launch(K.solve_distance_constraints, dim=1,  # the first constraint only
+                  inputs=[q, w, arr([0], i32), arr([2], i32), rest, comp, seam, smp, ctrl, 1, 1e-3],
+                  outputs=[lam, corr], device=device)
         out = wp.zeros_like(q)
-        adj1 = wp.array(np.array([0, 1], np.int32), dtype=i32, device=device)
-        off1 = wp.array(np.array([0, 1, 1, 2], np.int32), dtype=i32, device=device)
         wp.launch(K.apply_constraint_corrections, dim=3,
-                  inputs=[q, q, w, relax, *weld, smp, ctrl, off1, adj1, corr, 1.0], outputs=[out], device=device)
+                  inputs=[q, q, w, relax, *weld, arr([0, 1, 1, 2], i32), arr([0, 1], i32), corr, 1.0],
+                  outputs=[out], device=device)
         results.append(out.numpy())
-        if welded:  # the fused sweep with both constraints: the seam inside the welded group does nothing
+        if welded:  # the fused sweep with both constraints: the seam inside the welded group cancels itself
             fused = wp.zeros_like(q)
             wp.launch(K.sweep_constraints_jacobi, dim=3,
                       inputs=[q, q, w, relax, *weld, off, adj, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3, 1.0,

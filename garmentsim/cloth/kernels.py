@@ -2,10 +2,13 @@
 Chebyshev acceleration), with contacts found once or twice per frame and resolved every substep.
 
 Every kernel runs one thread per element and writes only its own element (a Jacobi sweep's particle also writes the
-multipliers of the constraints it is first in), so results are deterministic on every device (the one atomic, in
-:func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and :func:`find_cloth_contacts` query
-the BVHs. Per substep: :func:`integrate_particles`, ``iterations`` sweeps (:func:`solve_distance_constraints_colored`
-once per color, or :func:`solve_distance_constraints` + :func:`apply_constraint_corrections`, or the fused
+multipliers of the constraints it is first in; a Gauss-Seidel constraint moves its two particles, or their welded
+groups, which no other constraint of its color touches), so results are deterministic on every device (the one
+atomic, in :func:`count_moving`, adds integers). Per frame: :func:`find_body_contacts` and
+:func:`find_cloth_contacts` query the BVHs, and :func:`select_weld_state` sets the sweeps' masses (a welded seam
+group is one particle). Per substep: :func:`integrate_particles`, ``iterations`` sweeps
+(:func:`solve_distance_constraints_colored` once per color, or :func:`solve_distance_constraints` +
+:func:`apply_constraint_corrections`, or the fused
 :func:`sweep_constraints_jacobi`), :func:`resolve_contacts`, :func:`finish_substep`.
 
 A model may hold several independent garments (samples) in the same arrays: ``sample[i]`` is particle i's sample,
@@ -65,22 +68,50 @@ def integrate_particles(
     q_pred[i] = x + v * dt
 
 
-@wp.func
-def welded_group(i: int, weld_group: wp.array(dtype=wp.int32), sample: wp.array(dtype=wp.int32),
-                 ctrl: wp.array2d(dtype=wp.float32)) -> int:
-    """The seam group particle ``i`` is welded into now (its sample's weld on and its group not refused), else -1."""
+@wp.kernel
+def select_weld_state(
+    inv_mass: wp.array(dtype=wp.float32),
+    relax: wp.array(dtype=wp.float32),
+    weld_inv_mass: wp.array(dtype=wp.float32),
+    weld_relax: wp.array(dtype=wp.float32),
+    weld_group: wp.array(dtype=wp.int32),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
+    w_out: wp.array(dtype=wp.float32),
+    relax_out: wp.array(dtype=wp.float32),
+    group_out: wp.array(dtype=wp.int32),
+):
+    """Start of a frame: the inverse mass, Jacobi relaxation and weld group each particle has in this frame's sweeps.
+    A welded seam group (its sample's ``CTRL_WELD`` on, the group not refused) is one particle: each member gets the
+    group's inverse mass (one over the members' summed mass) and its group index; any other particle its own
+    inverse mass and -1.
+
+    Args:
+        inv_mass: (V,) [1/kg]. relax: (V,) Jacobi relaxation of the unwelded garment. weld_inv_mass: (V,) [1/kg]
+            each seam particle's group's inverse mass. weld_relax: (V,) the relaxation of the welded garment.
+        weld_group: (V,) seam group, -1 off seams or where the weld refused the group. sample: (V,) each particle's
+            sample. ctrl: (N, CTRL_SIZE) run-time switches (weld).
+        w_out: (V,) out, inverse mass in the sweeps [1/kg]. relax_out: (V,) out. group_out: (V,) out, the welded
+            group or -1.
+    """
+    i = wp.tid()
     g = weld_group[i]
-    if g >= 0 and ctrl[sample[i], CTRL_WELD] > 0.0:
-        return g
-    return -1
+    if ctrl[sample[i], CTRL_WELD] > 0.0:
+        relax_out[i] = weld_relax[i]
+        if g >= 0:
+            w_out[i] = weld_inv_mass[i]
+            group_out[i] = g
+            return
+    else:
+        relax_out[i] = relax[i]
+    w_out[i] = inv_mass[i]
+    group_out[i] = -1
 
 
 @wp.func
 def constraint_delta(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
-    weld_inv_mass: wp.array(dtype=wp.float32),
-    weld_group: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
@@ -95,25 +126,19 @@ def constraint_delta(
 ):
     """XPBD step of distance constraint ``c`` from the current positions and its multiplier ``lam[c]`` (0 on the
     first sweep): returns ``dlambda * n`` (particle i moves by ``w_i`` times it, particle j by ``-w_j`` times it)
-    [m kg] and the new multiplier [N s^2]; writes nothing. A welded particle stands for its whole seam group: its
-    inverse mass is the group's (``weld_inv_mass``, one over the members' summed mass), and a constraint inside one
-    welded group (its seam) does nothing."""
+    [m kg] and the new multiplier [N s^2]; writes nothing. ``inv_mass`` is the sweeps' inverse mass
+    (:func:`select_weld_state`: a welded particle's is its group's). A constraint inside one welded group (its seam)
+    moves the group by ``+w n`` and ``-w n``: nothing."""
     i = con_i[c]
     j = con_j[c]
-    gi = welded_group(i, weld_group, sample, ctrl)
-    gj = welded_group(j, weld_group, sample, ctrl)
     wi = inv_mass[i]
     wj = inv_mass[j]
-    if gi >= 0:
-        wi = weld_inv_mass[i]
-    if gj >= 0:
-        wj = weld_inv_mass[j]
     lc = float(0.0)
     if first == 0:
         lc = lam[c]
     d = q[i] - q[j]
     length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0 or (gi >= 0 and gi == gj):
+    if length < 1.0e-9 or wi + wj == 0.0:
         return wp.vec3(0.0, 0.0, 0.0), lc
     r = rest[c]
     alpha = compliance[c] / (dt * dt)
@@ -127,8 +152,6 @@ def constraint_delta(
 def solve_distance_constraints(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
-    weld_inv_mass: wp.array(dtype=wp.float32),
-    weld_group: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
@@ -146,9 +169,7 @@ def solve_distance_constraints(
     them per particle.
 
     Args:
-        q: (V,) positions [m]. inv_mass: (V,) [1/kg]. weld_inv_mass: (V,) [1/kg] the inverse mass of each seam
-            particle's group (one over the members' summed mass). weld_group: (V,) seam group, -1 off seams or
-            where the weld refused the group; a group is welded while its sample's ``CTRL_WELD`` is on.
+        q: (V,) positions [m]. inv_mass: (V,) the sweeps' inverse masses [1/kg] (:func:`select_weld_state`).
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
             ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
         sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
@@ -157,8 +178,7 @@ def solve_distance_constraints(
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
     c = wp.tid()
-    n, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam, sample,
-                               ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
     lam[c] = lnew
     corr[c] = n
 
@@ -184,13 +204,9 @@ def apply_constraint_corrections(
     q_older: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
-    weld_inv_mass: wp.array(dtype=wp.float32),
-    weld_relax: wp.array(dtype=wp.float32),
-    weld_group: wp.array(dtype=wp.int32),
+    group: wp.array(dtype=wp.int32),
     weld_offsets: wp.array(dtype=wp.int32),
     weld_members: wp.array(dtype=wp.int32),
-    sample: wp.array(dtype=wp.int32),
-    ctrl: wp.array2d(dtype=wp.float32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
     corr: wp.array(dtype=wp.vec3),
@@ -199,35 +215,28 @@ def apply_constraint_corrections(
 ):
     """Gather the constraint corrections of each particle (Jacobi), in a fixed order, with Chebyshev
     acceleration (Wang 2015): ``x_new = omega (x + dx) + (1 - omega) x_older``. A welded particle gathers the
-    corrections of every member of its group (members in group order), scaled by the group's inverse mass, so the
-    group moves as one particle.
+    corrections of every member of its group (members in group order), so the group moves as one particle.
 
     Args:
         q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
-            ``omega`` is 1). inv_mass: (V,) [1/kg]. relax: (V,) per-particle relaxation (under-relaxes particles
-            with many constraints, which Jacobi would otherwise over-correct).
-        weld_inv_mass, weld_relax: (V,) the inverse mass [1/kg] and the relaxation of each particle while the
-            seams are welded (of its group for a seam particle). weld_group: (V,) seam group or -1.
-            weld_offsets: (G+1,) CSR offsets. weld_members: (M,) particles. sample: (V,) each particle's sample.
-            ctrl: (N, CTRL_SIZE) run-time switches (weld).
+            ``omega`` is 1). inv_mass: (V,) the sweeps' inverse masses [1/kg]. relax: (V,) per-particle relaxation
+            (under-relaxes particles with many constraints, which Jacobi would otherwise over-correct).
+        group: (V,) the welded group of each particle or -1 (:func:`select_weld_state`). weld_offsets: (G+1,) CSR
+            offsets. weld_members: (M,) particles.
         adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
             ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
         omega: Chebyshev weight of this sweep (1: plain Jacobi).
         q_out: (V,) out, corrected positions.
     """
     i = wp.tid()
-    g = welded_group(i, weld_group, sample, ctrl)
+    g = group[i]
+    total = wp.vec3(0.0, 0.0, 0.0)
     if g >= 0:
-        total = wp.vec3(0.0, 0.0, 0.0)
         for k in range(weld_offsets[g], weld_offsets[g + 1]):
             total = total + gather_corrections(adj_offsets, adj, corr, weld_members[k])
-        x = q[i] + total * (weld_inv_mass[i] * weld_relax[i])
     else:
-        welded = ctrl[sample[i], CTRL_WELD] > 0.0
-        r = relax[i]
-        if welded:
-            r = weld_relax[i]
-        x = q[i] + gather_corrections(adj_offsets, adj, corr, i) * (inv_mass[i] * r)
+        total = gather_corrections(adj_offsets, adj, corr, i)
+    x = q[i] + total * (inv_mass[i] * relax[i])
     if omega != 1.0:
         x = q_older[i] + (x - q_older[i]) * omega
     q_out[i] = x
@@ -237,8 +246,7 @@ def apply_constraint_corrections(
 def solve_distance_constraints_colored(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
-    weld_inv_mass: wp.array(dtype=wp.float32),
-    weld_group: wp.array(dtype=wp.int32),
+    group: wp.array(dtype=wp.int32),
     weld_offsets: wp.array(dtype=wp.int32),
     weld_members: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
@@ -259,32 +267,30 @@ def solve_distance_constraints_colored(
     :func:`apply_constraint_corrections`; ``offset`` is the color's first constraint, ``lam`` (C,) the multipliers,
     updated in place."""
     c = wp.tid() + offset
-    n, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam, sample,
-                               ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
     lam[c] = lnew
     i = con_i[c]
     j = con_j[c]
-    gi = welded_group(i, weld_group, sample, ctrl)
-    gj = welded_group(j, weld_group, sample, ctrl)
+    di = inv_mass[i] * n
+    dj = inv_mass[j] * n
+    gi = group[i]
+    gj = group[j]
     if gi >= 0:
-        di = weld_inv_mass[i] * n
         for k in range(weld_offsets[gi], weld_offsets[gi + 1]):
             m = weld_members[k]
             q[m] = q[m] + di
     else:
-        q[i] = q[i] + inv_mass[i] * n
+        q[i] = q[i] + di
     if gj >= 0:
-        dj = weld_inv_mass[j] * n
         for k in range(weld_offsets[gj], weld_offsets[gj + 1]):
             m = weld_members[k]
             q[m] = q[m] - dj
     else:
-        q[j] = q[j] - inv_mass[j] * n
+        q[j] = q[j] - dj
 
 
 @wp.func
 def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float32),
-                  weld_inv_mass: wp.array(dtype=wp.float32), weld_group: wp.array(dtype=wp.int32),
                   adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),
                   con_i: wp.array(dtype=wp.int32), con_j: wp.array(dtype=wp.int32), rest: wp.array(dtype=wp.float32),
                   compliance: wp.array(dtype=wp.float32), is_seam: wp.array(dtype=wp.int32),
@@ -298,8 +304,8 @@ def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float3
     for k in range(adj_offsets[p], adj_offsets[p + 1]):
         e = adj[k]
         c = e >> 1
-        dn, lnew = constraint_delta(q, inv_mass, weld_inv_mass, weld_group, con_i, con_j, rest, compliance, is_seam,
-                                    sample, ctrl, c, first, dt, lam_in)
+        dn, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt,
+                                    lam_in)
         if (e & 1) == 0:
             total = total + dn
             if p == writer:
@@ -315,9 +321,7 @@ def sweep_constraints_jacobi(
     q_older: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
-    weld_inv_mass: wp.array(dtype=wp.float32),
-    weld_relax: wp.array(dtype=wp.float32),
-    weld_group: wp.array(dtype=wp.int32),
+    group: wp.array(dtype=wp.int32),
     weld_offsets: wp.array(dtype=wp.int32),
     weld_members: wp.array(dtype=wp.int32),
     adj_offsets: wp.array(dtype=wp.int32),
@@ -347,21 +351,16 @@ def sweep_constraints_jacobi(
             constraint's first particle (a second buffer: the other particle still reads ``lam_in``).
     """
     i = wp.tid()
-    g = welded_group(i, weld_group, sample, ctrl)
+    g = group[i]
+    total = wp.vec3(0.0, 0.0, 0.0)
     if g >= 0:
-        total = wp.vec3(0.0, 0.0, 0.0)
         for k in range(weld_offsets[g], weld_offsets[g + 1]):
-            total = total + gather_deltas(q, inv_mass, weld_inv_mass, weld_group, adj_offsets, adj, con_i, con_j, rest,
-                                          compliance, is_seam, sample, ctrl, first, dt, lam_in, weld_members[k], i,
-                                          lam_out)
-        x = q[i] + total * (weld_inv_mass[i] * weld_relax[i])
+            total = total + gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, is_seam,
+                                          sample, ctrl, first, dt, lam_in, weld_members[k], i, lam_out)
     else:
-        r = relax[i]
-        if ctrl[sample[i], CTRL_WELD] > 0.0:
-            r = weld_relax[i]
-        total = gather_deltas(q, inv_mass, weld_inv_mass, weld_group, adj_offsets, adj, con_i, con_j, rest, compliance,
-                              is_seam, sample, ctrl, first, dt, lam_in, i, i, lam_out)
-        x = q[i] + total * (inv_mass[i] * r)
+        total = gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, is_seam, sample, ctrl,
+                              first, dt, lam_in, i, i, lam_out)
+    x = q[i] + total * (inv_mass[i] * relax[i])
     if omega != 1.0:
         x = q_older[i] + (x - q_older[i]) * omega
     q_out[i] = x

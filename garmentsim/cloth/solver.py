@@ -367,6 +367,10 @@ class ClothSolver:
         self.relaxation = float(relaxation)
         self.relax = wp.zeros(n, dtype=wp.float32, device=dev)
         self.weld_relax = wp.zeros(n, dtype=wp.float32, device=dev)  # the same while the seams are welded
+        # each frame's sweeps: inverse masses, relaxation and welded group per particle (K.select_weld_state)
+        self._w = wp.zeros(n, dtype=wp.float32, device=dev)
+        self._relax = wp.zeros(n, dtype=wp.float32, device=dev)
+        self._group = wp.zeros(n, dtype=wp.int32, device=dev)
         self._relax_h = None
         self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -570,6 +574,10 @@ class ClothSolver:
         n_con = m.con_i.shape[0]
         dev = self.device
         smp = m.particle_sample
+        wp.launch(K.select_weld_state, dim=n,
+                  inputs=[m.particle_inv_mass, self.relax, self.weld_inv_mass, self.weld_relax, self.weld_group, smp,
+                          self.ctrl], outputs=[self._w, self._relax, self._group], device=dev)
+        weld = [self._group, m.weld_offsets, m.weld_members]
         if self.self_collision:
             wp.launch(K.find_cloth_contacts, dim=n,
                       inputs=[self.x, m.particle_inv_mass, smp, self.cloth_mesh_ids, m.sample_face_offset,
@@ -591,10 +599,9 @@ class ClothSolver:
                 for it in range(self.iterations):
                     for c in range(len(offs) - 1):
                         wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
-                                  inputs=[self.x, m.particle_inv_mass, self.weld_inv_mass, self.weld_group,
-                                          m.weld_offsets, m.weld_members, m.con_i, m.con_j, m.con_rest,
-                                          m.con_compliance, m.con_is_seam, smp, self.ctrl, offs[c],
-                                          1 if it == 0 else 0, h], outputs=[self.lam], device=dev)
+                                  inputs=[self.x, self._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance,
+                                          m.con_is_seam, smp, self.ctrl, offs[c], 1 if it == 0 else 0, h],
+                                  outputs=[self.lam], device=dev)
                 cur = self.x
             else:
                 older, cur, nxt = self.w, self.x, self.y
@@ -602,24 +609,19 @@ class ClothSolver:
                 for it in range(self.iterations):
                     if self.method == "jacobi-fused":
                         wp.launch(K.sweep_constraints_jacobi, dim=n,
-                                  inputs=[cur, older, m.particle_inv_mass, self.relax, self.weld_inv_mass,
-                                          self.weld_relax, self.weld_group, m.weld_offsets, m.weld_members,
-                                          m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j, m.con_rest,
-                                          m.con_compliance,
+                                  inputs=[cur, older, self._w, self._relax, *weld, m.particle_con_offsets,
+                                          m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance,
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
                                           lam_in], outputs=[lam_out, nxt], device=dev)
                         lam_in, lam_out = lam_out, lam_in
                     else:
                         wp.launch(K.solve_distance_constraints, dim=n_con,
-                                  inputs=[cur, m.particle_inv_mass, self.weld_inv_mass, self.weld_group, m.con_i,
-                                          m.con_j, m.con_rest, m.con_compliance,
+                                  inputs=[cur, self._w, m.con_i, m.con_j, m.con_rest, m.con_compliance,
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
                                   outputs=[self.lam, self.corr], device=dev)
                         wp.launch(K.apply_constraint_corrections, dim=n,
-                                  inputs=[cur, older, m.particle_inv_mass, self.relax, self.weld_inv_mass,
-                                          self.weld_relax, self.weld_group, m.weld_offsets, m.weld_members, smp,
-                                          self.ctrl, m.particle_con_offsets, m.particle_cons, self.corr,
-                                          self._omega[it]], outputs=[nxt], device=dev)
+                                  inputs=[cur, older, self._w, self._relax, *weld, m.particle_con_offsets,
+                                          m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
                       inputs=[cur, self.q_prev, m.particle_inv_mass, smp, m.tri_indices, self.candidates,
