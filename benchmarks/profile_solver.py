@@ -65,9 +65,10 @@ def main():
         K.integrate_particles, dim=n, inputs=[s.x, s.qd, m.particle_inv_mass, smp, s.gravity, s.ctrl, h],
         outputs=[s.q_prev, s.y], device=dev))
     weld = [s._group, m.weld_offsets, m.weld_members]
+    gather = [s._group, s._group_adj_offsets, s._group_adj]
     timed(f"kernel sweep_constraints_jacobi ({n_con} constraints)", lambda: wp.launch(
         K.sweep_constraints_jacobi, dim=n,
-        inputs=[s.x, s.w, s._w, s._relax, *weld, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
+        inputs=[s.x, s.w, s._w, s._relax, *gather, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
                 m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
         outputs=[s._lam_next, s.y], device=dev))
     timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
@@ -76,7 +77,7 @@ def main():
         outputs=[s.lam, s.corr], device=dev))
     timed("kernel apply_constraint_corrections", lambda: wp.launch(
         K.apply_constraint_corrections, dim=n,
-        inputs=[s.x, s.w, s._w, s._relax, *weld, m.particle_con_offsets, m.particle_cons, s.corr, 1.5],
+        inputs=[s.x, s.w, s._w, s._relax, *gather, m.particle_con_offsets, m.particle_cons, s.corr, 1.5],
         outputs=[s.y], device=dev))
     if dev != "cpu":  # the two Jacobi variants' frames, each in its own graph
         for method in ("jacobi", "jacobi-fused"):

@@ -11,6 +11,7 @@ import patterns
 from garmentsim import Body, SimulationError, simulate
 from garmentsim.cloth import BodyCollider, ClothSolver, Drape, GarmentBuilder, SimConfig
 from garmentsim.cloth import kernels as K
+from garmentsim.cloth.solver import group_adjacency
 from patterns.spec import Pattern
 
 from .warp_devices import add_device_tests
@@ -156,14 +157,19 @@ def _kernel_welded_group_moves_as_one(device):
                   inputs=[q, w, arr([0], i32), arr([2], i32), rest, comp, seam, smp, ctrl, 1, 1e-3],
                   outputs=[lam, corr], device=device)
         out = wp.zeros_like(q)
+        off1, adj1 = np.array([0, 1, 1, 2]), np.array([0, 1])  # the first constraint's adjacency
+        gather = [group, *(arr(x, i32) for x in group_adjacency(off1, adj1, [0, 2], [0, 1]))]
         wp.launch(K.apply_constraint_corrections, dim=3,
-                  inputs=[q, q, w, relax, *weld, arr([0, 1, 1, 2], i32), arr([0, 1], i32), corr, 1.0],
+                  inputs=[q, q, w, relax, *gather, arr(off1, i32), arr(adj1, i32), corr, 1.0],
                   outputs=[out], device=device)
         results.append(out.numpy())
         if welded:  # the fused sweep with both constraints: the seam inside the welded group cancels itself
             fused = wp.zeros_like(q)
+            g_off, g_adj = group_adjacency(off.numpy(), adj.numpy(), [0, 2], [0, 1])
+            assert g_off.tolist() == [0, 3] and g_adj.tolist() == [0, 2, 3]  # particle 0's entries, then particle 1's
             wp.launch(K.sweep_constraints_jacobi, dim=3,
-                      inputs=[q, q, w, relax, *weld, off, adj, ci, cj, rest, comp, seam, smp, ctrl, 1, 1e-3, 1.0,
+                      inputs=[q, q, w, relax, group, arr(g_off, i32), arr(g_adj, i32), off, adj, ci, cj, rest, comp,
+                              seam, smp, ctrl, 1, 1e-3, 1.0,
                               wp.zeros(2, dtype=f32, device=device)],
                       outputs=[wp.zeros(2, dtype=f32, device=device), fused], device=device)
             results.append(fused.numpy())

@@ -186,7 +186,8 @@ def solve_distance_constraints(
 @wp.func
 def gather_corrections(adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),
                        corr: wp.array(dtype=wp.vec3), p: int) -> wp.vec3:
-    """The sum of particle ``p``'s constraint corrections, in its adjacency order."""
+    """The sum of the corrections of row ``p`` of an adjacency CSR (a particle's constraints, or a welded group's),
+    in its order."""
     total = wp.vec3(0.0, 0.0, 0.0)
     for k in range(adj_offsets[p], adj_offsets[p + 1]):
         e = adj[k]
@@ -205,8 +206,8 @@ def apply_constraint_corrections(
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
     group: wp.array(dtype=wp.int32),
-    weld_offsets: wp.array(dtype=wp.int32),
-    weld_members: wp.array(dtype=wp.int32),
+    group_adj_offsets: wp.array(dtype=wp.int32),
+    group_adj: wp.array(dtype=wp.int32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
     corr: wp.array(dtype=wp.vec3),
@@ -221,8 +222,8 @@ def apply_constraint_corrections(
         q: (V,) positions of this sweep [m]. q_older: (V,) positions one sweep earlier [m] (unused when
             ``omega`` is 1). inv_mass: (V,) the sweeps' inverse masses [1/kg]. relax: (V,) per-particle relaxation
             (under-relaxes particles with many constraints, which Jacobi would otherwise over-correct).
-        group: (V,) the welded group of each particle or -1 (:func:`select_weld_state`). weld_offsets: (G+1,) CSR
-            offsets. weld_members: (M,) particles.
+        group: (V,) the welded group of each particle or -1 (:func:`select_weld_state`). group_adj_offsets: (G+1,)
+            CSR offsets into group_adj, each group's members' ``adj`` entries, member after member, in one list.
         adj_offsets: (V+1,) CSR offsets. adj: (2C,) ``2 c`` where the particle is constraint c's first particle,
             ``2 c + 1`` where it is the second. corr: (C,) from :func:`solve_distance_constraints`.
         omega: Chebyshev weight of this sweep (1: plain Jacobi).
@@ -232,8 +233,7 @@ def apply_constraint_corrections(
     g = group[i]
     total = wp.vec3(0.0, 0.0, 0.0)
     if g >= 0:
-        for k in range(weld_offsets[g], weld_offsets[g + 1]):
-            total = total + gather_corrections(adj_offsets, adj, corr, weld_members[k])
+        total = gather_corrections(group_adj_offsets, group_adj, corr, g)
     else:
         total = gather_corrections(adj_offsets, adj, corr, i)
     x = q[i] + total * (inv_mass[i] * relax[i])
@@ -297,9 +297,9 @@ def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float3
                   sample: wp.array(dtype=wp.int32), ctrl: wp.array2d(dtype=wp.float32), first: int, dt: float,
                   lam_in: wp.array(dtype=wp.float32), p: int, writer: int, lam_out: wp.array(dtype=wp.float32)
                   ) -> wp.vec3:
-    """The sum of particle ``p``'s constraint steps in its adjacency order (each computed from the same positions);
-    the multipliers of the constraints ``p`` is first in are written when ``p`` is ``writer`` (the thread's own
-    particle), so each is written once."""
+    """The sum of the constraint steps of row ``p`` of an adjacency CSR (a particle's constraints, or a welded
+    group's) in its order (each computed from the same positions); the multiplier of a constraint is written by the
+    thread of its first particle (``writer``), so each is written once."""
     total = wp.vec3(0.0, 0.0, 0.0)
     for k in range(adj_offsets[p], adj_offsets[p + 1]):
         e = adj[k]
@@ -308,7 +308,7 @@ def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float3
                                     lam_in)
         if (e & 1) == 0:
             total = total + dn
-            if p == writer:
+            if con_i[c] == writer:
                 lam_out[c] = lnew
         else:
             total = total - dn
@@ -322,8 +322,8 @@ def sweep_constraints_jacobi(
     inv_mass: wp.array(dtype=wp.float32),
     relax: wp.array(dtype=wp.float32),
     group: wp.array(dtype=wp.int32),
-    weld_offsets: wp.array(dtype=wp.int32),
-    weld_members: wp.array(dtype=wp.int32),
+    group_adj_offsets: wp.array(dtype=wp.int32),
+    group_adj: wp.array(dtype=wp.int32),
     adj_offsets: wp.array(dtype=wp.int32),
     adj: wp.array(dtype=wp.int32),
     con_i: wp.array(dtype=wp.int32),
@@ -354,9 +354,8 @@ def sweep_constraints_jacobi(
     g = group[i]
     total = wp.vec3(0.0, 0.0, 0.0)
     if g >= 0:
-        for k in range(weld_offsets[g], weld_offsets[g + 1]):
-            total = total + gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, is_seam,
-                                          sample, ctrl, first, dt, lam_in, weld_members[k], i, lam_out)
+        total = gather_deltas(q, inv_mass, group_adj_offsets, group_adj, con_i, con_j, rest, compliance, is_seam,
+                              sample, ctrl, first, dt, lam_in, g, i, lam_out)
     else:
         total = gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, is_seam, sample, ctrl,
                               first, dt, lam_in, i, i, lam_out)

@@ -208,6 +208,21 @@ class BodyCollider:
 METHODS = ("gauss-seidel", "jacobi", "jacobi-fused")
 
 
+def group_adjacency(adj_offsets: np.ndarray, adj: np.ndarray, offsets: np.ndarray,
+                    members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each seam group's constraint adjacency: its members' rows of the particle adjacency CSR (``adj_offsets``
+    (V+1,), ``adj``), member after member in group order, as one CSR ``(offsets (G+1,), entries)`` int32 (the
+    Jacobi gather of a welded group reads one contiguous list)."""
+    adj_offsets, adj = np.asarray(adj_offsets, np.int64), np.asarray(adj)
+    members = np.asarray(members, np.int64)
+    start, count = adj_offsets[members], adj_offsets[members + 1] - adj_offsets[members]
+    idx = np.repeat(start - np.concatenate([[0], np.cumsum(count)[:-1]]), count) + np.arange(count.sum())
+    per_group = np.add.reduceat(count, np.asarray(offsets[:-1], np.int64)) if len(members) else np.zeros(0, np.int64)
+    per_group = np.where(np.diff(offsets) > 0, per_group, 0)
+    g_off = np.concatenate([[0], np.cumsum(per_group)]).astype(np.int32)
+    return g_off, adj[idx].astype(np.int32)
+
+
 def weld_inverse_masses(inv_mass: np.ndarray, group: np.ndarray, offsets: np.ndarray,
                         members: np.ndarray) -> np.ndarray:
     """(V,) float32 [1/kg]: for each seam particle, one over its group's summed mass (a welded group moves as one
@@ -371,6 +386,10 @@ class ClothSolver:
         self._w = wp.zeros(n, dtype=wp.float32, device=dev)
         self._relax = wp.zeros(n, dtype=wp.float32, device=dev)
         self._group = wp.zeros(n, dtype=wp.int32, device=dev)
+        g_off, g_adj = group_adjacency(model.particle_con_offsets.numpy(), model.particle_cons.numpy(),
+                                       model.weld_offsets.numpy(), model.weld_members.numpy())
+        self._group_adj_offsets = wp.array(g_off, dtype=wp.int32, device=dev)
+        self._group_adj = wp.array(g_adj, dtype=wp.int32, device=dev)
         self._relax_h = None
         self.contact_point = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.contact_normal = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -577,7 +596,8 @@ class ClothSolver:
         wp.launch(K.select_weld_state, dim=n,
                   inputs=[m.particle_inv_mass, self.relax, self.weld_inv_mass, self.weld_relax, self.weld_group, smp,
                           self.ctrl], outputs=[self._w, self._relax, self._group], device=dev)
-        weld = [self._group, m.weld_offsets, m.weld_members]
+        weld = [self._group, m.weld_offsets, m.weld_members]  # Gauss-Seidel moves a welded group's members
+        gather = [self._group, self._group_adj_offsets, self._group_adj]  # Jacobi gathers a group's constraints
         if self.self_collision:
             wp.launch(K.find_cloth_contacts, dim=n,
                       inputs=[self.x, m.particle_inv_mass, smp, self.cloth_mesh_ids, m.sample_face_offset,
@@ -609,7 +629,7 @@ class ClothSolver:
                 for it in range(self.iterations):
                     if self.method == "jacobi-fused":
                         wp.launch(K.sweep_constraints_jacobi, dim=n,
-                                  inputs=[cur, older, self._w, self._relax, *weld, m.particle_con_offsets,
+                                  inputs=[cur, older, self._w, self._relax, *gather, m.particle_con_offsets,
                                           m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance,
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
                                           lam_in], outputs=[lam_out, nxt], device=dev)
@@ -620,7 +640,7 @@ class ClothSolver:
                                           m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
                                   outputs=[self.lam, self.corr], device=dev)
                         wp.launch(K.apply_constraint_corrections, dim=n,
-                                  inputs=[cur, older, self._w, self._relax, *weld, m.particle_con_offsets,
+                                  inputs=[cur, older, self._w, self._relax, *gather, m.particle_con_offsets,
                                           m.particle_cons, self.corr, self._omega[it]], outputs=[nxt], device=dev)
                     older, cur, nxt = cur, nxt, older
             wp.launch(K.resolve_contacts, dim=n,
