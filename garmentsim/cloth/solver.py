@@ -280,7 +280,7 @@ class ClothSolver:
 
     Two constraint solvers share everything else:
 
-    - ``"gauss-seidel"``: one launch per graph color (~18), each solving a color in place. It converges about twice
+    - ``"gauss-seidel"``: one launch per graph color (~25), each solving a color in place. It converges about twice
       as fast per sweep and is the cheaper sweep on the CPU, where a launch costs little.
     - ``"jacobi"``: two launches per sweep whatever the coloring (all constraints, then a per-particle gather), with
       Chebyshev acceleration. On a GPU, where each launch costs microseconds even inside a CUDA graph, it is the fast
