@@ -508,9 +508,10 @@ def test_bending_springs_are_scaled_for_meshes_finer_than_2cm():
 
 def test_fine_pants_dress_closes_its_inseams(body):
     """At 1 cm, with bending springs as soft as the 2 cm mesh's per spring, the hem corners of the inseams fold
-    over while the seams close (45-80 mm open in seeds 0, 3, 4 and 5); with the springs scaled (``bend_scale``)
-    those four close. Not every seed does: 4 of seeds 0-7 still leave a hem inseam open (docs/drape.md), so this
-    checks the scaling on one that closes, not the whole claim."""
+    over while the seams close (45-80 mm open in seeds 0, 3, 4 and 5, 4 sweeps); with the springs scaled
+    (``bend_scale``) those four close. Not every seed does: with the default 8 Gauss-Seidel sweeps at 1 cm, seeds 3
+    and 4 of 0-7 still leave a hem inseam open (docs/drape.md), so this checks one that closes, not the whole
+    claim."""
     from garmentsim.cloth.drape import dress_garment
 
     pat = patterns.load("pants")

@@ -31,7 +31,8 @@ class SimConfig:
     Attributes:
         fps: Frames per second; one frame = one solver step [1/s].
         substeps: Solver substeps per frame.
-        iterations: Constraint sweeps per substep (None: the solver's default for its method).
+        iterations: Constraint sweeps per substep (None: the solver's default for its method and the mesh resolution,
+            :func:`garmentsim.cloth.solver.default_iterations`).
         method: Constraint solver, ``"auto"`` (Gauss-Seidel on the CPU, Jacobi on CUDA), ``"gauss-seidel"`` or
             ``"jacobi"`` (see :class:`ClothSolver`).
         seam_close_s: Time over which seam rest lengths shrink from their initial gap to 0 [s]; gravity is off

@@ -207,6 +207,22 @@ class BodyCollider:
 
 METHODS = ("gauss-seidel", "jacobi", "jacobi-fused")
 
+#: [m] the mesh resolution the default sweep counts are for
+REFERENCE_RESOLUTION = 0.02
+
+
+def default_iterations(method: str, resolution: float | None = None) -> int:
+    """Constraint sweeps per substep by default: 8 Jacobi sweeps; 4 Gauss-Seidel sweeps at 2 cm and coarser, and
+    ``4 * 2 cm / h`` (rounded up) on finer meshes, whose Gauss-Seidel sweeps carry a correction one edge each, over
+    more edges (at 1 cm with 4 sweeps the sleeve hem of the `walk` T-shirt kept fluttering, 1-4 mm a frame, to the
+    settle cap, and half the pants' dresses left a hem inseam open; with 8 it settles in 9 frames, and 6 of 8 close).
+    The Jacobi sweeps, with Chebyshev acceleration, settle at 1 cm with 8 (17-30 frames)."""
+    if method != "gauss-seidel":
+        return 8
+    if resolution is None or resolution >= REFERENCE_RESOLUTION:
+        return 4
+    return int(np.ceil(4 * REFERENCE_RESOLUTION / resolution - 1e-9))
+
 
 def group_adjacency(adj_offsets: np.ndarray, adj: np.ndarray, offsets: np.ndarray,
                     members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -300,7 +316,8 @@ class ClothSolver:
         model: The garment.
         method: ``"auto"``, ``"gauss-seidel"``, ``"jacobi"`` or ``"jacobi-fused"``.
         substeps: Substeps per :meth:`step`.
-        iterations: Constraint sweeps per substep (default: 4 Gauss-Seidel, 8 Jacobi).
+        iterations: Constraint sweeps per substep (default :func:`default_iterations` for the method and the model's
+            mesh resolution: 4 Gauss-Seidel at 2 cm, 8 at 1 cm; 8 Jacobi).
         relaxation: Jacobi relaxation; a particle's gathered correction is scaled by ``relaxation / max(G_i, 1)``,
             where ``G_i`` is the share of its constraints' corrections it takes (see :meth:`_update_relaxation`).
         chebyshev_rho: Estimated spectral radius for the Chebyshev acceleration of the Jacobi sweeps (0: off).
@@ -336,7 +353,9 @@ class ClothSolver:
             raise SimulationError(f"unknown solver method '{method}' (choose from auto, {', '.join(METHODS)})")
         self.method = method
         self.substeps = int(substeps)
-        self.iterations = int(iterations if iterations is not None else 4 if method == "gauss-seidel" else 8)
+        if iterations is None:
+            iterations = default_iterations(method, getattr(model.pattern_mesh, "resolution", None))
+        self.iterations = int(iterations)
         if self.substeps < 1 or self.iterations < 1:
             raise SimulationError(f"substeps and iterations must be at least 1 (got {self.substeps}, "
                                   f"{self.iterations})")
