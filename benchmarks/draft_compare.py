@@ -17,14 +17,14 @@ import numpy as np
 import warp as wp
 
 
-def vertex_strain(drape) -> np.ndarray:
-    """(V,) largest strain of each vertex's edges (length over rest length, minus 1) of a drape."""
-    f = drape.faces
+def vertex_strain(vertices: np.ndarray, faces: np.ndarray, rest_2d: np.ndarray) -> np.ndarray:
+    """(V,) largest strain of each vertex's edges (length over the flat pattern's, minus 1): ``vertices`` (V, 3) [m],
+    ``faces`` (F, 3), ``rest_2d`` (V, 2) the flat pattern [m]."""
+    f = np.asarray(faces)
     e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
-    flat = drape.pattern_mesh.rest_2d  # (V, 2) the flat pattern [m]
-    rest = np.linalg.norm(flat[e[:, 0]] - flat[e[:, 1]], axis=1)
-    s = np.linalg.norm(drape.vertices[e[:, 0]] - drape.vertices[e[:, 1]], axis=1) / rest - 1.0
-    out = np.zeros(len(drape.vertices))
+    rest = np.linalg.norm(rest_2d[e[:, 0]] - rest_2d[e[:, 1]], axis=1)
+    s = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1) / rest - 1.0
+    out = np.zeros(len(vertices))
     np.maximum.at(out, e[:, 0], s)
     np.maximum.at(out, e[:, 1], s)
     return out
@@ -49,7 +49,7 @@ def main():
             pose = sample_pose(np.random.default_rng(seed), spread=0.5, body=body)
             for draft, spec in (("draft 1", Path(args.old) / f"{g}.json"), ("draft 2", g)):
                 d = simulate(str(spec), body, pose, seed=seed)
-                s = vertex_strain(d)
+                s = vertex_strain(d.vertices, d.faces, d.pattern_mesh.rest_2d)
                 z = d.vertices[:, 2]
                 tiles.append(render_views(
                     [dict(vertices=d.body_vertices, faces=d.body_faces, color=BODY_COLOR),

@@ -8,6 +8,7 @@ The earlier solver runs from a tree of an earlier commit, in a subprocess (the s
     mkdir /tmp/old && git archive 892d5d9 garmentsim patterns | tar -x -C /tmp/old
     python benchmarks/weld_compare.py --old /tmp/old --out docs/images/sweeps/weld_compare.png
 
+Both run 4 Gauss-Seidel sweeps (:data:`SWEEPS`; the current default at 1 cm is 8), so only the weld differs.
 Each vertex is coloured by the largest strain of its edges (turbo: 0 % blue, 40 %, the torn-edge limit, and above
 dark red); each tile's label gives the worst edge and the gates the drape fails.
 """
@@ -28,6 +29,9 @@ import warp as wp
 CASES = [("pants", "walk", 0.02, (0.0, -0.02, -0.12), ((0.0, -1.0, -0.6), (0.0, 1.0, -0.6)), 0.8),
          ("tshirt", None, 0.01, (0.17, -0.02, 0.43), ("front", "side"), 0.55)]
 
+#: Gauss-Seidel sweeps for both solvers (the earlier default at every mesh size), so only the weld differs
+SWEEPS = 4
+
 _OLD = """
 import sys, warp as wp
 wp.config.log_level = wp.LOG_ERROR
@@ -35,7 +39,8 @@ from garmentsim import Body, simulate
 g, pose, res, out = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
 import garmentsim
 assert garmentsim.__file__.startswith(sys.argv[5]), garmentsim.__file__  # the tree's code, not the installed one
-d = simulate(g, Body.default(), None if pose == "rest" else pose, resolution=res)
+from garmentsim.cloth import SimConfig
+d = simulate(g, Body.default(), None if pose == "rest" else pose, resolution=res, config=SimConfig(iterations=int(sys.argv[6])))
 d.save(out, force=True)
 print(",".join(d.report.failed) or "passes", d.report.stretch_max, d.report.stretch_p999)
 """
@@ -46,23 +51,12 @@ def drape_with(tree: str, garment: str, pose, res: float, path: Path) -> tuple[n
     env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
     # run from the temporary folder: `python -c` puts the working directory first on sys.path
     out = subprocess.run([sys.executable, "-c", _OLD, garment, pose or "rest", str(res), str(path),
-                          str(Path(tree).resolve())], env=env,
+                          str(Path(tree).resolve()), str(SWEEPS)], env=env,
                          cwd=path.parent, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1]
     out = out.split()
     from garmentsim.cloth import Drape
 
     return Drape.load(path).vertices, out[0], float(out[1]), float(out[2])
-
-
-def edge_strain(vertices: np.ndarray, pm) -> np.ndarray:
-    """(V,) largest strain of each vertex's edges (length over the flat pattern's, minus 1)."""
-    e = pm.edges
-    rest = np.linalg.norm(pm.rest_2d[e[:, 0]] - pm.rest_2d[e[:, 1]], axis=1)
-    s = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1) / rest - 1.0
-    out = np.zeros(len(vertices))
-    np.maximum.at(out, e[:, 0], s)
-    np.maximum.at(out, e[:, 1], s)
-    return out
 
 
 def main():
@@ -71,14 +65,17 @@ def main():
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     wp.config.log_level = wp.LOG_ERROR
+    from draft_compare import vertex_strain  # benchmarks/ is on the path of a script run from it
+
     from garmentsim import Body, simulate
+    from garmentsim.cloth import SimConfig
     from garmentsim.viz import BODY_COLOR, grid, render_views, save_image
 
     body = Body.default()
     tiles, labels = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for garment, pose, res, target, views, dist in CASES:
-            new = simulate(garment, body, pose, resolution=res)
+            new = simulate(garment, body, pose, resolution=res, config=SimConfig(iterations=SWEEPS))
             old_q, old_failed, old_max, old_p999 = drape_with(args.old, garment, pose, res, Path(tmp) / "old.npz")
             if old_q.shape != new.vertices.shape:
                 raise SystemExit(f"{garment}: the trees mesh differently ({old_q.shape} vs {new.vertices.shape})")
@@ -86,7 +83,7 @@ def main():
             for name, q, failed, worst, p999 in (
                     ("copies averaged", old_q, old_failed, old_max, old_p999),
                     ("one particle", new.vertices, ",".join(r.failed) or "passes", r.stretch_max, r.stretch_p999)):
-                s = edge_strain(q, new.pattern_mesh)
+                s = vertex_strain(q, new.faces, new.pattern_mesh.rest_2d)
                 tiles.append(render_views(
                     [dict(vertices=new.body_vertices, faces=new.body_faces, color=BODY_COLOR),
                      dict(vertices=q, faces=new.faces, scalars=np.clip(s, 0, 0.4), cmap="turbo", clim=(0, 0.4),

@@ -55,6 +55,16 @@ def greedy_colors(ci: np.ndarray, cj: np.ndarray, n_vertices: int) -> np.ndarray
     return colors
 
 
+def seam_representatives(group: np.ndarray, offsets: np.ndarray, members: np.ndarray) -> np.ndarray:
+    """(V,) int64: each seam particle's group's first member (the particle a welded group stands as), each other
+    particle itself. ``group`` (V,) seam group or -1; ``offsets`` (G+1,) CSR offsets of ``members`` (M,)."""
+    group = np.asarray(group)
+    rep = np.arange(len(group))
+    on = group >= 0
+    rep[on] = np.asarray(members)[np.asarray(offsets)[group[on]]]
+    return rep
+
+
 def self_collision_exclusions(faces: np.ndarray, n_vertices: int, seam_pairs: np.ndarray, rings: int = 2):
     """Per vertex, the sorted triangles within ``rings`` rings of it on the garment with seams closed.
 
@@ -157,9 +167,7 @@ def _topology(pm, mat: Material) -> dict:
     # sorted by graph color: the constraints of one color share no particle and no seam group (Gauss-Seidel solves a
     # color at once, and a welded group moves as one particle: each group is colored as its first member)
     weld, w_off, w_mem = seam_groups(seams, n)
-    rep = np.arange(n)
-    on = weld >= 0
-    rep[on] = w_mem[w_off[weld[on]]]
+    rep = seam_representatives(weld, w_off, w_mem)
     colors = greedy_colors(rep[ci], rep[cj], n)
     order = np.lexsort((np.arange(len(ci)), colors))
     ci, cj, c_rest, c_comp, c_type, colors = (a[order] for a in (ci, cj, c_rest, c_comp, c_type, colors))

@@ -9,6 +9,7 @@ import warp as wp
 
 from ..errors import SimulationError
 from . import kernels as K
+from .builder import seam_representatives
 from .model import ClothModel, ClothState
 
 #: CUDA streams a batch's mesh refits are spread over (:func:`capture_refits`)
@@ -585,11 +586,9 @@ class ClothSolver:
         ci, cj = m.con_i.numpy(), m.con_j.numpy()
         alpha = m.con_compliance.numpy().astype(np.float64) / (h * h)
         self.relax.assign(self._relaxation(w, ci, cj, alpha, np.arange(len(w))))
-        group, off, mem = self._weld_group_np, m.weld_offsets.numpy(), m.weld_members.numpy()
-        rep = np.arange(len(w))
-        on = group >= 0
-        rep[on] = mem[off[group[on]]]  # each welded particle stands for its group's first member
-        w_weld = np.where(on, self.weld_inv_mass.numpy().astype(np.float64), w)
+        group = self._weld_group_np  # the groups that weld (refused ones left out)
+        rep = seam_representatives(group, m.weld_offsets.numpy(), m.weld_members.numpy())
+        w_weld = np.where(group >= 0, self.weld_inv_mass.numpy().astype(np.float64), w)
         self.weld_relax.assign(self._relaxation(w_weld, ci, cj, alpha, rep))
         self._relax_h = h
 
