@@ -40,7 +40,8 @@ g, pose, res, out = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
 import garmentsim
 assert garmentsim.__file__.startswith(sys.argv[5]), garmentsim.__file__  # the tree's code, not the installed one
 from garmentsim.cloth import SimConfig
-d = simulate(g, Body.default(), None if pose == "rest" else pose, resolution=res, config=SimConfig(iterations=int(sys.argv[6])))
+cfg = SimConfig(iterations=int(sys.argv[6]))
+d = simulate(g, Body.default(), None if pose == "rest" else pose, resolution=res, config=cfg)
 d.save(out, force=True)
 print(",".join(d.report.failed) or "passes", d.report.stretch_max, d.report.stretch_p999)
 """
