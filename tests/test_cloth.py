@@ -521,3 +521,33 @@ def test_fine_pants_dress_closes_its_inseams(body):
     assert len(legs) == 4  # both legs' inseams (60 cm onto 59) and the outseams below the hips (68 cm)
     gaps = d.weld_gaps[np.isin(pm.seam_stitch, legs)]
     assert gaps.max() < 0.003, f"a leg seam {1000 * gaps.max():.1f} mm open when the weld engaged"
+
+
+def test_body_grips_only_after_the_garment_is_let_go(body, monkeypatch):
+    # While the seams close and the attachment edges are held, the panels slide on the body (dress friction);
+    # the material's friction starts only once both are over. Gripping while still held kept the 1 cm T-shirt's back
+    # neckline, stretched by the hold, at 49 % after its release (the body held it there).
+    import garmentsim.cloth.drape as D
+
+    cfg = SimConfig(dress_min_s=0.5, dress_max_s=0.5, seam_close_s=0.2, weld_after_s=0.05, hold_s=0.35,
+                    settle_max_s=0.05)
+    seen = []
+    before = D._Sample.before_frame
+
+    def record(self):
+        before(self)
+        if self.PHASES[self.phase] == "dress":
+            c = self.batch.solver._ctrl_np[self.index]
+            seen.append(((self.k + 1) / cfg.fps, c[K.CTRL_FRICTION], c[K.CTRL_HOLD], c[K.CTRL_GRAVITY]))
+
+    monkeypatch.setattr(D._Sample, "before_frame", record)
+    d = simulate("tshirt", body, None, resolution=0.05, config=cfg)
+    mu = d.meta["material"]["friction"]
+    assert mu > cfg.dress_friction
+    t, friction, hold, gravity = np.array(seen).T
+    held = t < cfg.hold_s
+    assert hold[held].all() and not hold[~held].any()
+    assert (gravity[t < cfg.seam_close_s + cfg.weld_after_s] == 0).all()
+    assert (friction[held] == cfg.dress_friction).all(), "the body grips the garment while it is still held"
+    np.testing.assert_allclose(friction[~held], mu)
+    assert (~held).sum() >= 5

@@ -206,6 +206,19 @@ def slerp_rotations(r0: np.ndarray, r1: np.ndarray, t) -> np.ndarray:
     ``t`` is a number (returns (J, 3, 3)) or an array of T fractions (returns (T, J, 3, 3), one stack per fraction).
     """
     ts = np.atleast_1d(np.asarray(t, np.float64))
+    r0, r1 = np.asarray(r0, np.float64), np.asarray(r1, np.float64)
+    same = np.all(np.abs(r0 - r1) < 1e-12, axis=(1, 2))
+    out = np.broadcast_to(r0, (len(ts),) + r0.shape).copy()  # a joint that does not move keeps its rotation
+    moving = np.flatnonzero(~same)  # (most of a body's bones: fingers, face) and only the others are slerped
+    if len(moving):
+        out[:, moving] = _slerp(r0[moving], r1[moving], ts)
+    out[ts <= 0.0] = r0
+    out[ts >= 1.0] = r1
+    return out if np.ndim(t) else out[0]
+
+
+def _slerp(r0: np.ndarray, r1: np.ndarray, ts: np.ndarray) -> np.ndarray:
+    """(T, J, 3, 3) quaternion slerp of (J, 3, 3) rotations at T fractions (each joint on its own)."""
     q0 = Rotation.from_matrix(r0).as_quat()
     q1 = Rotation.from_matrix(r1).as_quat()
     dot = np.sum(q0 * q1, axis=1)
@@ -219,12 +232,7 @@ def slerp_rotations(r0: np.ndarray, r1: np.ndarray, t) -> np.ndarray:
     w1 = np.where(small, tt, np.sin(tt * theta) / s)
     q = w0[..., None] * q0 + w1[..., None] * q1
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    out = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(len(ts), len(q0), 3, 3)
-    same = np.all(np.abs(r0 - r1) < 1e-12, axis=(1, 2))
-    out[:, same] = r0[same]
-    out[ts <= 0.0] = r0
-    out[ts >= 1.0] = r1
-    return out if np.ndim(t) else out[0]
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(len(ts), len(q0), 3, 3)
 
 
 def sample_angles(rng: np.random.Generator, *, spread: float = 0.5) -> Pose:

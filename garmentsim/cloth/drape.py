@@ -44,8 +44,9 @@ class SimConfig:
             for ``static_frames`` frames.
         static_frames: See above.
         weld_after_s: The seams weld (their partners move as one) this long after they have closed [s].
-        dress_friction: Body friction while the seams close (the panels slide into place; the material's friction
-            applies once they have welded).
+        dress_friction: Body friction while the garment is put on: while the seams close and the attachment edges
+            are held (the panels slide into place; the material's friction applies once both are over, so an edge
+            stretched while the garment was held is not gripped by the body before it can relax).
         settle_damping: Velocity damping rate while dressing and settling [1/s] (these phases look for the
             static state, not the motion; the pose phase uses the material's damping).
         self_collision: Cloth-cloth repulsion.
@@ -386,8 +387,9 @@ class _Sample:
                     self.weld_gaps = seam_gaps(self.q(), self.seam)
                     refuse = open_seam_particles(self.model, self.seam, self.weld_gaps, self.batch.gap_limit)
                 solver.weld_seams(not closing, refuse=refuse, sample=s)
-            solver.hold_attachments(t < cfg.hold_s, sample=s)
-            solver.set_friction(cfg.dress_friction if closing else self.model.material.friction, sample=s)
+            held = t < cfg.hold_s
+            solver.hold_attachments(held, sample=s)
+            solver.set_friction(cfg.dress_friction if closing or held else self.model.material.friction, sample=s)
             self.batch.collider.hold_still(s)
         elif name == "pose":
             target = self.batch.collider.target(s)
@@ -506,6 +508,22 @@ class _Batch:
                 x.after_frame(int(counts[x.index, 0]), int(counts[x.index, 1]))
 
 
+def _with_patterns(jobs: list[dict]) -> list[dict]:
+    """The jobs with each garment loaded as a :class:`patterns.Pattern`, every distinct name or file once (a dataset
+    batch of one garment loads and validates its specification once, not once per pose)."""
+    import patterns
+
+    loaded: dict = {}
+    out = []
+    for job in jobs:
+        g = job.get("garment", "tshirt")
+        key = id(g) if isinstance(g, patterns.Pattern) else str(g)
+        if key not in loaded:
+            loaded[key] = patterns.load(g)
+        out.append(dict(job, garment=loaded[key]))
+    return out
+
+
 def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict, size: int,
                 progress: bool) -> list[Dressed]:
     """The dress of every job, from the cache or simulated: one dress-only sample per distinct dress, batched."""
@@ -582,6 +600,7 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     gates = GATES if gates is None else gates
     dev = wp.get_device(device)
     size = max(int(batch_size or len(jobs)), 1)
+    jobs = _with_patterns(jobs)
     out: list[Drape] = []
     dressed = [None] * len(jobs)
     if reuse_dress:
