@@ -217,7 +217,7 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
 _PLACED: dict = {}  # (pattern hash, resolution, id(body)) -> (body, pattern mesh, placement); the body checks identity
 
 
-def _placed_mesh(pattern, resolution: float, body: Body):
+def _placed_mesh(pattern, resolution: float, body: Body, pattern_hash: str | None = None):
     """The pattern meshed and fitted on the body, computed once per garment, resolution and body: every pose of a
     dataset (and every batch of it) reuses it, and with the same mesh object the builder's topology cache too. The
     mesh and placement are read only."""
@@ -225,7 +225,7 @@ def _placed_mesh(pattern, resolution: float, body: Body):
 
     from .fit import fit_placement
 
-    key = (pattern.content_hash(), float(resolution), id(body))
+    key = (pattern_hash or pattern.content_hash(), float(resolution), id(body))
     hit = _PLACED.get(key)
     if hit is None or hit[0] is not body:
         pm = patterns.mesh_pattern(pattern, resolution)
@@ -287,7 +287,8 @@ def _dress_key(pattern, resolution: float, body: Body, job: dict, dev, cfg: SimC
     from .materials import get_material
 
     mat = get_material(job.get("material"), pattern)
-    return (pattern.content_hash(), float(resolution), id(body), repr(sorted(mat.to_dict().items())),
+    return (job.get("pattern_hash") or pattern.content_hash(), float(resolution), id(body),
+            repr(sorted(mat.to_dict().items())),
             int(job.get("seed", 0)), str(dev), repr(cfg), float(gap_limit))
 
 
@@ -306,7 +307,8 @@ class _Sample:
         self.pose = as_pose(job.get("pose", "walk")).clamped()
         self.seed = int(job.get("seed", 0))
         self.pattern = patterns.load(job.get("garment", "tshirt"))
-        self.pm, placed = _placed_mesh(self.pattern, resolution, body)
+        self.pattern_hash = job.get("pattern_hash") or self.pattern.content_hash()
+        self.pm, placed = _placed_mesh(self.pattern, resolution, body, self.pattern_hash)
         rng = np.random.default_rng(self.seed)
         self.positions = placed + rng.normal(scale=1e-4, size=placed.shape)
         # built on the host: the batch concatenates every sample's arrays there and uploads them once
@@ -320,8 +322,13 @@ class _Sample:
         self.done = False
         n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and self.pose.joints else 0
         self.n_pose = n_pose
-        if n_pose:  # every frame's rotations and bone transforms in one batched call
-            self.pose_rots, self.pose_transforms = pose_transition(body, self.pose, n_pose)
+        if n_pose:  # every frame's rotations and bone transforms in one batched call (or computed ahead)
+            pre = job.get("transition")
+            J = len(body.joint_names)
+            if pre is not None and pre[0].shape == (n_pose, J, 3, 3) and pre[1].shape == (n_pose, J, 4, 4):
+                self.pose_rots, self.pose_transforms = pre
+            else:
+                self.pose_rots, self.pose_transforms = pose_transition(body, self.pose, n_pose)
             self.skinner = body.skinner(dev)
         self.dress_min = max(cfg.dress_min_s, (cfg.seam_close_s + cfg.weld_after_s + 0.1) if len(self.seam) else 0.0)
         self.dress_max = max(cfg.dress_max_s, self.dress_min)
@@ -454,7 +461,7 @@ class _Sample:
         from .. import __version__
 
         solver = self.batch.solver
-        meta = dict(garment=self.pattern.name, pattern_hash=self.pattern.content_hash(), device=str(dev),
+        meta = dict(garment=self.pattern.name, pattern_hash=self.pattern_hash, device=str(dev),
                     seed=self.seed, solver=f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps",
                     resolution=float(self.batch.resolution), material=self.model.material.to_dict(),
                     body=self.body.name, code_version=__version__, batch=self.batch.model.sample_count)
@@ -509,8 +516,9 @@ class _Batch:
 
 
 def _with_patterns(jobs: list[dict]) -> list[dict]:
-    """The jobs with each garment loaded as a :class:`patterns.Pattern`, every distinct name or file once (a dataset
-    batch of one garment loads and validates its specification once, not once per pose)."""
+    """The jobs with each garment loaded as a :class:`patterns.Pattern`, every distinct name or file once, and its
+    ``pattern_hash`` (a dataset batch of one garment loads, validates and hashes its specification once, not once
+    per pose: 10 ms a pose)."""
     import patterns
 
     loaded: dict = {}
@@ -519,8 +527,9 @@ def _with_patterns(jobs: list[dict]) -> list[dict]:
         g = job.get("garment", "tshirt")
         key = id(g) if isinstance(g, patterns.Pattern) else str(g)
         if key not in loaded:
-            loaded[key] = patterns.load(g)
-        out.append(dict(job, garment=loaded[key]))
+            p = patterns.load(g)
+            loaded[key] = (p, p.content_hash())
+        out.append(dict(job, garment=loaded[key][0], pattern_hash=loaded[key][1]))
     return out
 
 
@@ -578,7 +587,10 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
 
     Args:
         jobs: One dict per sample: ``garment`` (as in :func:`simulate`, default ``"tshirt"``), ``pose`` (default
-            ``"walk"``), ``seed`` (default 0), ``material`` (default by garment). Garments may differ.
+            ``"walk"``), ``seed`` (default 0), ``material`` (default by garment). Garments may differ. Optionally
+            ``transition``: the pose's :func:`pose_transition` over the protocol's ``round(pose_s * fps)`` frames,
+            computed ahead (the dataset generator's pose workers do, off the simulation loop); it must be that
+            function's result for this body and pose (only its shape is checked).
         body: The body every sample wears its garment on (default: anny female).
         resolution: Mesh edge length [m].
         device: Warp device.

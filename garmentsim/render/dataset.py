@@ -154,7 +154,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     import patterns
 
     from ..body import Body
-    from ..cloth.drape import simulate_many
+    from ..cloth.drape import SimConfig, simulate_many
 
     i_job, n_jobs = shard
     if not (n_jobs >= 1 and 0 <= i_job < n_jobs):
@@ -214,8 +214,10 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         import multiprocessing
 
         _sample_poses(todo[:1], body, spread, seed)  # the CPU skinner and the interpenetration tables, before forking
+        cfg = sim_config or SimConfig()
+        frames = int(round(cfg.pose_s * cfg.fps)) if body.posable else 0
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_init_pose_worker, initargs=(body, spread, seed))
+                                   initializer=_init_pose_worker, initargs=(body, spread, seed, frames))
         pool.submit(int).result()  # starts every worker now
     try:
         buf: list[tuple[dict, dict]] = []  # (arrays, index row)
@@ -305,11 +307,13 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                 ahead.clear()
             if parts is not None:
                 rngs, poses_ = [r for p in parts for r in p[0]], [q for p in parts for q in p[1]]
+                transitions = [t for p in parts for t in p[2]]
             else:
                 rngs, poses_ = _sample_poses(ids, body, spread, seed)
+                transitions = [None] * len(ids)
             shared = dress == "shared"
-            jobs = [dict(garment=pattern, pose=p, seed=dress_seed if shared else i)
-                    for p, i in zip(poses_, ids, strict=True)]
+            jobs = [dict(garment=pattern, pose=p, seed=dress_seed if shared else i, transition=t)
+                    for p, i, t in zip(poses_, ids, transitions, strict=True)]
             drapes = simulate_many(jobs, body, resolution=resolution, device=device, config=sim_config, gates=gates,
                                    reuse_dress=shared)
             for pose_id, rng, pose, drape in zip(ids, rngs, poses_, drapes, strict=True):
@@ -349,17 +353,26 @@ def _sample_poses(ids: list[int], body, spread: float, seed: int):
 _WORKER: dict = {}
 
 
-def _init_pose_worker(body, spread: float, seed: int) -> None:
+def _init_pose_worker(body, spread: float, seed: int, frames: int) -> None:
     """A pose-sampling worker's start: its job's body and settings; Ctrl-C is left to the parent (which stops it)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WORKER.update(body=body, spread=spread, seed=seed)
+    _WORKER.update(body=body, spread=spread, seed=seed, frames=frames)
 
 
 def _sample_poses_worker(ids: list[int]):
-    """:func:`_sample_poses` in a worker: (random streams, poses) of ``ids``, pickled back to the job."""
-    return _sample_poses(ids, _WORKER["body"], _WORKER["spread"], _WORKER["seed"])
+    """:func:`_sample_poses` in a worker, and each pose's transition from rest over ``frames`` frames (the drape's
+    pose phase: 10 ms a pose, off the simulation loop): (random streams, poses, transitions) of ``ids``, pickled
+    back to the job."""
+    from ..body.pose import as_pose
+    from ..cloth.drape import pose_transition
+
+    body, frames = _WORKER["body"], _WORKER["frames"]
+    rngs, poses = _sample_poses(ids, body, _WORKER["spread"], _WORKER["seed"])
+    moves = [frames and as_pose(p).clamped().joints for p in poses]
+    return rngs, poses, [pose_transition(body, as_pose(p).clamped(), frames) if m else None
+                         for p, m in zip(poses, moves, strict=True)]
 
 
 def _pose_workers(device: str, n_batches: int, size: int) -> int:
