@@ -509,14 +509,15 @@ def test_bending_springs_are_scaled_for_meshes_finer_than_2cm():
 def test_fine_pants_dress_closes_its_inseams(body):
     """At 1 cm, with bending springs as soft as the 2 cm mesh's per spring, the hem corners of the inseams fold
     over while the seams close (45-80 mm open in seeds 0, 3, 4 and 5, 4 sweeps); with the springs scaled
-    (``bend_scale``) those four close. Not every seed does: with the default 8 Gauss-Seidel sweeps at 1 cm, seeds 3
-    and 4 of 0-7 still leave a hem inseam open (docs/drape.md), so this checks one that closes, not the whole
-    claim."""
+    (``bend_scale``) those four close, but with the default 8 Gauss-Seidel sweeps seeds 3 and 4 of 0-7 still left a
+    hem inseam open (77 mm in seed 4): the flat leg panels hung with their inseam hem corners 2.8 cm inside the calf.
+    With the leg panels centered over the legs (``fit.center_legs``) seed 4 closes (1.0 mm), as do the other seeds
+    that failed in the 1 cm sweep (docs/drape.md)."""
     from garmentsim.cloth.drape import dress_garment
 
     pat = patterns.load("pants")
     pm = patterns.mesh_pattern(pat, 0.01)
-    d = dress_garment("pants", body, resolution=0.01, seed=0)
+    d = dress_garment("pants", body, resolution=0.01, seed=4)
     legs = [k for k, s in enumerate(pat.stitches) if pat.panels[s.a.panel].edge_length(s.a.edge) > 0.5]
     assert len(legs) == 4  # both legs' inseams (60 cm onto 59) and the outseams below the hips (68 cm)
     gaps = d.weld_gaps[np.isin(pm.seam_stitch, legs)]
@@ -551,3 +552,34 @@ def test_body_grips_only_after_the_garment_is_let_go(body, monkeypatch):
     assert (friction[held] == cfg.dress_friction).all(), "the body grips the garment while it is still held"
     np.testing.assert_allclose(friction[~held], mu)
     assert (~held).sum() >= 5
+
+
+def test_leg_panels_are_centered_over_the_legs(body):
+    # the pants' flat leg panels hang straight down while the body's legs stand apart; each leg's two panels are
+    # slid sideways below the crotch (a shear), together, until the middle of their hem is over the middle of the leg
+    from garmentsim.body.body import PART_NAMES
+    from garmentsim.cloth.fit import fit_placement
+
+    pm = patterns.mesh_pattern(patterns.load("pants"), COARSE)
+    pos, flat = fit_placement(pm, body), pm.positions_3d
+    e = pm.edges
+    length = lambda x: np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)  # noqa: E731
+    above = flat[e[:, 0], 2] > -0.05  # the hips and waist as drafted; the legs' edges within half the shear slope
+    np.testing.assert_allclose(length(pos)[above], length(flat)[above], atol=1e-12)
+    assert np.abs(length(pos) / length(flat) - 1).max() < 0.05
+    for side in ("L", "R"):
+        legs = [i for i, n in enumerate(pm.panel_names) if pm.pattern.panels[n].label == f"leg.{side}"]
+        sel = np.isin(pm.vertex_panel, legs)
+        hem = sel & (flat[:, 2] < flat[sel, 2].min() + 0.01)
+        leg = body.rest_vertices[np.isin(body.parts, [PART_NAMES.index(f"{p}.{side}") for p in ("thigh", "shin",
+                                                                                             "foot")])]
+        ring = leg[np.abs(leg[:, 2] - flat[sel, 2].min()) < 0.01, 0]
+        moved = 0.5 * (pos[hem, 0].min() + pos[hem, 0].max()) - 0.5 * (ring.min() + ring.max())
+        before = 0.5 * (flat[hem, 0].min() + flat[hem, 0].max()) - 0.5 * (ring.min() + ring.max())
+        assert abs(moved) < 0.005 < abs(before), (side, moved, before)
+    # seam partners face to face in the flat placement (the inseams) stay so: one angle and pivot for both panels
+    sp = pm.seam_pairs
+    d = flat[sp[:, 0]] - flat[sp[:, 1]]
+    facing = sp[(np.abs(d[:, 0]) < 1e-3) & (np.abs(d[:, 2]) < 1e-3) & (flat[sp[:, 0], 2] < -0.3)]
+    assert len(facing) >= 4
+    np.testing.assert_allclose(pos[facing[:, 0]][:, [0, 2]], pos[facing[:, 1]][:, [0, 2]], atol=1e-3)

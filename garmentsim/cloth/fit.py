@@ -1,9 +1,12 @@
 """Fit a pattern's 3D panel placement to our body.
 
-Built-in patterns (their ``properties`` carry a ``deepiron`` entry) are drafted and placed for the default body and
-are used as they are. A foreign placement (a GarmentCode file, placed for GarmentCode's own body: another height,
-origin at the floor) is moved by landmarks, never scaled (pattern sizes are physical): tops by the neck base, bottoms
-by the waist, centered on the body axis; then every panel is pushed along its normal until it clears the body.
+Built-in patterns (their ``properties`` carry a ``deepiron`` entry) are drafted and placed for the default body. A
+foreign placement (a GarmentCode file, placed for GarmentCode's own body: another height, origin at the floor) is
+moved by landmarks, never scaled (pattern sizes are physical): tops by the neck base, bottoms by the waist, centered
+on the body axis; then every panel is pushed along its normal until it clears the body. For both, each leg's panels
+are then slid sideways below their crotch point until their hem is centered over the body's leg
+(:func:`center_legs`): a flat leg panel hangs straight down, the body's legs stand apart, and an inseam hem corner
+left beside the calf closes round it.
 """
 
 from __future__ import annotations
@@ -113,11 +116,52 @@ def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
     return pos
 
 
+def center_legs(pm, positions: np.ndarray, body, band: float = 0.01) -> np.ndarray:
+    """Slide each leg's panels (the panels of region ``leg.L`` / ``leg.R``, :func:`report.panel_region`) sideways
+    below their crotch point (the vertex nearest the body's midline), in proportion to the depth below it, so that
+    the middle of their hem (the vertices within ``band`` [m] of their lowest point) comes over the middle of the
+    body's leg at that height (the leg's own parts, in x): a shear in the frontal plane, the same for the front and
+    back panels of a leg (their inseams stay face to face), the hips and waist as drafted. Positions (V, 3) [m] in,
+    moved positions out; a body without leg parts, or a leg whose hem does not reach 10 cm below its crotch, is left
+    as it is. The placement's edges change length by at most half the shear's slope (4 % for our pants on our body;
+    the dress relaxes it while the seams close, gravity off).
+
+    The flat panels of a pattern hang straight down, 40 cm apart in front of and behind the legs, while the body's
+    legs stand apart (our default body: the calf's middle is 4.8 cm inside the middle of the pants' hem): the inseam
+    hem corners then hang 2.8 cm inside the calf, and a seam pair that strays while closing closes round the calf
+    (at 1 cm, 8 of 30 random poses dressed with a hem inseam left open). A rigid turn of the leg about the crotch
+    point centers the hem as well but tilts the waistband, whose held corners then close to 2.8 mm (the limit is
+    3 mm)."""
+    from ..body.body import PART_NAMES
+    from .report import REGION_OWN, panel_region
+
+    out = positions.copy()
+    axis_x = body_landmarks(body)["axis_x"]
+    for region in ("leg.L", "leg.R"):
+        pids = [i for i, n in enumerate(pm.panel_names) if panel_region(n, pm.pattern.panels[n].label) == region]
+        if not pids:
+            continue
+        sel = np.isin(pm.vertex_panel, pids)
+        p = out[sel]
+        z_hem = p[:, 2].min()
+        hem = p[p[:, 2] < z_hem + band]
+        parts = [PART_NAMES.index(x) for x in REGION_OWN[region]]
+        leg = body.rest_vertices[np.isin(body.parts, parts)]
+        ring = leg[np.abs(leg[:, 2] - z_hem) < band]
+        pivot = p[np.argmin(np.abs(p[:, 0] - axis_x))]
+        if len(ring) < 3 or pivot[2] - z_hem < 0.1:
+            continue
+        shift = 0.5 * (hem[:, 0].min() + hem[:, 0].max()) - 0.5 * (ring[:, 0].min() + ring[:, 0].max())
+        p[:, 0] -= shift * np.clip((pivot[2] - p[:, 2]) / (pivot[2] - z_hem), 0.0, None)
+        out[sel] = p
+    return out
+
+
 def fit_placement(pm, body) -> np.ndarray:
     """(V, 3) initial positions of a :class:`PatternMesh` on ``body``."""
     pos = pm.positions_3d.copy()
     if not is_foreign(pm.pattern):
-        return pos
+        return center_legs(pm, pos, body)
     lm = body_landmarks(body)
     lo, hi = pos.min(0), pos.max(0)
     shift = np.array([lm["axis_x"] - 0.5 * (lo[0] + hi[0]), lm["axis_y"] - 0.5 * (lo[1] + hi[1]), 0.0])
@@ -131,4 +175,4 @@ def fit_placement(pm, body) -> np.ndarray:
     else:  # a bottom: the waistline to our waist
         pos[:, 2] += lm["waist"] - top
     pos = attach_to_core(pm, pos, core)
-    return clear_panels(pm, pos, body)
+    return clear_panels(pm, center_legs(pm, pos, body), body)
