@@ -239,6 +239,21 @@ def test_slerp_endpoints_exact(body):
                                atol=1e-12)
 
 
+def test_slerp_of_the_moving_joints_is_the_full_slerp(body):
+    # only the joints whose rotations differ are slerped (most of anny's bones never move); the others keep theirs,
+    # and the moving ones get the bits the slerp of every joint gives them
+    from garmentsim.body.pose import _slerp
+
+    r0, r1 = body.joint_rotations(None), body.joint_rotations("walk")
+    ts = np.linspace(0.0, 1.0, 7)[1:-1]
+    got = slerp_rotations(r0, r1, ts)
+    full = _slerp(r0, r1, ts)
+    moving = ~np.all(np.abs(r0 - r1) < 1e-12, axis=(1, 2))
+    assert 0 < moving.sum() < len(moving) // 2
+    assert np.array_equal(got[:, moving], full[:, moving])
+    assert np.array_equal(got[:, ~moving], np.broadcast_to(r0[~moving], got[:, ~moving].shape))
+
+
 def test_named_poses_within_limits_and_clear(body):
     assert len(NAMED_POSES) >= 10
     for name in NAMED_POSES:
