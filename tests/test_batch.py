@@ -262,10 +262,10 @@ def test_dataset_poses_from_worker_processes(tmp_path, body, monkeypatch):
     monkeypatch.setattr(dataset, "_pose_workers", lambda device, n, size: used.append(n) or 2)
     import garmentsim.cloth.drape as drape
 
-    transition = drape.pose_transition  # the workers compute the poses' transitions too: this process only batch 0's
+    transition = drape.pose_transition  # the workers compute the poses' transitions too, the first batch's included
     monkeypatch.setattr(drape, "pose_transition", lambda *a: here.append(1) or transition(*a))
     generate("tshirt", tmp_path / "workers", **kw)
-    assert used == [4] and len(here) == 1
+    assert used == [4] and here == []
     rows = [[json.loads(x) for x in (tmp_path / d / "index.jsonl").read_text().splitlines()]
             for d in ("here", "workers")]
     for r in rows[0] + rows[1]:

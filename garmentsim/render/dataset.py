@@ -286,8 +286,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
 
         # each pose has its own random stream (pose, then cameras and lights), so poses are the same in any order and
         # process: on a GPU the next batches' poses (each checked against interpenetration on the host, ~30 ms) are
-        # sampled by worker processes while this batch simulates; on the CPU, where the simulation needs the cores,
-        # in this process
+        # sampled by worker processes while this batch simulates (the first batch's by all of them at once); on the
+        # CPU, where the simulation needs the cores, in this process
         batches = [todo[first:min(first + size, limit)] for first in range(0, limit, size)]
         # up to two batches ahead, in chunks of a few poses per task
         chunks = [[ids[i:i + 4] for i in range(0, len(ids), 4)] for ids in batches]
@@ -297,6 +297,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             if pool is not None and k < len(batches) and k not in ahead:
                 ahead[k] = [pool.submit(_sample_poses_worker, c) for c in chunks[k]]
 
+        submit(0)  # the first batch's poses from the workers too, in parallel (this process would wait for them anyway)
         for k, ids in enumerate(batches):
             submit(k + 1), submit(k + 2)
             try:
