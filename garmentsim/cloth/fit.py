@@ -118,7 +118,8 @@ def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
 
 def center_legs(pm, positions: np.ndarray, body, band: float = 0.01) -> np.ndarray:
     """Slide each leg's panels (the panels of region ``leg.L`` / ``leg.R``, :func:`report.panel_region`) sideways
-    below their crotch point (the vertex nearest the body's midline), in proportion to the depth below it, so that
+    below their crotch (the height of their vertex nearest the body's midline, where the crotch curve crosses it:
+    2-6 cm below the crotch point, by mesh and side), in proportion to the depth below it, so that
     the middle of their hem (the vertices within ``band`` [m] of their lowest point) comes over the middle of the
     body's leg at that height (the leg's own parts, in x): a shear in the frontal plane, the same for the front and
     back panels of a leg (their inseams stay face to face), the hips and waist as drafted. Positions (V, 3) [m] in,
