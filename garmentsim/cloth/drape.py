@@ -147,6 +147,12 @@ def _smoothstep(t: float) -> float:
     return t * t * (3.0 - 2.0 * t)
 
 
+def pose_frames(body: Body, pose, cfg: SimConfig) -> int:
+    """Frames of the protocol's pose phase for ``body`` and the clamped ``pose``: ``round(pose_s * fps)``, or 0 when
+    nothing moves (a static body, or the rest pose)."""
+    return int(round(cfg.pose_s * cfg.fps)) if body.posable and pose.joints else 0
+
+
 def pose_transition(body: Body, pose, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """The protocol's rest -> ``pose`` transition in ``frames`` frames: the joint rotations slerped along a
     smoothstep, ending on the pose at the last frame. Returns the (frames, J, 3, 3) rotations and the (frames, J,
@@ -320,7 +326,7 @@ class _Sample:
         self.drops = None
         self.phase = -1
         self.done = False
-        n_pose = int(round(cfg.pose_s * cfg.fps)) if body.posable and self.pose.joints else 0
+        n_pose = pose_frames(body, self.pose, cfg)
         self.n_pose = n_pose
         if n_pose:  # every frame's rotations and bone transforms in one batched call (or computed ahead)
             pre = job.get("transition")
@@ -588,7 +594,7 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     Args:
         jobs: One dict per sample: ``garment`` (as in :func:`simulate`, default ``"tshirt"``), ``pose`` (default
             ``"walk"``), ``seed`` (default 0), ``material`` (default by garment). Garments may differ. Optionally
-            ``transition``: the pose's :func:`pose_transition` over the protocol's ``round(pose_s * fps)`` frames,
+            ``transition``: the pose's :func:`pose_transition` over the protocol's :func:`pose_frames`,
             computed ahead (the dataset generator's pose workers do, off the simulation loop); it must be that
             function's result for this body and pose (only its shape is checked).
         body: The body every sample wears its garment on (default: anny female).

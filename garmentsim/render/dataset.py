@@ -214,10 +214,9 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         import multiprocessing
 
         _sample_poses(todo[:1], body, spread, seed)  # the CPU skinner and the interpenetration tables, before forking
-        cfg = sim_config or SimConfig()
-        frames = int(round(cfg.pose_s * cfg.fps)) if body.posable else 0
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_init_pose_worker, initargs=(body, spread, seed, frames))
+                                   initializer=_init_pose_worker,
+                                   initargs=(body, spread, seed, sim_config or SimConfig()))
         pool.submit(int).result()  # starts every worker now
     try:
         buf: list[tuple[dict, dict]] = []  # (arrays, index row)
@@ -354,26 +353,30 @@ def _sample_poses(ids: list[int], body, spread: float, seed: int):
 _WORKER: dict = {}
 
 
-def _init_pose_worker(body, spread: float, seed: int, frames: int) -> None:
-    """A pose-sampling worker's start: its job's body and settings; Ctrl-C is left to the parent (which stops it)."""
+def _init_pose_worker(body, spread: float, seed: int, cfg) -> None:
+    """A pose-sampling worker's start: its job's body, settings and protocol (:class:`SimConfig`); Ctrl-C is left to
+    the parent (which stops it)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WORKER.update(body=body, spread=spread, seed=seed, frames=frames)
+    _WORKER.update(body=body, spread=spread, seed=seed, cfg=cfg)
 
 
 def _sample_poses_worker(ids: list[int]):
-    """:func:`_sample_poses` in a worker, and each pose's transition from rest over ``frames`` frames (the drape's
-    pose phase: 10 ms a pose, off the simulation loop): (random streams, poses, transitions) of ``ids``, pickled
-    back to the job."""
+    """:func:`_sample_poses` in a worker, and each pose's transition from rest as the drape's pose phase makes it
+    (10 ms a pose, off the simulation loop): (random streams, poses, transitions) of ``ids``, pickled back to the
+    job."""
     from ..body.pose import as_pose
-    from ..cloth.drape import pose_transition
+    from ..cloth.drape import pose_frames, pose_transition
 
-    body, frames = _WORKER["body"], _WORKER["frames"]
+    body, cfg = _WORKER["body"], _WORKER["cfg"]
     rngs, poses = _sample_poses(ids, body, _WORKER["spread"], _WORKER["seed"])
-    moves = [frames and as_pose(p).clamped().joints for p in poses]
-    return rngs, poses, [pose_transition(body, as_pose(p).clamped(), frames) if m else None
-                         for p, m in zip(poses, moves, strict=True)]
+    transitions = []
+    for p in poses:
+        pose = as_pose(p).clamped()
+        n = pose_frames(body, pose, cfg)
+        transitions.append(pose_transition(body, pose, n) if n else None)
+    return rngs, poses, transitions
 
 
 def _pose_workers(device: str, n_batches: int, size: int) -> int:
