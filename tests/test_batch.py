@@ -117,6 +117,39 @@ def test_frozen_sample_stays_while_the_other_moves(body):
         solver.step(state, state, BodyCollider(body, m.group_names, "cpu"), 1 / 60)
 
 
+def _reused_collider_is_a_new_one(device, body):
+    """A batch's collider, given back and reset, is where a new one would be and answers the same queries; the next
+    call with the same bodies takes it (not a new one) and gets the same drape bit for bit."""
+    from garmentsim.cloth import drape as drape_mod
+
+    pm = patterns.mesh_pattern(patterns.load("tshirt"), RES)
+    groups = GarmentBuilder(pm, body).finalize(device).group_names
+    used = BodyCollider([body, body], groups, device)
+    used.full_mesh(1)
+    used.move_to(body.pose("walk"), 4, sample=1)
+    used.reset()
+    new = BodyCollider([body, body], groups, device)
+    assert np.array_equal(used.points.numpy(), new.points.numpy())
+    assert not used.disp.numpy().any()
+    probes = np.stack([body.rest_vertices[::97], body.rest_vertices[5::97]]) + np.float32([0.01, -0.02, 0.015])
+    assert np.array_equal(_closest(used, probes, device), _closest(new, probes, device))
+    with pytest.raises(SimulationError, match="reset needs 2 body vertex arrays"):
+        used.reset([body.rest_vertices])
+
+    drape_mod._COLLIDERS.clear()
+    first = simulate("tshirt", body, "walk", resolution=RES, device=device, gates=coarse_gates())
+    (_, given_back), = drape_mod._COLLIDERS.values()
+    second = simulate("tshirt", body, "walk", resolution=RES, device=device, gates=coarse_gates())
+    (_, again), = drape_mod._COLLIDERS.values()
+    assert again is given_back  # taken, reset and given back: not built again
+    assert np.array_equal(first.vertices, second.vertices)
+    assert np.array_equal(first.body_vertices, second.body_vertices)
+    assert _metrics(first) == _metrics(second)
+
+
+add_device_tests(globals(), _reused_collider_is_a_new_one, "test_reused_collider_is_a_new_one")
+
+
 def test_dataset_batched_equals_one_by_one(tmp_path, body):
     from garmentsim.render.dataset import generate
 

@@ -485,7 +485,7 @@ class _Batch:
         self.model = concatenate_models([x.model for x in samples], dev)
         self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
                                   self_collision=cfg.self_collision)
-        self.collider = BodyCollider([x.body for x in samples], self.model.group_names, dev)
+        self.collider = _take_collider([x.body for x in samples], self.model.group_names, dev)
         self.state = self.solver.state()  # the solver's own arrays: stepped in place
         self.gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
         # the pose transitions of every sample on the device once, skinned in one launch a frame (one body, no pose
@@ -499,6 +499,11 @@ class _Batch:
                                                          for x in samples], self.collider.offsets[:-1])
         for x in samples:
             x.bind(self)
+
+    def release(self) -> None:
+        """Give the collider back for the next batch of the same bodies (call once every drape is measured)."""
+        _give_collider(self.collider)
+        self.collider = None
 
     def run(self, cfg: SimConfig) -> None:
         dt = 1.0 / cfg.fps
@@ -519,6 +524,33 @@ class _Batch:
             counts = self.solver.sample_motion(self.state, cfg.static_tol)
             for x in live:
                 x.after_frame(int(counts[x.index, 0]), int(counts[x.index, 1]))
+
+
+_COLLIDERS: dict = {}  # (device, group names, body ids) -> (bodies, BodyCollider) not in use; the latest COLLIDER_CACHE
+COLLIDER_CACHE = 2
+
+
+def _collider_key(bodies: list[Body], group_names, dev) -> tuple:
+    return str(dev), tuple(tuple(g) for g in group_names), tuple(id(b) for b in bodies)
+
+
+def _take_collider(bodies: list[Body], group_names, dev) -> BodyCollider:
+    """A collider of these bodies at rest: the one a previous batch of the same bodies and groups gave back, reset
+    (a dataset's batches all wear one body: building a batch's collision meshes costs ~1.2 s at 128 samples on an
+    H200), else a new one. It is out of the cache while a batch uses it, so concurrent calls never share one."""
+    hit = _COLLIDERS.pop(_collider_key(bodies, group_names, dev), None)
+    if hit is not None and len(hit[0]) == len(bodies) and all(a is b for a, b in zip(hit[0], bodies, strict=True)):
+        hit[1].reset()
+        return hit[1]
+    return BodyCollider(bodies, group_names, dev)
+
+
+def _give_collider(collider: BodyCollider) -> None:
+    key = _collider_key(collider.bodies, collider.group_names, collider.device)
+    _COLLIDERS.pop(key, None)
+    _COLLIDERS[key] = (collider.bodies, collider)
+    while len(_COLLIDERS) > COLLIDER_CACHE:
+        _COLLIDERS.pop(next(iter(_COLLIDERS)))
 
 
 def _with_patterns(jobs: list[dict]) -> list[dict]:
@@ -560,7 +592,9 @@ def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimCo
     for first in range(0, len(items), size):
         chunk = items[first:first + size]
         samples = [_Sample(i, job, body, resolution, dev, cfg, dress_key=k) for i, (k, job) in enumerate(chunk)]
-        _Batch(samples, resolution, dev, cfg, gates, progress).run(cfg)
+        batch = _Batch(samples, resolution, dev, cfg, gates, progress)
+        batch.run(cfg)
+        batch.release()
         for x in samples:
             found[x.dress_key] = x.made_dress
             _DRESSED.pop(x.dress_key, None)
@@ -633,4 +667,5 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
             d = x.drape(gates, dev)
             d.meta["dress_reused"] = x.dressed is not None
             out.append(d)
+        batch.release()
     return out

@@ -198,6 +198,25 @@ class BodyCollider:
             self._refit_graph = capture_refits([m for row in self.meshes for m in row], self.device)
         wp.capture_launch(self._refit_graph)
 
+    def reset(self, vertices=None) -> None:
+        """Put every body back where a new collider would have it (``vertices`` as in the constructor; default: each
+        body at rest), not moving, and refit every mesh: the same collider then serves the next batch of the same
+        bodies (building its meshes costs ~3 ms each, three or four per sample) as if it were new."""
+        n = self.sample_count
+        if vertices is None:
+            vertices = [b.rest_vertices for b in self.bodies]
+        elif not isinstance(vertices, (list, tuple)):
+            vertices = [vertices] * n
+        if len(vertices) != n or any(len(v) != self.offsets[s + 1] - self.offsets[s] for s, v in enumerate(vertices)):
+            raise SimulationError(f"reset needs {n} body vertex arrays of the collider's sizes")
+        self.points.assign(np.concatenate([np.asarray(v, np.float32) for v in vertices]))
+        wp.copy(self._next, self.points)
+        self.disp.zero_()
+        self._moved.clear()
+        self.refit_all()
+        for m in self._full.values():
+            m.refit()
+
     def hold_still(self, sample: int | None = None) -> None:
         """The body (of ``sample``, or every body) stops moving: its per-substep displacement becomes 0."""
         if sample is None:
