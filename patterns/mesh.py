@@ -22,13 +22,15 @@ def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, 
     """Number of segments per (panel, edge) at target spacing ``resolution`` [m].
 
     Both edges of a stitch get the count of the longer one, so their vertices pair one to one. Curved edges get at
-    least 2 segments.
+    least 2 segments, unless they are shorter than half the spacing (GarmentCode rounds its seam junctions with
+    curves of 1-5 mm: split in two at a 2 cm mesh, they made edges of 0.4 mm, stretched 280 % by a millimetre).
     """
     counts = {}
     for p in pattern.ordered_panels:
         for k, e in enumerate(p.edges):
-            n = int(np.ceil(p.edge_length(k) / resolution - 1e-9))
-            counts[(p.name, k)] = max(n, 1 if e.curvature is None else 2)
+            length = p.edge_length(k)
+            n = int(np.ceil(length / resolution - 1e-9))
+            counts[(p.name, k)] = max(n, 1 if e.curvature is None or length < 0.5 * resolution else 2)
     for s in pattern.stitches:
         ka, kb = (s.a.panel, s.a.edge), (s.b.panel, s.b.edge)
         counts[ka] = counts[kb] = max(counts[ka], counts[kb])

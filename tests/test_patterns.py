@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 import patterns
 from patterns import PatternError, geometry
+from patterns.mesh import edge_segment_counts
 from patterns.spec import Pattern
 
 
@@ -274,6 +275,25 @@ def test_gathered_stitch_meshes_with_own_rest_lengths(tmp_path):
     la = np.linalg.norm(np.diff(m.rest_2d[ia], axis=0), axis=1).sum()
     lb = np.linalg.norm(np.diff(m.rest_2d[ib], axis=0), axis=1).sum()
     assert la == pytest.approx(0.40, rel=1e-6) and lb == pytest.approx(0.25, rel=1e-6)
+
+
+def test_curved_edge_far_shorter_than_the_spacing_is_one_segment(tmp_path):
+    # a square with one corner rounded by a 5.7 mm curve (as GarmentCode rounds its seam junctions): split in two at a
+    # 2 cm mesh it made boundary edges of a third of a centimetre; it is one segment until the spacing comes near it
+    s = _square_spec({"type": "quadratic", "params": [[0.5, 0.3]]})
+    a = s["pattern"]["panels"]["a"]
+    a["vertices"] = [[0, 0], [40, 0], [40, 39.6], [39.6, 40], [0, 40]]
+    a["edges"] = [{"endpoints": [i, (i + 1) % 5]} for i in range(5)]
+    a["edges"][2]["curvature"] = {"type": "quadratic", "params": [[0.5, 0.3]]}  # the rounded corner
+    a["edges"][4]["curvature"] = {"type": "quadratic", "params": [[0.5, 0.05]]}  # a 40 cm curve
+    p = patterns.load(_write(tmp_path, s))
+    assert 0.0056 < p.panels["a"].edge_length(2) < 0.0060
+    c2, c05 = edge_segment_counts(p, 0.02), edge_segment_counts(p, 0.005)
+    assert c2[("a", 2)] == 1 and c05[("a", 2)] == 2
+    assert c2[("a", 4)] == 21 and c2[("a", 0)] == 20
+    m = patterns.mesh_pattern(p, 0.02)
+    e = m.edge_vertices[("a", 2)]
+    assert len(e) == 2 and np.linalg.norm(m.rest_2d[e[1]] - m.rest_2d[e[0]]) > 0.005
 
 
 def test_bad_degenerate_edge(tmp_path):
