@@ -6,6 +6,10 @@ refit one by one, against every sample's refits replayed as one captured graph (
 
 Both paths give the same bounding volumes (a refit recomputes bounds from the same points), so the closest-point
 queries, and the drapes, are the same; the benchmark checks that on one query per sample too.
+
+It also times what a batch of a dataset pays for its collider before the first frame: building one (every sample's
+collision meshes) against resetting the one the previous batch gave back (``BodyCollider.reset``: the bodies back
+at rest and every mesh refit), median of ``--builds`` each.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ def main():
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--samples", type=int, default=128)
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--builds", type=int, default=3)
     args = ap.parse_args()
     dev = wp.get_device(args.device)
     body = Body.default()
@@ -42,7 +47,20 @@ def main():
     rng = np.random.default_rng(0)
     posed = [body.pose(sample_pose(rng, spread=0.5, body=body)).astype(np.float32) for _ in range(4)]
     n = args.samples
-    col = BodyCollider([body] * n, groups, dev)
+    BodyCollider([body] * 2, groups, dev)  # the first meshes on a device load Warp's modules
+    build, reset = [], []
+    for _ in range(args.builds):
+        wp.synchronize_device(dev)
+        t = time.perf_counter()
+        col = BodyCollider([body] * n, groups, dev)
+        wp.synchronize_device(dev)
+        build.append(time.perf_counter() - t)
+        col.move_to(np.tile(posed[0], (n, 1)), 20)
+        wp.synchronize_device(dev)
+        t = time.perf_counter()
+        col.reset()
+        wp.synchronize_device(dev)
+        reset.append(time.perf_counter() - t)
     probe = wp.array(np.tile(np.array([[0.0, 0.3, 0.3]], np.float32), (n, 1)), dtype=wp.vec3, device=dev)
     results = {}
     for mode in ("one by one", "one graph"):
@@ -67,6 +85,8 @@ def main():
            "meshes": n * len(groups), "ms_one_by_one": round(results["one by one"][0], 3),
            "ms_one_graph": round(results["one graph"][0], 3),
            "ratio": round(results["one by one"][0] / max(results["one graph"][0], 1e-9), 2), "same_queries": same,
+           "ms_build": round(1e3 * float(np.median(build)), 1), "ms_reset": round(1e3 * float(np.median(reset)), 1),
+           "build_over_reset": round(float(np.median(build)) / max(float(np.median(reset)), 1e-9), 1),
            "date": time.strftime("%Y-%m-%d")}
     print(json.dumps(row))
 

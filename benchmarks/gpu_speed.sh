@@ -9,6 +9,10 @@
 #                                                   benchmarks/, e.g. `git archive <c> garmentsim patterns benchmarks
 #                                                   | tar -x -C dir`) as the peer in the same run
 #   STEPS=tests,batch bash benchmarks/gpu_speed.sh  the _cuda_0 tests; batched-solver samples/s against N
+#   STEPS=ab TREES=".oldtree6 . . .oldtree6" RUNS=256:64:shared bash benchmarks/gpu_speed.sh
+#                                                   dataset generation of each tree in turn (. is this one), in the
+#                                                   order given, so a run-order effect shows as itself
+#   STEPS=collider bash benchmarks/gpu_speed.sh     a batch's collider built against reset (bench_collider.py)
 #
 # Needs the staged wheels in $HOME/site and the cached anny body in .gpu-cache/ (carry it).
 set -uo pipefail
@@ -25,6 +29,16 @@ if has datagen; then  # with OLD=dir: the same runs with that tree first, on the
   python3 benchmarks/bench_datagen.py --device cuda:0 --label new \
     --runs ${RUNS:-128:64:shared,128:64:per_pose,256:128:shared} 2>&1 | grep "^{" \
     | tee -a $OUT/datagen.txt
+fi
+if has ab; then
+  for t in ${TREES:-. .}; do
+    PYTHONPATH=$HOME/site:$PWD/$t:$PWD/$t/benchmarks python3 benchmarks/bench_datagen.py --device cuda:0 --label "$t" \
+      --runs ${RUNS:-256:64:shared} 2>&1 | grep "^{" | tee -a $OUT/datagen_ab.txt
+  done
+fi
+if has collider; then
+  python3 benchmarks/bench_collider.py --device cuda:0 --samples 128 --frames 20 2>&1 | grep "^{" \
+    | tee $OUT/collider.txt
 fi
 if has lfl; then
   python3 benchmarks/like_for_like.py --device cuda:0 --resolution 0.02 --all --ours 2,4,6,8 --vbd 1,2,5 \
