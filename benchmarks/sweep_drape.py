@@ -27,6 +27,7 @@ def main():
     ap.add_argument("--resolution", type=float, default=0.02)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--method", default="auto", help="solver method (auto, gauss-seidel, jacobi)")
+    ap.add_argument("--substeps", type=int, default=None, help="solver substeps a frame (default: SimConfig's)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--pictures", default=None, help="folder for pictures of the failing samples")
     args = ap.parse_args()
@@ -46,10 +47,11 @@ def main():
         pose = sample_pose(np.random.default_rng(seed), spread=args.spread, body=body)
         t = time.perf_counter()
         d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
-                     config=SimConfig(method=args.method))
+                     config=SimConfig(method=args.method, **({} if args.substeps is None else
+                                                             {"substeps": args.substeps})))
         rec = {"seed": seed, "garment": args.garment, "pattern_hash": d.meta["pattern_hash"],
                "resolution": args.resolution, "device": args.device,
-               "method": args.method,
+               "method": args.method, "solver": d.meta["solver"],
                "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
                "report": d.report.to_dict()}
         with open(out, "a") as fh:
