@@ -145,6 +145,8 @@ def _reused_collider_is_a_new_one(device, body):
     assert np.array_equal(first.vertices, second.vertices)
     assert np.array_equal(first.body_vertices, second.body_vertices)
     assert _metrics(first) == _metrics(second)
+    drape_mod.clear_caches()  # frees it (and the placements and dresses kept between calls)
+    assert not drape_mod._COLLIDERS and not drape_mod._PLACED and not drape_mod._DRESSED
 
 
 add_device_tests(globals(), _reused_collider_is_a_new_one, "test_reused_collider_is_a_new_one")

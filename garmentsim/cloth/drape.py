@@ -527,7 +527,16 @@ class _Batch:
 
 
 _COLLIDERS: dict = {}  # (device, group names, body ids) -> (bodies, BodyCollider) not in use; the latest COLLIDER_CACHE
-COLLIDER_CACHE = 2
+COLLIDER_CACHE = 2  # a dataset's full batches and its last, smaller one; ~5.4 MiB a sample of the default body
+
+
+def clear_caches() -> None:
+    """Forget what :func:`simulate_many` keeps between calls: the meshed and fitted patterns, the dresses of
+    ``reuse_dress`` and the last batches' body colliders (these hold device memory: ~5.4 MiB a sample of the default
+    body, ~0.7 GiB for a batch of 128), e.g. before other GPU work once a dataset is made."""
+    _PLACED.clear()
+    _DRESSED.clear()
+    _COLLIDERS.clear()
 
 
 def _collider_key(bodies: list[Body], group_names, dev) -> tuple:
@@ -636,7 +645,8 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
         device: Warp device.
         config: Protocol settings (:class:`SimConfig`).
         gates: Gate limits (default :data:`report.GATES`).
-        batch_size: Samples stepped together (default: all); larger lists run in consecutive batches.
+        batch_size: Samples stepped together (default: all); larger lists run in consecutive batches. The
+            batch's body collider is kept for the next call with the same bodies (:func:`clear_caches` frees it).
         progress: tqdm bars per sample and phase.
         reuse_dress: Dress each distinct garment (garment, seed, material) once and start all its poses from that
             dress (the dress phase is the same for every pose: it happens on the body at rest). The dress is kept in
