@@ -119,7 +119,8 @@ def test_frozen_sample_stays_while_the_other_moves(body):
 
 def _reused_collider_is_a_new_one(device, body):
     """A batch's collider, given back and reset, is where a new one would be and answers the same queries; the next
-    call with the same bodies takes it (not a new one) and gets the same drape bit for bit."""
+    call with the same bodies takes it (not a new one), and the same batched model, and gets the same drape bit for
+    bit."""
     from garmentsim.cloth import drape as drape_mod
 
     pm = patterns.mesh_pattern(patterns.load("tshirt"), RES)
@@ -136,17 +137,21 @@ def _reused_collider_is_a_new_one(device, body):
     with pytest.raises(SimulationError, match="reset needs 2 body vertex arrays"):
         used.reset([body.rest_vertices])
 
-    drape_mod._COLLIDERS.clear()
+    drape_mod.clear_caches()
     first = simulate("tshirt", body, "walk", resolution=RES, device=device, gates=coarse_gates())
     (_, given_back), = drape_mod._COLLIDERS.values()
+    (_, batched), = drape_mod._BATCH_MODELS.values()
     second = simulate("tshirt", body, "walk", resolution=RES, device=device, gates=coarse_gates())
     (_, again), = drape_mod._COLLIDERS.values()
     assert again is given_back  # taken, reset and given back: not built again
+    (_, batched_again), = drape_mod._BATCH_MODELS.values()
+    assert batched_again is batched  # the same garment, seed and material: the same (read-only) model
     assert np.array_equal(first.vertices, second.vertices)
     assert np.array_equal(first.body_vertices, second.body_vertices)
     assert _metrics(first) == _metrics(second)
     drape_mod.clear_caches()  # frees it (and the placements and dresses kept between calls)
     assert not drape_mod._COLLIDERS and not drape_mod._PLACED and not drape_mod._DRESSED
+    assert not drape_mod._MODELS and not drape_mod._BATCH_MODELS
 
 
 add_device_tests(globals(), _reused_collider_is_a_new_one, "test_reused_collider_is_a_new_one")

@@ -315,11 +315,7 @@ class _Sample:
         self.pattern = patterns.load(job.get("garment", "tshirt"))
         self.pattern_hash = job.get("pattern_hash") or self.pattern.content_hash()
         self.pm, placed = _placed_mesh(self.pattern, resolution, body, self.pattern_hash)
-        rng = np.random.default_rng(self.seed)
-        self.positions = placed + rng.normal(scale=1e-4, size=placed.shape)
-        # built on the host: the batch concatenates every sample's arrays there and uploads them once
-        self.model = GarmentBuilder(self.pm, body, material=job.get("material"),
-                                    positions=self.positions).finalize("cpu")
+        self.positions, self.model = _sample_model(self.pm, placed, body, self.seed, job.get("material"))
         self.seam = self.model.seam_pairs_np
         self.report = DrapeReport()
         self.weld_gaps = None
@@ -482,7 +478,7 @@ class _Batch:
 
     def __init__(self, samples: list[_Sample], resolution: float, dev, cfg: SimConfig, gates: dict, progress: bool):
         self.samples, self.resolution, self.progress = samples, resolution, progress
-        self.model = concatenate_models([x.model for x in samples], dev)
+        self.model = _batch_model([x.model for x in samples], dev)
         self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
                                   self_collision=cfg.self_collision)
         self.collider = _take_collider([x.body for x in samples], self.model.group_names, dev)
@@ -530,13 +526,53 @@ _COLLIDERS: dict = {}  # (device, group names, body ids) -> (bodies, BodyCollide
 COLLIDER_CACHE = 2  # a dataset's full batches and its last, smaller one; ~5.4 MiB a sample of the default body
 
 
+_MODELS: dict = {}  # (id(pattern mesh), id(body), seed, material) -> (pattern mesh, body, positions, model); latest 8
+_BATCH_MODELS: dict = {}  # (device, sample model ids) -> (sample models, batched ClothModel); the latest 2
+
+
+def _sample_model(pm, placed: np.ndarray, body: Body, seed: int, material):
+    """A sample's initial positions (V, 3) [m] (the placement jittered by its seed) and single-sample model, built
+    on the host (the batch concatenates every sample's arrays there and uploads them once); the same garment, body,
+    seed and material give the same, kept (a shared-dress dataset's poses all have one). Both are read only."""
+    from .materials import get_material
+
+    mat = get_material(material, pm.pattern)
+    key = (id(pm), id(body), int(seed), json.dumps(mat.to_dict(), sort_keys=True))
+    hit = _MODELS.get(key)
+    if hit is not None and hit[0] is pm and hit[1] is body:
+        return hit[2], hit[3]
+    positions = placed + np.random.default_rng(seed).normal(scale=1e-4, size=placed.shape)
+    model = GarmentBuilder(pm, body, material=mat, positions=positions).finalize("cpu")
+    _MODELS[key] = (pm, body, positions, model)
+    while len(_MODELS) > 8:
+        _MODELS.pop(next(iter(_MODELS)))
+    return positions, model
+
+
+def _batch_model(models: list, dev):
+    """The samples' models concatenated on ``dev`` (:func:`concatenate_models`); the same sample models in the same
+    order give the one made before (a dataset's batches of one shared dress), read only like its parts."""
+    key = (str(dev), tuple(id(m) for m in models))
+    hit = _BATCH_MODELS.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], models, strict=True)):
+        return hit[1]
+    model = concatenate_models(models, dev)
+    _BATCH_MODELS[key] = (list(models), model)
+    while len(_BATCH_MODELS) > COLLIDER_CACHE:
+        _BATCH_MODELS.pop(next(iter(_BATCH_MODELS)))
+    return model
+
+
 def clear_caches() -> None:
     """Forget what :func:`simulate_many` keeps between calls: the meshed and fitted patterns, the dresses of
-    ``reuse_dress`` and the last batches' body colliders (these hold device memory: ~5.4 MiB a sample of the default
-    body, ~0.7 GiB for a batch of 128), e.g. before other GPU work once a dataset is made."""
+    ``reuse_dress``, the samples' and batches' models and the last batches' body colliders (these hold device
+    memory: ~5.4 MiB a sample of the default body, ~0.7 GiB for a batch of 128), e.g. before other GPU work once a
+    dataset is made."""
     _PLACED.clear()
     _DRESSED.clear()
     _COLLIDERS.clear()
+    _MODELS.clear()
+    _BATCH_MODELS.clear()
 
 
 def _collider_key(bodies: list[Body], group_names, dev) -> tuple:
