@@ -152,6 +152,9 @@ def _reused_collider_is_a_new_one(device, body):
     drape_mod.clear_caches()  # frees it (and the placements and dresses kept between calls)
     assert not drape_mod._COLLIDERS and not drape_mod._PLACED and not drape_mod._DRESSED
     assert not drape_mod._MODELS and not drape_mod._BATCH_MODELS
+    from garmentsim.cloth.builder import _TOPOLOGY
+
+    assert not _TOPOLOGY
 
 
 add_device_tests(globals(), _reused_collider_is_a_new_one, "test_reused_collider_is_a_new_one")

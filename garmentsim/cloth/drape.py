@@ -16,7 +16,7 @@ from ..body import Body, Pose
 from ..body.pose import as_pose
 from ..errors import SimulationError
 from .builder import GarmentBuilder
-from .materials import Material
+from .materials import Material, get_material
 from .model import concatenate_models
 from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
 from .solver import BodyCollider, ClothSolver
@@ -220,6 +220,12 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
                          resolution=resolution, device=device, config=config, gates=gates, progress=progress)[0]
 
 
+def _keep_latest(cache: dict, n: int) -> None:
+    """Drop a cache's oldest entries (dicts keep insertion order) until ``n`` are left."""
+    while len(cache) > n:
+        cache.pop(next(iter(cache)))
+
+
 _PLACED: dict = {}  # (pattern hash, resolution, id(body)) -> (body, pattern mesh, placement); the body checks identity
 
 
@@ -236,8 +242,7 @@ def _placed_mesh(pattern, resolution: float, body: Body, pattern_hash: str | Non
     if hit is None or hit[0] is not body:
         pm = patterns.mesh_pattern(pattern, resolution)
         hit = _PLACED[key] = (body, pm, fit_placement(pm, body))
-        while len(_PLACED) > 8:
-            _PLACED.pop(next(iter(_PLACED)))
+        _keep_latest(_PLACED, 8)
     return hit[1], hit[2]
 
 
@@ -527,25 +532,22 @@ COLLIDER_CACHE = 2  # a dataset's full batches and its last, smaller one; ~5.4 M
 
 
 _MODELS: dict = {}  # (id(pattern mesh), id(body), seed, material) -> (pattern mesh, body, positions, model); latest 8
-_BATCH_MODELS: dict = {}  # (device, sample model ids) -> (sample models, batched ClothModel); the latest 2
+_BATCH_MODELS: dict = {}  # (device, sample model ids) -> (sample models, batched ClothModel); latest COLLIDER_CACHE
 
 
 def _sample_model(pm, placed: np.ndarray, body: Body, seed: int, material):
     """A sample's initial positions (V, 3) [m] (the placement jittered by its seed) and single-sample model, built
     on the host (the batch concatenates every sample's arrays there and uploads them once); the same garment, body,
     seed and material give the same, kept (a shared-dress dataset's poses all have one). Both are read only."""
-    from .materials import get_material
-
     mat = get_material(material, pm.pattern)
-    key = (id(pm), id(body), int(seed), json.dumps(mat.to_dict(), sort_keys=True))
+    key = (id(pm), id(body), int(seed), mat)  # a Material is frozen: equal fabrics, one key
     hit = _MODELS.get(key)
     if hit is not None and hit[0] is pm and hit[1] is body:
         return hit[2], hit[3]
     positions = placed + np.random.default_rng(seed).normal(scale=1e-4, size=placed.shape)
     model = GarmentBuilder(pm, body, material=mat, positions=positions).finalize("cpu")
     _MODELS[key] = (pm, body, positions, model)
-    while len(_MODELS) > 8:
-        _MODELS.pop(next(iter(_MODELS)))
+    _keep_latest(_MODELS, 8)
     return positions, model
 
 
@@ -558,16 +560,18 @@ def _batch_model(models: list, dev):
         return hit[1]
     model = concatenate_models(models, dev)
     _BATCH_MODELS[key] = (list(models), model)
-    while len(_BATCH_MODELS) > COLLIDER_CACHE:
-        _BATCH_MODELS.pop(next(iter(_BATCH_MODELS)))
+    _keep_latest(_BATCH_MODELS, COLLIDER_CACHE)
     return model
 
 
 def clear_caches() -> None:
-    """Forget what :func:`simulate_many` keeps between calls: the meshed and fitted patterns, the dresses of
-    ``reuse_dress``, the samples' and batches' models and the last batches' body colliders (these hold device
-    memory: ~5.4 MiB a sample of the default body, ~0.7 GiB for a batch of 128), e.g. before other GPU work once a
-    dataset is made."""
+    """Forget what :func:`simulate_many` keeps between calls: the meshed and fitted patterns and their model
+    topologies, the dresses of ``reuse_dress``, the samples' and batches' models and the last batches' body colliders
+    (these hold device memory: ~5.4 MiB a sample of the default body, ~0.7 GiB for a batch of 128), e.g. before other
+    GPU work once a dataset is made."""
+    from .builder import _TOPOLOGY
+
+    _TOPOLOGY.clear()
     _PLACED.clear()
     _DRESSED.clear()
     _COLLIDERS.clear()
@@ -594,8 +598,7 @@ def _give_collider(collider: BodyCollider) -> None:
     key = _collider_key(collider.bodies, collider.group_names, collider.device)
     _COLLIDERS.pop(key, None)
     _COLLIDERS[key] = (collider.bodies, collider)
-    while len(_COLLIDERS) > COLLIDER_CACHE:
-        _COLLIDERS.pop(next(iter(_COLLIDERS)))
+    _keep_latest(_COLLIDERS, COLLIDER_CACHE)
 
 
 def _with_patterns(jobs: list[dict]) -> list[dict]:
@@ -644,8 +647,7 @@ def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimCo
             found[x.dress_key] = x.made_dress
             _DRESSED.pop(x.dress_key, None)
             _DRESSED[x.dress_key] = (body, x.made_dress)
-    while len(_DRESSED) > DRESS_CACHE:  # only now: this call's dresses are all in hand
-        _DRESSED.pop(next(iter(_DRESSED)))
+    _keep_latest(_DRESSED, DRESS_CACHE)  # only now: this call's dresses are all in hand
     return [found[k] for k in keys]
 
 
