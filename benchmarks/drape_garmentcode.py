@@ -21,36 +21,62 @@ def main():
     ap.add_argument("specs", nargs="+")
     ap.add_argument("--out", required=True, help="folder for the pictures")
     ap.add_argument("--jsonl", required=True, help="reports, one line per garment (appended)")
+    ap.add_argument("--gallery", default=None, help="also paste every garment's front and back into this PNG")
     ap.add_argument("--resolution", type=float, default=0.02)
     ap.add_argument("--pose", default=None)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--grade-from", default=None, help="grade each garment from this GarmentCode body file "
+                    "(e.g. GC/assets/bodies/mean_all.yaml) onto ours first")
     a = ap.parse_args()
     import warp as wp
 
     wp.config.log_level = wp.LOG_ERROR
     from garmentsim import Body, simulate
     from garmentsim.cloth.cli import drape_image
+    from garmentsim.cloth.fit import grade_to_body
     from garmentsim.viz import save_image
     from patterns.errors import DeepironError
 
     body = Body.default()
+    pictures = []
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for spec in a.specs:
         name = Path(spec).name.replace("_specification.json", "").replace(".json", "")
         t = time.perf_counter()
         try:
-            d = simulate(spec, body, a.pose, resolution=a.resolution, device=a.device)
+            garment = grade_to_body(spec, body, a.grade_from) if a.grade_from else spec
+            d = simulate(garment, body, a.pose, resolution=a.resolution, device=a.device)
         except DeepironError as e:
             rec = {"garment": name, "error": " ".join(str(e).split())}
             print(f"{name}: {rec['error']}", flush=True)
         else:
-            rec = {"garment": name, "resolution": a.resolution, "pose": a.pose, "vertices": len(d.vertices),
+            rec = {"garment": name, "graded_from": a.grade_from, "resolution": a.resolution, "pose": a.pose,
+                   "vertices": len(d.vertices),
                    "wall_s": time.perf_counter() - t, "report": d.report.to_dict()}
-            save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)), out / f"{name}.png")
+            save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)), out / f"{name}.png", force=True)
+            pictures.append(out / f"{name}.png")
             print(f"{name} ({len(d.vertices)} vertices, {rec['wall_s']:.0f} s): {d.report.summary()}", flush=True)
         with open(a.jsonl, "a") as fh:
             fh.write(json.dumps(rec) + "\n")
+    if a.gallery and pictures:
+        save_image(gallery(pictures), a.gallery, force=True)
+
+
+def gallery(paths, cols: int = 2):
+    """The front and back (the first two thirds) of each garment's picture, ``cols`` garments a row."""
+    import numpy as np
+    from PIL import Image
+
+    crops = []
+    for p in paths:
+        im = Image.open(p).convert("RGB")
+        crops.append(im.crop((0, 0, 2 * im.width // 3, im.height)))
+    w, h = crops[0].size
+    sheet = Image.new("RGB", (cols * w, -(-len(crops) // cols) * h), "white")
+    for k, c in enumerate(crops):
+        sheet.paste(c, ((k % cols) * w, (k // cols) * h))
+    return np.asarray(sheet)
 
 
 if __name__ == "__main__":

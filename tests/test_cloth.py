@@ -403,6 +403,18 @@ def test_foreign_garmentcode_placement_is_fitted(body, tmp_path):
     pos = fit_placement(pm, body)
     top = pos[:, 2].max()
     assert abs(top - (body.joint_positions[body.joint_names.index("neck01"), 2] + 0.01)) < 1e-6
+    # the front and back, placed 1.4x further out, are brought in to the clearance (2.5 cm, to within a 1 cm step)
+    from garmentsim.cloth import kernels as K
+    from garmentsim.cloth.fit import body_landmarks, core_panels
+
+    mesh = body.to_warp_mesh("cpu")
+    core = core_panels(pm, pos, body_landmarks(body)["axis_x"])
+    assert core.sum() == 2
+    for pid in np.flatnonzero(core):
+        q = wp.array(pos[pm.vertex_panel == pid].astype(np.float32), dtype=wp.vec3)
+        sd = wp.zeros(q.shape[0], dtype=wp.float32)
+        wp.launch(K.body_signed_distance, dim=q.shape[0], inputs=[q, mesh.id, 1.0], outputs=[sd])
+        assert 0.025 <= sd.numpy().min() < 0.036, pm.panel_names[pid]
     d = simulate(f, body, None, resolution=COARSE, config=FAST)
     assert d.report.passed, d.report.summary()
     assert d.vertices[:, 2].max() > 0.40  # on the shoulders

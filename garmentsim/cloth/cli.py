@@ -22,6 +22,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="auto", choices=["auto", "gauss-seidel", "jacobi"],
                    help="constraint solver (default auto: Gauss-Seidel on the CPU, Jacobi on CUDA)")
     p.add_argument("--iterations", type=int, default=None, help="constraint sweeps per substep (default by method)")
+    p.add_argument("--grade-from", default=None, metavar="BODY_YAML",
+                   help="grade the garment from the body it was drafted for onto this body first: a GarmentCode body "
+                        "file (GarmentCode's own garments: its assets/bodies/mean_all.yaml)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     add_body_arguments(p)
     p.set_defaults(func=_simulate)
@@ -70,7 +73,13 @@ def _simulate(args) -> None:
         raise SimulationError(f"--iterations must be at least 1, got {args.iterations}")
     out = check_output(args.out, args.force)
     prev = check_output(args.preview, args.force) if args.preview else None
-    drape = simulate(args.garment, body_from_args(args), args.pose, resolution=args.resolution,
+    body = body_from_args(args)
+    garment = args.garment
+    if args.grade_from:
+        from .fit import grade_to_body
+
+        garment = grade_to_body(garment, body, args.grade_from)
+    drape = simulate(garment, body, args.pose, resolution=args.resolution,
                      material=args.material, device=_device(args.device), seed=args.seed, progress=True,
                      config=SimConfig(method=args.method, iterations=args.iterations))
     drape.save(out, force=True)

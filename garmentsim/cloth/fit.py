@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from patterns.grade import ATTACHED_NAMES
+
 from . import kernels as K
 
 GC_TOP_MIN_Z = 1.25  # m: a GarmentCode garment reaching above this (floor at 0) is a top
@@ -41,11 +43,19 @@ def is_foreign(pattern) -> bool:
 
 
 def clear_panels(pm, positions: np.ndarray, body, clearance: float = 0.025, step: float = 0.01,
-                 max_steps: int = 40) -> np.ndarray:
-    """Push each panel along its outward normal until all its vertices are ``clearance`` [m] outside the body."""
+                 max_steps: int = 40, snug: np.ndarray | None = None) -> np.ndarray:
+    """Push each panel along its outward normal until all its vertices are ``clearance`` [m] outside the body; the
+    panels flagged in ``snug`` ((P,) bool) are first brought in along it until they are (to within ``step``)."""
     mesh = body.to_warp_mesh("cpu")
     out = positions.copy()
     center = body.rest_vertices.mean(0)
+
+    def min_distance(pts):
+        q = wp.array(pts.astype(np.float32), dtype=wp.vec3, device="cpu")
+        sd = wp.zeros(len(pts), dtype=wp.float32, device="cpu")
+        wp.launch(K.body_signed_distance, dim=len(pts), inputs=[q, mesh.id, 1.0], outputs=[sd], device="cpu")
+        return float(sd.numpy().min())
+
     for pid, name in enumerate(pm.panel_names):
         sel = pm.vertex_panel == pid
         n = pm.pattern.panels[name].normal
@@ -56,18 +66,16 @@ def clear_panels(pm, positions: np.ndarray, body, clearance: float = 0.025, step
         if np.linalg.norm(n) < 1e-6:
             continue
         n /= np.linalg.norm(n)
+        if snug is not None and snug[pid]:
+            for _ in range(max_steps):
+                if min_distance(out[sel] - step * n) < clearance:
+                    break
+                out[sel] -= step * n
         for _ in range(max_steps):
-            q = wp.array(out[sel].astype(np.float32), dtype=wp.vec3, device="cpu")
-            sd = wp.zeros(int(sel.sum()), dtype=wp.float32, device="cpu")
-            wp.launch(K.body_signed_distance, dim=q.shape[0], inputs=[q, mesh.id, 1.0], outputs=[sd], device="cpu")
-            if sd.numpy().min() >= clearance:
+            if min_distance(out[sel]) >= clearance:
                 break
             out[sel] += step * n
     return out
-
-
-#: Names of panels that may reach the midline but are attached to the garment's body, not part of it
-ATTACHED_NAMES = ("collar", "lapel", "hood")
 
 
 def core_panels(pm, positions: np.ndarray, axis_x: float, tol: float = 0.03) -> np.ndarray:
@@ -158,6 +166,39 @@ def center_legs(pm, positions: np.ndarray, body, band: float = 0.01) -> np.ndarr
     return out
 
 
+def body_measurements(body):
+    """:class:`patterns.grade.Measurements` of a body in its rest pose (``garmentsim.body.measure``)."""
+    from patterns.grade import Measurements
+
+    from ..body.measure import measure
+
+    return Measurements.from_dict(measure(body.rest_vertices, body.faces, body.joints))
+
+
+def grade_to_body(pattern, body, source):
+    """``pattern`` graded from the body it was drafted for onto ``body`` (:func:`patterns.grade.grade`).
+
+    Args:
+        pattern: A :class:`patterns.Pattern` (or anything :func:`patterns.load` takes).
+        body: The :class:`Body` to grade onto (measured in its rest pose).
+        source: The body the pattern was drafted for: :class:`patterns.grade.Measurements`, another :class:`Body`,
+            or a GarmentCode body file (``assets/bodies/mean_all.yaml`` for GarmentCode's own files).
+
+    A GarmentCode file is placed with the floor at 0; a built-in pattern is placed on our default body (its floor
+    at :func:`body_landmarks` ``["floor"]`` of ``body``, standing where the source body stood).
+    """
+    import patterns
+    from patterns.grade import Measurements, grade
+
+    pattern = patterns.load(pattern)
+    if not isinstance(source, Measurements):
+        source = body_measurements(source) if hasattr(source, "rest_vertices") else Measurements.from_garmentcode(
+            source)
+    # a foreign (GarmentCode) placement has its floor at 0; ours is placed on the body it grades from
+    floor = 0.0 if is_foreign(pattern) else body_landmarks(body)["floor"]
+    return grade(pattern, source, body_measurements(body), floor=floor)
+
+
 def fit_placement(pm, body) -> np.ndarray:
     """(V, 3) initial positions of a :class:`PatternMesh` on ``body``."""
     pos = pm.positions_3d.copy()
@@ -176,4 +217,5 @@ def fit_placement(pm, body) -> np.ndarray:
     else:  # a bottom: the waistline to our waist
         pos[:, 2] += lm["waist"] - top
     pos = attach_to_core(pm, pos, core)
-    return clear_panels(pm, center_legs(pm, pos, body), body)
+    # the core panels brought in to the clearance first: GarmentCode places them round its own, bigger body
+    return clear_panels(pm, center_legs(pm, pos, body), body, snug=core)
