@@ -69,11 +69,11 @@ def main():
     timed(f"kernel sweep_constraints_jacobi ({n_con} constraints)", lambda: wp.launch(
         K.sweep_constraints_jacobi, dim=n,
         inputs=[s.x, s.w, s._w, s._relax, *gather, m.particle_con_offsets, m.particle_cons, m.con_i, m.con_j,
-                m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h, 1.5, s.lam],
+                m.con_rest, m.con_compliance, m.con_kind, smp, s.ctrl, 0, h, 1.5, s.lam],
         outputs=[s._lam_next, s.y], device=dev))
     timed(f"kernel solve_distance_constraints ({n_con} constraints)", lambda: wp.launch(
         K.solve_distance_constraints, dim=n_con,
-        inputs=[s.x, s._w, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl, 0, h],
+        inputs=[s.x, s._w, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_kind, smp, s.ctrl, 0, h],
         outputs=[s.lam, s.corr], device=dev))
     timed("kernel apply_constraint_corrections", lambda: wp.launch(
         K.apply_constraint_corrections, dim=n,
@@ -89,7 +89,7 @@ def main():
     offs = m.color_offsets
     timed(f"kernel solve_distance_constraints_colored (all {len(offs) - 1} colors)", lambda: [wp.launch(
         K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
-        inputs=[s.y, s._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_is_seam, smp, s.ctrl,
+        inputs=[s.y, s._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_kind, smp, s.ctrl,
                 offs[c], 0, h], outputs=[s.lam], device=dev) for c in range(len(offs) - 1)])
     timed("kernel find_body_contacts", lambda: wp.launch(
         K.find_body_contacts, dim=n, inputs=[s.x, m.particle_inv_mass, smp, m.vertex_group, col.mesh_ids, col.disp,

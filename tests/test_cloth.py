@@ -1,5 +1,6 @@
 """Warp cloth simulator: kernels per device, sphere drop, seam closing, coarse garments through the gates."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -316,9 +317,63 @@ def _simulate_default_protocol(device):
     assert r.frames["pose"] == round(cfg.pose_s * cfg.fps) and d.meta["device"] == str(wp.get_device(device))
 
 
-for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_body_push_out, _kernel_cloth_contacts,
-           _kernel_finish_substep, _kernel_count_moving, _sphere_drop, _simulate_default_protocol):
+def _kernel_gathered_edge(device):
+    # a gathered edge (the longer side of a gathered seam) pulls when longer than its rest length, as any edge, and
+    # gives no correction when shorter: that side folds instead of stretching its partner
+    def corr_of(length: float, kind: int) -> float:
+        q = wp.array(np.array([[0, 0, 0], [length, 0, 0]], np.float32), dtype=wp.vec3, device=device)
+        args = [wp.array(np.ones(2, np.float32), dtype=wp.float32, device=device),
+                wp.array(np.array([0], np.int32), dtype=wp.int32, device=device),
+                wp.array(np.array([1], np.int32), dtype=wp.int32, device=device),
+                wp.array(np.array([0.2], np.float32), dtype=wp.float32, device=device),
+                wp.zeros(1, dtype=wp.float32, device=device),
+                wp.array(np.array([kind], np.int32), dtype=wp.int32, device=device),
+                wp.zeros(2, dtype=wp.int32, device=device), wp.ones((1, K.CTRL_SIZE), dtype=wp.float32, device=device)]
+        lam, corr = wp.zeros(1, dtype=wp.float32, device=device), wp.zeros(1, dtype=wp.vec3, device=device)
+        wp.launch(K.solve_distance_constraints, dim=1, inputs=[q, *args, 1, 1e-3], outputs=[lam, corr], device=device)
+        return float(corr.numpy()[0, 0])
+
+    assert corr_of(0.1, 2) == 0.0  # compressed gather edge: slack
+    assert corr_of(0.1, 0) == pytest.approx(-0.05, rel=1e-5)  # a plain edge pushes the two apart
+    assert corr_of(0.3, 2) == corr_of(0.3, 0) == pytest.approx(0.05, rel=1e-5)  # stretched: the same pull
+
+
+for _f in (_kernel_closest_point, _kernel_distance_constraint, _kernel_gathered_edge, _kernel_body_push_out,
+           _kernel_cloth_contacts, _kernel_finish_substep, _kernel_count_moving, _sphere_drop,
+           _simulate_default_protocol):
     add_device_tests(globals(), _f, "test" + _f.__name__)
+
+
+def test_only_the_longer_side_of_a_gathered_stitch_is_slack(tmp_path):
+    from garmentsim.cloth.builder import GATHER_RATIO, gathered_edges
+
+    for name in ("tshirt", "pants"):  # ease (the sleeve caps: 7 %) is not a gather: our garments are unchanged
+        pm = patterns.mesh_pattern(patterns.load(name), 0.05)
+        assert len(gathered_edges(pm, pm.edges)) == 0
+    sq = [[0, 0], [40, 0], [40, 40], [0, 40]]
+
+    def panel(tx, verts):
+        return {"translation": [tx, 100, 20], "rotation": [0, 0, 0], "vertices": verts,
+                "edges": [{"endpoints": [i, (i + 1) % 4]} for i in range(4)]}
+
+    spec = {"pattern": {"panels": {"a": panel(-45, sq), "b": panel(5, [[0, 0], [40, 0], [40, 25], [0, 25]])},
+                        "stitches": [[{"panel": "a", "edge": 1}, {"panel": "b", "edge": 3}]],
+                        "panel_order": ["a", "b"]},
+            "parameters": {}, "parameter_order": [], "properties": {"units_in_meter": 100}}
+    f = tmp_path / "gather_specification.json"
+    f.write_text(json.dumps(spec))
+    pm = patterns.mesh_pattern(patterns.load(f), 0.03)  # 40 cm of 'a' gathered onto 25 cm of 'b': 1.6x
+    assert 40 / 25 > GATHER_RATIO
+    got = gathered_edges(pm, pm.edges)
+    va = pm.edge_vertices[("a", 1)]
+    want = {tuple(sorted(e)) for e in zip(va[:-1].tolist(), va[1:].tolist(), strict=True)}
+    assert {tuple(pm.edges[k]) for k in got} == want
+    m = GarmentBuilder(pm).finalize("cpu")
+    kinds = m.con_kind.numpy()
+    assert (kinds == 2).sum() == len(want) and (kinds == 1).sum() == len(pm.seam_pairs)
+    # the 15 cm mismatch is under half an edge of a 32 cm mesh: nothing to fold, no gather
+    coarse = patterns.mesh_pattern(patterns.load(f), 0.32)
+    assert len(gathered_edges(coarse, coarse.edges)) == 0
 
 
 # ------------------------------------------------------------------ protocol

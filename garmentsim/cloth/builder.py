@@ -9,7 +9,7 @@ import warp as wp
 
 from ..errors import SimulationError
 from .materials import Material, get_material
-from .model import BEND, SEAM, STRETCH, ClothModel, constraint_adjacency
+from .model import BEND, GATHER, SEAM, STRETCH, ClothModel, constraint_adjacency
 
 SEAM_COMPLIANCE = 1.0e-6  # m/N: seams are nearly rigid once closed
 #: The mesh resolution [m] at which a material's ``bend_stiffness`` holds as given (see :func:`bend_scale`).
@@ -127,6 +127,38 @@ def collision_groups(pattern_mesh) -> tuple[np.ndarray, list[tuple[str, ...]]]:
     return np.asarray(per_panel, np.int32)[pattern_mesh.vertex_panel], groups
 
 
+#: A stitch whose longer edge is this much longer than its partner is a gather; below it, ease (our T-shirt's sleeve
+#: caps are 7 % longer than their armholes, GarmentCode's jumpsuit's and flare skirt's seams up to 10 %), which the
+#: seam eases in by stretching and compressing both sides as any seam. GarmentCode's dresses gather their skirts onto
+#: their bodices by 16-30 %.
+GATHER_RATIO = 1.15
+
+
+def gathered_edges(pm, edges: np.ndarray) -> np.ndarray:
+    """Indices into ``edges`` ((E, 2) sorted mesh edges) of the boundary edges along the longer side of every
+    gathered stitch (rest lengths at least :data:`GATHER_RATIO` times its partner's, and longer by half a mesh edge
+    or more). Both sides of a stitch have
+    the same vertex count and each keeps its own rest lengths, so welded they must meet halfway unless one gives:
+    these edges resist stretching only, so the longer side gathers (folds) onto the shorter one instead of stretching
+    it. The built-in patterns have no gathered stitch."""
+    rest = pm.rest_2d
+    out = []
+    n = pm.n_vertices
+    key = edges[:, 0] * n + edges[:, 1]
+    for s in pm.pattern.stitches:
+        va, vb = pm.edge_vertices[(s.a.panel, s.a.edge)], pm.edge_vertices[(s.b.panel, s.b.edge)]
+        la = np.linalg.norm(np.diff(rest[va], axis=0), axis=1).sum()
+        lb = np.linalg.norm(np.diff(rest[vb], axis=0), axis=1).sum()
+        # a gather is a ratio, and a length to fold: a mismatch under half a mesh edge (GarmentCode's 4-5 mm junction
+        # stitches, 1 mm apart) cannot make even one fold
+        if max(la, lb) < GATHER_RATIO * min(la, lb) or abs(la - lb) < 0.5 * pm.resolution:
+            continue
+        v = va if la > lb else vb
+        pair = np.sort(np.stack([v[:-1], v[1:]], axis=1), axis=1)
+        out.append(np.searchsorted(key, pair[:, 0] * n + pair[:, 1]))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
 _TOPOLOGY: dict = {}  # (id(pattern mesh), material) -> (pattern mesh, arrays); the mesh is kept to check identity
 
 
@@ -162,7 +194,9 @@ def _topology(pm, mat: Material) -> dict:
     cj = np.concatenate([edges[:, 1], bend[:, 3], seams[:, 1]])
     c_rest = np.concatenate([e_rest, b_rest, np.zeros(len(seams))])  # seams: their gap in each placement
     c_comp = np.concatenate([stretch_c, bend_c, np.full(len(seams), SEAM_COMPLIANCE)])
-    c_type = np.concatenate([np.full(len(edges), STRETCH), np.full(len(bend), BEND), np.full(len(seams), SEAM)])
+    e_type = np.full(len(edges), STRETCH)
+    e_type[gathered_edges(pm, edges)] = GATHER
+    c_type = np.concatenate([e_type, np.full(len(bend), BEND), np.full(len(seams), SEAM)])
     c_type = c_type.astype(np.int8)
     # sorted by graph color: the constraints of one color share no particle and no seam group (Gauss-Seidel solves a
     # color at once, and a welded group moves as one particle: each group is colored as its first member)
@@ -236,7 +270,7 @@ class GarmentBuilder:
             con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
             con_rest=arr(c_rest.astype(np.float32), wp.float32),
             con_compliance=arr(c_comp.astype(np.float32), wp.float32),
-            con_is_seam=arr((c_type == SEAM).astype(np.int32), wp.int32),
+            con_kind=arr(np.select([c_type == SEAM, c_type == GATHER], [1, 2], 0).astype(np.int32), wp.int32),
             particle_con_offsets=arr(adj_off.astype(np.int32), wp.int32), particle_cons=arr(adj.astype(np.int32),
                                                                                             wp.int32),
             particle_hold_z=arr(hold_z.astype(np.float32), wp.float32),

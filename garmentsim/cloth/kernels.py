@@ -32,6 +32,8 @@ CTRL_THICKNESS = wp.constant(7)  #: cloth layer separation [m]
 CTRL_BODY_OFFSET = wp.constant(8)  #: distance kept from the body surface [m]
 CTRL_CLOTH_RADIUS = wp.constant(9)  #: cloth-contact search radius [m] (thickness + the frame's motion margin)
 CTRL_SIZE = 10
+CON_SEAM = wp.constant(1)  #: constraint kind: a seam (its rest length scaled by ``ctrl[s, CTRL_SEAM]``)
+CON_GATHER = wp.constant(2)  #: constraint kind: an edge along the longer side of a gathered seam (slack when shorter)
 MAX_CANDIDATES = wp.constant(8)  #: most cloth-contact candidates a particle keeps
 
 
@@ -116,7 +118,7 @@ def constraint_delta(
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
-    is_seam: wp.array(dtype=wp.int32),
+    kind: wp.array(dtype=wp.int32),
     sample: wp.array(dtype=wp.int32),
     ctrl: wp.array2d(dtype=wp.float32),
     c: int,
@@ -142,8 +144,11 @@ def constraint_delta(
         return wp.vec3(0.0, 0.0, 0.0), lc
     r = rest[c]
     alpha = compliance[c] / (dt * dt)
-    if is_seam[c] != 0:
+    k = kind[c]
+    if k == CON_SEAM:
         r = r * ctrl[sample[i], CTRL_SEAM]
+    if k == CON_GATHER and length < r:  # gathered: the fabric folds along the seam instead of resisting
+        return wp.vec3(0.0, 0.0, 0.0), lc
     dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
     return d * (dl / length), lc + dl
 
@@ -156,7 +161,7 @@ def solve_distance_constraints(
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
-    is_seam: wp.array(dtype=wp.int32),
+    kind: wp.array(dtype=wp.int32),
     sample: wp.array(dtype=wp.int32),
     ctrl: wp.array2d(dtype=wp.float32),
     first: int,
@@ -171,14 +176,14 @@ def solve_distance_constraints(
     Args:
         q: (V,) positions [m]. inv_mass: (V,) the sweeps' inverse masses [1/kg] (:func:`select_weld_state`).
         con_i, con_j: (C,) particle pairs. rest: (C,) rest lengths [m] (seams: their initial gap, scaled by
-            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. is_seam: (C,) 1 for seam constraints.
+            ``ctrl[s, CTRL_SEAM]``). compliance: (C,) [m/N]. kind: (C,) 0, :data:`CON_SEAM` or :data:`CON_GATHER`.
         sample: (V,) each particle's sample. ctrl: (N, CTRL_SIZE) run-time switches. first: 1 on the first sweep
             of a substep (multipliers start at 0). dt: substep [s].
         lam: (C,) accumulated Lagrange multipliers [N s^2], updated.
         corr: (C,) out, ``dlambda * n``: particle i moves by ``w_i corr``, particle j by ``-w_j corr`` [m kg].
     """
     c = wp.tid()
-    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, kind, sample, ctrl, c, first, dt, lam)
     lam[c] = lnew
     corr[c] = n
 
@@ -253,7 +258,7 @@ def solve_distance_constraints_colored(
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
-    is_seam: wp.array(dtype=wp.int32),
+    kind: wp.array(dtype=wp.int32),
     sample: wp.array(dtype=wp.int32),
     ctrl: wp.array2d(dtype=wp.float32),
     offset: int,
@@ -267,7 +272,7 @@ def solve_distance_constraints_colored(
     :func:`apply_constraint_corrections`; ``offset`` is the color's first constraint, ``lam`` (C,) the multipliers,
     updated in place."""
     c = wp.tid() + offset
-    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt, lam)
+    n, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, kind, sample, ctrl, c, first, dt, lam)
     lam[c] = lnew
     i = con_i[c]
     j = con_j[c]
@@ -293,7 +298,7 @@ def solve_distance_constraints_colored(
 def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float32),
                   adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),
                   con_i: wp.array(dtype=wp.int32), con_j: wp.array(dtype=wp.int32), rest: wp.array(dtype=wp.float32),
-                  compliance: wp.array(dtype=wp.float32), is_seam: wp.array(dtype=wp.int32),
+                  compliance: wp.array(dtype=wp.float32), kind: wp.array(dtype=wp.int32),
                   sample: wp.array(dtype=wp.int32), ctrl: wp.array2d(dtype=wp.float32), first: int, dt: float,
                   lam_in: wp.array(dtype=wp.float32), p: int, writer: int, lam_out: wp.array(dtype=wp.float32)
                   ) -> wp.vec3:
@@ -304,7 +309,7 @@ def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float3
     for k in range(adj_offsets[p], adj_offsets[p + 1]):
         e = adj[k]
         c = e >> 1
-        dn, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, is_seam, sample, ctrl, c, first, dt,
+        dn, lnew = constraint_delta(q, inv_mass, con_i, con_j, rest, compliance, kind, sample, ctrl, c, first, dt,
                                     lam_in)
         if (e & 1) == 0:
             total = total + dn
@@ -330,7 +335,7 @@ def sweep_constraints_jacobi(
     con_j: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=wp.float32),
     compliance: wp.array(dtype=wp.float32),
-    is_seam: wp.array(dtype=wp.int32),
+    kind: wp.array(dtype=wp.int32),
     sample: wp.array(dtype=wp.int32),
     ctrl: wp.array2d(dtype=wp.float32),
     first: int,
@@ -354,10 +359,10 @@ def sweep_constraints_jacobi(
     g = group[i]
     total = wp.vec3(0.0, 0.0, 0.0)
     if g >= 0:
-        total = gather_deltas(q, inv_mass, group_adj_offsets, group_adj, con_i, con_j, rest, compliance, is_seam,
+        total = gather_deltas(q, inv_mass, group_adj_offsets, group_adj, con_i, con_j, rest, compliance, kind,
                               sample, ctrl, first, dt, lam_in, g, i, lam_out)
     else:
-        total = gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, is_seam, sample, ctrl,
+        total = gather_deltas(q, inv_mass, adj_offsets, adj, con_i, con_j, rest, compliance, kind, sample, ctrl,
                               first, dt, lam_in, i, i, lam_out)
     x = q[i] + total * (inv_mass[i] * relax[i])
     if omega != 1.0:

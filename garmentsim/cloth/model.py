@@ -9,7 +9,7 @@ import warp as wp
 
 from .materials import Material
 
-STRETCH, BEND, SEAM = 0, 1, 2
+STRETCH, BEND, SEAM, GATHER = 0, 1, 2, 3  #: constraint types (GATHER: a stretch edge slack when shorter)
 
 
 @dataclass(eq=False)
@@ -40,8 +40,10 @@ class ClothModel:
     con_rest: wp.array = None
     #: (C,) float32 XPBD compliance [m/N].
     con_compliance: wp.array = None
-    #: (C,) int32 1 for seam constraints (their rest length, the initial gap, is scaled while the seams close).
-    con_is_seam: wp.array = None
+    #: (C,) int32 constraint kind: 0; ``kernels.CON_SEAM`` (1) for seams (their rest length, the initial gap, is
+    #: scaled while the seams close); ``kernels.CON_GATHER`` (2) for the edges along the longer side of a gathered
+    #: stitch, which resist stretching only (that side folds onto the shorter one instead of stretching it).
+    con_kind: wp.array = None
     #: (V+1,) int32 CSR offsets into :attr:`particle_cons`.
     particle_con_offsets: wp.array = None
     #: (2C,) int32 each particle's constraints, in order: ``2 c`` if it is constraint c's first particle, else
@@ -172,7 +174,7 @@ def concatenate_models(models: list[ClothModel], device=None) -> ClothModel:
         seam_pairs=arr(cat("seam_pairs", nv).astype(np.int32).reshape(-1, 2), wp.int32),
         con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
         con_rest=arr(cons("con_rest"), wp.float32), con_compliance=arr(cons("con_compliance"), wp.float32),
-        con_is_seam=arr(cons("con_is_seam"), wp.int32),
+        con_kind=arr(cons("con_kind"), wp.int32),
         particle_con_offsets=arr(adj_off, wp.int32), particle_cons=arr(adj, wp.int32),
         particle_hold_z=arr(cat("particle_hold_z"), wp.float32), vertex_group=arr(group, wp.int32),
         excl_offsets=arr(excl_off.astype(np.int32), wp.int32),
@@ -192,7 +194,7 @@ def concatenate_models(models: list[ClothModel], device=None) -> ClothModel:
 
 
 _DEVICE_FIELDS = ("particle_q0", "particle_inv_mass", "tri_indices", "seam_pairs", "con_i", "con_j", "con_rest",
-                  "con_compliance", "con_is_seam", "particle_hold_z", "vertex_group", "excl_offsets", "excl_faces",
+                  "con_compliance", "con_kind", "particle_hold_z", "vertex_group", "excl_offsets", "excl_faces",
                   "attachment", "weld_group", "weld_offsets", "weld_members")
 
 

@@ -657,7 +657,7 @@ class ClothSolver:
                     for c in range(len(offs) - 1):
                         wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
                                   inputs=[self.x, self._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                          m.con_is_seam, smp, self.ctrl, offs[c], 1 if it == 0 else 0, h],
+                                          m.con_kind, smp, self.ctrl, offs[c], 1 if it == 0 else 0, h],
                                   outputs=[self.lam], device=dev)
                 cur = self.x
             else:
@@ -668,13 +668,13 @@ class ClothSolver:
                         wp.launch(K.sweep_constraints_jacobi, dim=n,
                                   inputs=[cur, older, self._w, self._relax, *gather, m.particle_con_offsets,
                                           m.particle_cons, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                          m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
+                                          m.con_kind, smp, self.ctrl, 1 if it == 0 else 0, h, self._omega[it],
                                           lam_in], outputs=[lam_out, nxt], device=dev)
                         lam_in, lam_out = lam_out, lam_in
                     else:
                         wp.launch(K.solve_distance_constraints, dim=n_con,
                                   inputs=[cur, self._w, m.con_i, m.con_j, m.con_rest, m.con_compliance,
-                                          m.con_is_seam, smp, self.ctrl, 1 if it == 0 else 0, h],
+                                          m.con_kind, smp, self.ctrl, 1 if it == 0 else 0, h],
                                   outputs=[self.lam, self.corr], device=dev)
                         wp.launch(K.apply_constraint_corrections, dim=n,
                                   inputs=[cur, older, self._w, self._relax, *gather, m.particle_con_offsets,
