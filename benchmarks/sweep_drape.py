@@ -28,6 +28,8 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--method", default="auto", help="solver method (auto, gauss-seidel, jacobi)")
     ap.add_argument("--substeps", type=int, default=None, help="solver substeps a frame (default: SimConfig's)")
+    ap.add_argument("--friction", type=float, default=None, help="body friction (default: the material's)")
+    ap.add_argument("--seeds", default=None, help="comma-separated seeds to run instead of start..n")
     ap.add_argument("--out", required=True)
     ap.add_argument("--pictures", default=None, help="folder for pictures of the failing samples")
     args = ap.parse_args()
@@ -41,17 +43,26 @@ def main():
     if out.exists():
         done = {json.loads(line)["seed"] for line in out.read_text().splitlines() if line.strip()}
     body = Body.default()
-    for seed in range(args.start, args.n):
+    from dataclasses import replace
+
+    from garmentsim.cloth.materials import get_material
+
+    material = None
+    if args.friction is not None:
+        material = replace(get_material(None, patterns_load(args.garment)), friction=args.friction)
+    seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else range(args.start, args.n)
+    for seed in seeds:
         if seed in done:
             continue
         pose = sample_pose(np.random.default_rng(seed), spread=args.spread, body=body)
         t = time.perf_counter()
         d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
+                     material=material,
                      config=SimConfig(method=args.method, **({} if args.substeps is None else
                                                              {"substeps": args.substeps})))
         rec = {"seed": seed, "garment": args.garment, "pattern_hash": d.meta["pattern_hash"],
                "resolution": args.resolution, "device": args.device,
-               "method": args.method, "solver": d.meta["solver"],
+               "method": args.method, "solver": d.meta["solver"], "friction": d.meta["material"]["friction"],
                "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
                "report": d.report.to_dict()}
         with open(out, "a") as fh:
@@ -83,6 +94,12 @@ def main():
     for j in seam_junctions(patterns.mesh_pattern(patterns.load(args.garment), args.resolution), min_excess=20.0):
         print(f"  seam junction {'+'.join(j.panels)}: corners {', '.join(f'{a:.0f}' for a in j.angles)} deg, "
               f"sum {j.total:.0f} for {j.expected:.0f} ({j.excess:+.0f})")
+
+
+def patterns_load(name):
+    import patterns
+
+    return patterns.load(name)
 
 
 if __name__ == "__main__":
