@@ -42,6 +42,10 @@ def main():
     done = set()
     if out.exists():
         done = {json.loads(line)["seed"] for line in out.read_text().splitlines() if line.strip()}
+        frictions = {json.loads(line).get("friction") for line in out.read_text().splitlines() if line.strip()}
+        if args.friction is not None and frictions - {args.friction}:
+            raise SystemExit(f"{out} holds samples at friction {sorted(map(str, frictions))}, not {args.friction}: "
+                             "resume it with the same --friction, or write another file")
     body = Body.default()
     from dataclasses import replace
 

@@ -5,7 +5,7 @@ A GarmentCode specification file is drafted for GarmentCode's body (its ``mean_a
 shoulders. :func:`grade` redraws each panel for the target body, the way a pattern maker grades a size:
 
 - **heights** map piecewise-linearly through the landmarks the two bodies share (floor, hips, waist, neck base;
-  above the neck base one to one, so a hood keeps its size);
+  above the neck base one to one: a shift, so the head's panels are not squashed);
 - **widths** (and depths) about the garment's axis scale by the ratio of the two bodies' girths at that height
   (hip, waist, bust; interpolated between them, constant above the bust and below the hips);
 - the **body panels** (those reaching the garment's midline: bodices, skirt and pants pieces, waistbands) are
@@ -15,8 +15,9 @@ shoulders. :func:`grade` redraws each panel for the target body, the way a patte
   the mesher and the simulator support (:data:`patterns.spec.MAX_GATHER`).
 
 Curved edges keep their edge-relative control points (a quadratic or cubic curve follows its endpoints); a circular
-arc's radius scales with its chord. The panels' placement stays in the source body's frame: the simulator's fit
-(``garmentsim.cloth.fit``) then moves the graded garment onto the target body by its landmarks.
+arc's radius scales with its chord. The graded panels are placed where the map takes them: around the target body
+standing with its floor at ``target_floor`` (``properties["graded"]`` records it, and the simulator's fit then keeps
+those heights instead of re-anchoring the garment by its own landmarks).
 
 :class:`Measurements` are plain numbers (meters, heights above the floor); ``garmentsim.body.measure`` measures a
 body mesh, :meth:`Measurements.from_garmentcode` reads GarmentCode's body files (``assets/bodies/*.yaml``).
@@ -65,8 +66,10 @@ class Measurements:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) \
+                    or v <= 0:
                 raise PatternError(f"body measurement {f.name} must be a positive number of meters, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
         if not 0.5 <= self.height <= 2.5:
             unit = "centimeters" if self.height > 25 else "another unit"
             raise PatternError(f"body height {self.height:g} m is outside 0.5-2.5 m: measurements are in meters "
@@ -82,7 +85,7 @@ class Measurements:
         missing = [f.name for f in fields(cls) if f.name not in d]
         if missing:
             raise PatternError(f"body measurements lack {', '.join(missing)}")
-        return cls(**{f.name: float(d[f.name]) for f in fields(cls)})
+        return cls(**{f.name: d[f.name] for f in fields(cls)})
 
     @classmethod
     def from_garmentcode(cls, source: str | os.PathLike | dict) -> Measurements:
@@ -101,6 +104,8 @@ class Measurements:
                 source = yaml.safe_load(path.read_text())
             except FileNotFoundError:
                 raise PatternError(f"no GarmentCode body file at {path}") from None
+            except OSError as e:
+                raise PatternError(f"cannot read the GarmentCode body file {path}: {e.strerror or e}") from None
             except (yaml.YAMLError, UnicodeDecodeError) as e:
                 raise PatternError(f"{path} is not a GarmentCode body file (not YAML: {e})") from None
         b = source.get("body", source) if isinstance(source, dict) else None
@@ -108,10 +113,13 @@ class Measurements:
         if not isinstance(b, dict) or any(k not in b for k in need):
             lacking = need if not isinstance(b, dict) else [k for k in need if k not in b]
             raise PatternError(f"{name} is not a GarmentCode body: it lacks {', '.join(lacking)}")
-        try:
-            v = {k: float(b[k]) / 100.0 for k in need + (("vert_bust_line",) if "vert_bust_line" in b else ())}
-        except (TypeError, ValueError):
-            raise PatternError(f"{name}: GarmentCode body measurements must be numbers of centimeters") from None
+        v = {}
+        for k in need + (("vert_bust_line",) if "vert_bust_line" in b else ()):
+            try:
+                v[k] = float(b[k]) / 100.0
+            except (TypeError, ValueError):
+                raise PatternError(f"{name}: GarmentCode body measurement {k} must be a number of centimeters, got "
+                                   f"{b[k]!r}") from None
         neck = v["height"] - v["head_l"]
         waist = neck - v["waist_line"]
         bust_line = (2 * v["vert_bust_line"] + v["bust_line"]) / 3 if "vert_bust_line" in v else v["bust_line"]
@@ -163,20 +171,22 @@ def midline_panels(pattern: Pattern, axis_x: float | None = None, tol: float = 0
     return out
 
 
-def grade(pattern: Pattern, source: Measurements, target: Measurements, *, floor: float = 0.0) -> Pattern:
+def grade(pattern: Pattern, source: Measurements, target: Measurements, *, source_floor: float = 0.0,
+          target_floor: float | None = None) -> Pattern:
     """The pattern redrawn for the ``target`` body (see the module's docstring); ``pattern`` is left as it is.
 
     Args:
         pattern: Placed around the ``source`` body (z-up).
         source: The body the pattern was drafted for.
         target: The body to grade it onto.
-        floor: Height [m] of the source body's floor in the pattern's frame (GarmentCode places its files with the
-            floor at 0; our built-in patterns are placed on our default body, whose floor is at -0.84 m). The graded
-            pattern is placed in the same frame, with the target's floor there.
+        source_floor: Height [m] of the source body's floor in the pattern's frame (GarmentCode places its files
+            with the floor at 0; our built-in patterns are placed on our default body, whose floor is at -0.84 m).
+        target_floor: Height [m] of the target body's floor in the graded pattern's frame (default:
+            ``source_floor``).
 
     Returns:
         A new, validated :class:`Pattern` named ``<name>_graded``, with ``properties["graded"]`` recording both
-        bodies' measurements.
+        bodies' measurements and floors.
 
     Raises:
         PatternError: If the graded pattern is invalid (e.g. a stitch becomes a gather beyond ``MAX_GATHER``).
@@ -184,6 +194,8 @@ def grade(pattern: Pattern, source: Measurements, target: Measurements, *, floor
     if not isinstance(source, Measurements) or not isinstance(target, Measurements):
         raise PatternError("grade needs source and target Measurements (patterns.grade.Measurements)")
     zmap, wscale = height_map(source, target), width_scale(source, target)
+    z0 = float(source_floor)
+    z1 = z0 if target_floor is None else float(target_floor)
     core = midline_panels(pattern)
     placed = np.concatenate([p.to_world(p.vertices) for p in pattern.ordered_panels if core[p.name]]
                             or [p.to_world(p.vertices) for p in pattern.ordered_panels])
@@ -192,8 +204,8 @@ def grade(pattern: Pattern, source: Measurements, target: Measurements, *, floor
 
     def body_map(p: np.ndarray) -> np.ndarray:
         """(N, 3) source placement -> (N, 3) graded placement [m]."""
-        s = wscale(p[:, 2] - floor)[:, None]
-        return np.column_stack([axis + s * (p[:, :2] - axis), floor + zmap(p[:, 2] - floor)])
+        s = wscale(p[:, 2] - z0)[:, None]
+        return np.column_stack([axis + s * (p[:, :2] - axis), z1 + zmap(p[:, 2] - z0)])
 
     group_center = _group_centers(pattern, core)
     out = pattern.copy()
@@ -215,7 +227,8 @@ def grade(pattern: Pattern, source: Measurements, target: Measurements, *, floor
             p.vertices = new_v
             p.translation = body_map(c[None])[0] + k_other * (p.translation - c)
     out.properties = copy.deepcopy(dict(pattern.properties))
-    out.properties["graded"] = {"source": source.to_dict(), "target": target.to_dict()}
+    out.properties["graded"] = {"source": source.to_dict(), "target": target.to_dict(), "source_floor": z0,
+                                "target_floor": z1}
     out.validate()
     return out
 

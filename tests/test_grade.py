@@ -79,7 +79,7 @@ def test_maps_pass_through_the_landmarks():
 
 def test_grading_onto_the_same_body_changes_nothing():
     p = patterns.load("tshirt")
-    g = grade(p, ours(), ours())
+    g = grade(p, ours(), ours(), source_floor=-0.839)
     for name, panel in p.panels.items():
         np.testing.assert_allclose(world_outline(g.panels[name]), world_outline(panel), atol=1e-9)
     assert g.name == "tshirt_graded" and g.properties["graded"]["target"] == ours().to_dict()
@@ -89,7 +89,7 @@ def test_grading_onto_the_same_body_changes_nothing():
 def test_narrower_body_narrows_the_body_panels_only():
     p = patterns.load("tshirt")
     big = ours(bust_girth=0.782 / 0.8, waist_girth=0.627 / 0.8, hip_girth=0.897 / 0.8)
-    g = grade(p, big, ours())
+    g = grade(p, big, ours(), source_floor=-0.839)
     core = midline_panels(p)
     assert sum(core.values()) >= 2 and not all(core.values())  # front and back; the sleeves are not
     allx = np.concatenate([world_outline(q)[:, 0] for n, q in p.panels.items() if core[n]])
@@ -109,7 +109,7 @@ def test_shorter_body_shortens_through_the_height_map():
     p = patterns.load("pants")
     tall = ours(height=1.72, neck_height=1.45, bust_height=1.25, waist_height=1.10, hip_height=0.86)
     floor = -0.839  # the pants are placed on our default body, whose floor is there
-    g = grade(p, tall, ours(), floor=floor)
+    g = grade(p, tall, ours(), source_floor=floor)
     z = height_map(tall, ours())
     for name, panel in p.panels.items():
         a, b = corners(panel), corners(g.panels[name])
@@ -184,3 +184,46 @@ def test_cli_grades_from_a_garmentcode_body(tmp_path, capsys):
 
     d = Drape.load(out)
     assert d.meta["garment"] == "tshirt_graded"
+
+
+def test_grading_onto_another_body_puts_the_garment_on_it():
+    from garmentsim import Body
+    from garmentsim.cloth.fit import body_landmarks, body_measurements, fit_placement, grade_to_body
+
+    tall = Body.from_anny({"height": 0.9})
+    lm, m = body_landmarks(tall), body_measurements(tall)
+    assert lm["floor"] < body_landmarks(Body.default())["floor"] - 0.1  # it stands lower: our frames differ
+    g = grade_to_body("pants", tall, Body.default())  # our pants, drafted for the default body, onto a tall one
+    pm = patterns.mesh_pattern(g, 0.05)
+    pos = fit_placement(pm, tall)
+    top, hem = pos[:, 2].max() - lm["floor"], pos[:, 2].min() - lm["floor"]
+    src = body_measurements(Body.default())
+    orig = patterns.mesh_pattern(patterns.load("pants"), 0.05).positions_3d[:, 2] - body_landmarks(Body.default())[
+        "floor"]
+    # the waistband goes where the default body's waist maps to on the tall body, the hem as far above its floor
+    z = height_map(src, m)
+    assert top == pytest.approx(float(z(orig.max())), abs=0.01)
+    assert hem == pytest.approx(float(z(orig.min())), abs=0.01) and hem < 0.2
+    assert abs(top - m.waist_height) < abs(orig.max() - m.waist_height)
+
+
+def test_graded_garmentcode_top_keeps_its_graded_height_on_a_short_body(tmp_path):
+    from garmentsim import Body
+    from garmentsim.cloth.fit import body_landmarks, fit_placement, grade_to_body
+
+    # our T-shirt as GarmentCode would place it: floor at z = 0, for a body 12 cm taller than ours
+    p = patterns.load("tshirt")
+    for panel in p.panels.values():
+        panel.translation = panel.translation + np.array([0.0, 0.0, 0.839 + 0.12])
+    p.properties.pop("deepiron")
+    f = p.save(tmp_path / "gc_tshirt_specification.json")
+    short = Body.from_anny({"height": 0.3})
+    lm = body_landmarks(short)
+    source = ours(height=1.68, neck_height=1.435, bust_height=1.283, waist_height=1.118, hip_height=0.893)
+    g = grade_to_body(f, short, source)
+    pm = patterns.mesh_pattern(g, 0.05)
+    pos = fit_placement(pm, short)
+    # the shirt's top ends at the short body's neck base, not at its waist: a top graded below GarmentCode's 1.25 m
+    # is not taken for a bottom
+    top = pos[:, 2].max()
+    assert abs(top - lm["neck"]) < 0.05, (top, lm)

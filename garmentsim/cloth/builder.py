@@ -8,6 +8,7 @@ import scipy.sparse.csgraph  # noqa: F401
 import warp as wp
 
 from ..errors import SimulationError
+from . import kernels as K
 from .materials import Material, get_material
 from .model import BEND, GATHER, SEAM, STRETCH, ClothModel, constraint_adjacency
 
@@ -155,7 +156,12 @@ def gathered_edges(pm, edges: np.ndarray) -> np.ndarray:
             continue
         v = va if la > lb else vb
         pair = np.sort(np.stack([v[:-1], v[1:]], axis=1), axis=1)
-        out.append(np.searchsorted(key, pair[:, 0] * n + pair[:, 1]))
+        want = pair[:, 0] * n + pair[:, 1]
+        idx = np.minimum(np.searchsorted(key, want), len(key) - 1)
+        if not np.array_equal(key[idx], want):  # consecutive outline samples are always joined by a mesh edge
+            raise SimulationError(f"stitch {s.a.panel}:{s.a.edge} - {s.b.panel}:{s.b.edge}: its outline samples are "
+                                  "not joined by mesh edges")
+        out.append(idx)
     return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
@@ -270,7 +276,8 @@ class GarmentBuilder:
             con_i=arr(ci.astype(np.int32), wp.int32), con_j=arr(cj.astype(np.int32), wp.int32),
             con_rest=arr(c_rest.astype(np.float32), wp.float32),
             con_compliance=arr(c_comp.astype(np.float32), wp.float32),
-            con_kind=arr(np.select([c_type == SEAM, c_type == GATHER], [1, 2], 0).astype(np.int32), wp.int32),
+            con_kind=arr(np.select([c_type == SEAM, c_type == GATHER], [K.CON_SEAM, K.CON_GATHER], 0).astype(np.int32),
+                         wp.int32),
             particle_con_offsets=arr(adj_off.astype(np.int32), wp.int32), particle_cons=arr(adj.astype(np.int32),
                                                                                             wp.int32),
             particle_hold_z=arr(hold_z.astype(np.float32), wp.float32),

@@ -2,11 +2,11 @@
 
 Built-in patterns (their ``properties`` carry a ``deepiron`` entry) are drafted and placed for the default body. A
 foreign placement (a GarmentCode file, placed for GarmentCode's own body: another height, origin at the floor) is
-moved by landmarks, never scaled (pattern sizes are physical): tops by the neck base, bottoms by the waist, centered
-on the body axis; then every panel is pushed along its normal until it clears the body. For both, each leg's panels
-are then slid sideways below their crotch point until their hem is centered over the body's leg
-(:func:`center_legs`): a flat leg panel hangs straight down, the body's legs stand apart, and an inseam hem corner
-left beside the calf closes round it.
+moved by landmarks, never scaled here (pattern sizes are physical; :func:`grade_to_body` grades them): tops by the
+neck base, bottoms by the waist, centered on the body axis; the body panels are brought in to the body, then every
+panel is pushed along its normal until it clears the body. For both, each leg's panels are then slid sideways below
+their crotch point until their hem is centered over the body's leg (:func:`center_legs`): a flat leg panel hangs
+straight down, the body's legs stand apart, and an inseam hem corner left beside the calf closes round it.
 """
 
 from __future__ import annotations
@@ -167,12 +167,22 @@ def center_legs(pm, positions: np.ndarray, body, band: float = 0.01) -> np.ndarr
 
 
 def body_measurements(body):
-    """:class:`patterns.grade.Measurements` of a body in its rest pose (``garmentsim.body.measure``)."""
+    """:class:`patterns.grade.Measurements` of a body in its rest pose, from ``garmentsim.body.measure``'s
+    tape-measure sections (the waist where the torso is narrowest, the neck where the neck is: 2.8 cm above the neck
+    joint on the default body, which reads GarmentCode's garments best: with the neck joint their tops start 5-8 cm
+    low and one dress slides off)."""
     from patterns.grade import Measurements
 
     from ..body.measure import measure
+    from ..errors import BodyError
 
-    return Measurements.from_dict(measure(body.rest_vertices, body.faces, body.joints))
+    try:
+        m = measure(body.rest_vertices, body.faces, body.joints)
+    except (ValueError, IndexError) as e:
+        raise BodyError(f"cannot measure body '{body.name}' for grading (torso sections not found: {e})") from None
+    if "neck_height" not in m:
+        raise BodyError(f"cannot measure body '{body.name}' for grading: no neck found")
+    return Measurements.from_dict(m)
 
 
 def grade_to_body(pattern, body, source):
@@ -184,19 +194,39 @@ def grade_to_body(pattern, body, source):
         source: The body the pattern was drafted for: :class:`patterns.grade.Measurements`, another :class:`Body`,
             or a GarmentCode body file (``assets/bodies/mean_all.yaml`` for GarmentCode's own files).
 
-    A GarmentCode file is placed with the floor at 0; a built-in pattern is placed on our default body (its floor
-    at :func:`body_landmarks` ``["floor"]`` of ``body``, standing where the source body stood).
+    A GarmentCode file stands with its floor at 0, and so does its graded copy: :func:`fit_placement` then places it
+    by its landmarks, as any GarmentCode file, deciding top or bottom in the graded heights. A built-in pattern is
+    placed on our default body, so its floor is the default body's, whatever ``source`` says it was drafted for; its
+    graded copy stands on ``body``'s floor.
     """
     import patterns
     from patterns.grade import Measurements, grade
+
+    from ..body.body import Body
 
     pattern = patterns.load(pattern)
     if not isinstance(source, Measurements):
         source = body_measurements(source) if hasattr(source, "rest_vertices") else Measurements.from_garmentcode(
             source)
-    # a foreign (GarmentCode) placement has its floor at 0; ours is placed on the body it grades from
-    floor = 0.0 if is_foreign(pattern) else body_landmarks(body)["floor"]
-    return grade(pattern, source, body_measurements(body), floor=floor)
+    if is_foreign(pattern):  # floor at 0 before and after; the fit then places it on the body by its landmarks
+        return grade(pattern, source, body_measurements(body))
+    # ours stands on the default body's floor; graded, on the target's (the fit keeps built-in placements)
+    return grade(pattern, source, body_measurements(body), source_floor=body_landmarks(Body.default())["floor"],
+                 target_floor=body_landmarks(body)["floor"])
+
+
+def top_threshold(pattern) -> float:
+    """Height [m] above which a GarmentCode garment's bodice reaches if it is a top: :data:`GC_TOP_MIN_Z` on
+    GarmentCode's body, where that height maps to once the pattern is graded onto another (a graded top on a short
+    body reaches lower, and would otherwise be taken for a bottom and put on at the waist)."""
+    graded = (pattern.properties or {}).get("graded")
+    if not graded:
+        return GC_TOP_MIN_Z
+    from patterns.grade import Measurements, height_map
+
+    zmap = height_map(Measurements.from_dict(graded["source"]), Measurements.from_dict(graded["target"]))
+    z0, z1 = float(graded.get("source_floor", 0.0)), float(graded.get("target_floor", 0.0))
+    return z1 + float(zmap(GC_TOP_MIN_Z - z0))
 
 
 def fit_placement(pm, body) -> np.ndarray:
@@ -212,7 +242,7 @@ def fit_placement(pm, body) -> np.ndarray:
     if not core.any():
         core[:] = True
     top = pos[np.isin(pm.vertex_panel, np.flatnonzero(core)), 2].max()
-    if top >= GC_TOP_MIN_Z:  # a top: the highest point of its bodice (the neck side points) to our neck base
+    if top >= top_threshold(pm.pattern):  # a top: the highest point of its bodice (the neck side points) to our neck
         pos[:, 2] += lm["neck"] + 0.01 - top
     else:  # a bottom: the waistline to our waist
         pos[:, 2] += lm["waist"] - top
