@@ -184,6 +184,17 @@ def test_cli_grades_from_a_garmentcode_body(tmp_path, capsys):
 
     d = Drape.load(out)
     assert d.meta["garment"] == "tshirt_graded"
+    # deepiron grade writes the graded pattern; it loads again, graded, and is never overwritten without --force
+    spec = tmp_path / "graded_specification.json"
+    assert main(["grade", "tshirt", "--from", str(body), "--out", str(spec)]) == 0
+    assert "graded from a 172 cm body" in capsys.readouterr().out
+    again = patterns.load(spec)
+    assert again.properties["graded"]["source"]["height"] == pytest.approx(1.7199)
+    direct = grade_to_body_default("tshirt", body)
+    for name, panel in direct.panels.items():
+        np.testing.assert_allclose(corners(again.panels[name]), corners(panel), atol=1e-6)
+    assert main(["grade", "tshirt", "--from", str(body), "--out", str(spec)]) == 2
+    assert "exists" in capsys.readouterr().err
 
 
 def test_grading_onto_another_body_puts_the_garment_on_it():
@@ -227,3 +238,10 @@ def test_graded_garmentcode_top_keeps_its_graded_height_on_a_short_body(tmp_path
     # is not taken for a bottom
     top = pos[:, 2].max()
     assert abs(top - lm["neck"]) < 0.05, (top, lm)
+
+
+def grade_to_body_default(garment, body_file):
+    from garmentsim import Body
+    from garmentsim.cloth.fit import grade_to_body
+
+    return grade_to_body(garment, Body.default(), body_file)

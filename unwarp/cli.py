@@ -43,6 +43,8 @@ EXAMPLES = {
     "body poses": "deepiron body poses",
     "body show": "deepiron body show --pose walk --out body.png",
     "simulate": "deepiron simulate tshirt --pose walk --out drape.npz --preview drape.png",
+    "grade": "deepiron grade GarmentCode/assets/Patterns/dress_pencil_specification.json "
+             "--from GarmentCode/assets/bodies/mean_all.yaml --out dress_graded_specification.json",
     "preview": "deepiron preview drape.npz --out drape.png",
     "render": "deepiron render drape.npz --texture stripes --out maps.png",
     "export": "deepiron export drape.npz --texture photo --out shirt.glb",

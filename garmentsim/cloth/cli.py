@@ -1,4 +1,4 @@
-"""``deepiron simulate`` and ``deepiron preview``."""
+"""``deepiron simulate``, ``deepiron grade`` and ``deepiron preview``."""
 
 from __future__ import annotations
 
@@ -28,6 +28,17 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     add_body_arguments(p)
     p.set_defaults(func=_simulate)
+
+    g = sub.add_parser("grade", help="grade a pattern from the body it was drafted for onto this body; write the "
+                                     "graded GarmentCode specification JSON")
+    g.add_argument("garment", help="tshirt, pants or a GarmentCode specification JSON")
+    g.add_argument("--from", dest="grade_from", required=True, metavar="BODY_YAML",
+                   help="the body it was drafted for: a GarmentCode body file (GarmentCode's own garments: its "
+                        "assets/bodies/mean_all.yaml)")
+    g.add_argument("--out", required=True, help="output *_specification.json")
+    g.add_argument("--force", action="store_true", help="overwrite an existing output")
+    add_body_arguments(g)
+    g.set_defaults(func=_grade)
 
     v = sub.add_parser("preview", help="show a drape: pyvista window, or --out PNG offscreen")
     v.add_argument("drape", help="drape .npz from deepiron simulate")
@@ -91,6 +102,21 @@ def _simulate(args) -> None:
     print(f"wrote {out}{' and ' + str(prev) if prev else ''}: {len(drape.vertices)} vertices, frames {frames}, "
           f"{secs:.1f} s on {drape.meta['device']} ({drape.meta.get('solver', '')})")
     print(r.summary())
+
+
+def _grade(args) -> None:
+    from patterns.io_utils import check_output
+
+    from ..body.cli import body_from_args
+    from .fit import grade_to_body
+
+    out = check_output(args.out, args.force)
+    graded = grade_to_body(args.garment, body_from_args(args), args.grade_from)
+    graded.save(out, force=True)
+    src, tgt = graded.properties["graded"]["source"], graded.properties["graded"]["target"]
+    print(f"wrote {out}: {graded.name}, {len(graded.panels)} panels, graded from a {src['height'] * 100:.0f} cm body "
+          f"(bust {src['bust_girth'] * 100:.0f} cm) onto a {tgt['height'] * 100:.0f} cm one "
+          f"(bust {tgt['bust_girth'] * 100:.0f} cm)")
 
 
 def _preview(args) -> None:
