@@ -68,16 +68,10 @@ def gallery(paths, cols: int = 2):
     import numpy as np
     from PIL import Image
 
-    crops = []
-    for p in paths:
-        im = Image.open(p).convert("RGB")
-        crops.append(im.crop((0, 0, 2 * im.width // 3, im.height)))
-    w, h = crops[0].size
-    sheet = Image.new("RGB", (cols * w, -(-len(crops) // cols) * h), "white")
-    for k, c in enumerate(crops):
-        sheet.paste(c, ((k % cols) * w, (k // cols) * h))
-    return np.asarray(sheet)
+    from garmentsim.viz import grid
 
+    ims = [np.asarray(Image.open(p).convert("RGB")) for p in paths]
+    return grid([im[:, :2 * im.shape[1] // 3] for im in ims], cols)
 
 if __name__ == "__main__":
     main()

@@ -29,7 +29,7 @@ def main() -> None:
     import patterns
     from garmentsim import Body
     from garmentsim.cloth.fit import body_landmarks, grade_to_body
-    from garmentsim.viz import save_image
+    from patterns.io_utils import atomic_write, check_output
 
     body = Body.default()
     v = body.rest_vertices - np.array([0.0, 0.0, body_landmarks(body)["floor"]])
@@ -50,9 +50,9 @@ def main() -> None:
     axes[0, 0].set_ylabel("height above the floor [m]", fontsize=8)
     fig.suptitle("as drafted for GarmentCode's body (grey, dashed) and graded onto ours (colour)", fontsize=10)
     fig.tight_layout()
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    print(f"wrote {save_image(img, a.out, force=a.force)}")
+    out = check_output(a.out, a.force)
+    atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

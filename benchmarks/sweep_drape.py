@@ -41,19 +41,21 @@ def main():
     out.parent.mkdir(parents=True, exist_ok=True)
     done = set()
     if out.exists():
-        done = {json.loads(line)["seed"] for line in out.read_text().splitlines() if line.strip()}
-        frictions = {json.loads(line).get("friction") for line in out.read_text().splitlines() if line.strip()}
+        old = [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
+        done = {r["seed"] for r in old}
+        frictions = {r.get("friction") for r in old}
         if args.friction is not None and frictions - {args.friction}:
             raise SystemExit(f"{out} holds samples at friction {sorted(map(str, frictions))}, not {args.friction}: "
                              "resume it with the same --friction, or write another file")
     body = Body.default()
     from dataclasses import replace
 
+    import patterns
     from garmentsim.cloth.materials import get_material
 
     material = None
     if args.friction is not None:
-        material = replace(get_material(None, patterns_load(args.garment)), friction=args.friction)
+        material = replace(get_material(None, patterns.load(args.garment)), friction=args.friction)
     seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else range(args.start, args.n)
     for seed in seeds:
         if seed in done:
@@ -92,18 +94,11 @@ def main():
         v = [r["report"].get(key, float("nan")) for r in recs]
         print(f"  {key}: median {np.median(v):.4g}, worst {np.max(v):.4g}")
     # where the flat pattern itself cannot lie flat once sewn (the stretch tail gathers there)
-    import patterns
     from garmentsim.cloth.report import seam_junctions
 
     for j in seam_junctions(patterns.mesh_pattern(patterns.load(args.garment), args.resolution), min_excess=20.0):
         print(f"  seam junction {'+'.join(j.panels)}: corners {', '.join(f'{a:.0f}' for a in j.angles)} deg, "
               f"sum {j.total:.0f} for {j.expected:.0f} ({j.excess:+.0f})")
-
-
-def patterns_load(name):
-    import patterns
-
-    return patterns.load(name)
 
 
 if __name__ == "__main__":

@@ -156,19 +156,22 @@ def width_scale(source: Measurements, target: Measurements):
     return lambda z: np.interp(np.asarray(z, float), zs, ratio)
 
 
+def reaches_midline(name: str, x: np.ndarray, axis_x: float, tol: float = 0.03) -> bool:
+    """Is a panel named ``name``, whose points lie at ``x`` (N,) [m] across the body, one of the garment's body
+    panels: reaching the midline ``axis_x`` within ``tol`` [m], and not a collar, lapel or hood
+    (:data:`ATTACHED_NAMES`; a back collar reaches the midline too, but it is attached to the garment's body)?"""
+    attached = any(k in name.lower() for k in ATTACHED_NAMES)
+    return bool(not attached and x.min() <= axis_x + tol and x.max() >= axis_x - tol)
+
+
 def midline_panels(pattern: Pattern, axis_x: float | None = None, tol: float = 0.03) -> dict[str, bool]:
     """Per panel: does its placed outline reach the garment's midline (``axis_x``, default the middle of the placed
-    pattern's x-range) within ``tol`` [m]? Collars, lapels and hoods never count (:data:`ATTACHED_NAMES`): a back
-    collar reaches the midline too, but it is attached to the garment's body, not part of it."""
+    pattern's x-range) within ``tol`` [m]? (:func:`reaches_midline`.)"""
     outlines = {p.name: p.to_world(p.outline(0.01)) for p in pattern.ordered_panels}
     if axis_x is None:
         allx = np.concatenate([o[:, 0] for o in outlines.values()])
         axis_x = 0.5 * (allx.min() + allx.max())
-    out = {}
-    for name, o in outlines.items():
-        attached = any(k in name.lower() for k in ATTACHED_NAMES)
-        out[name] = not attached and o[:, 0].min() <= axis_x + tol and o[:, 0].max() >= axis_x - tol
-    return out
+    return {name: reaches_midline(name, o[:, 0], axis_x, tol) for name, o in outlines.items()}
 
 
 def grade(pattern: Pattern, source: Measurements, target: Measurements, *, source_floor: float = 0.0,
@@ -266,4 +269,5 @@ def _regrade_edge(e: Edge, old_v: np.ndarray, new_v: np.ndarray) -> Edge:
     return Edge(e.endpoints, Curvature("circle", (float(r) * chord_new / chord_old, large, right)), e.label)
 
 
-__all__ = ["ATTACHED_NAMES", "Measurements", "grade", "height_map", "midline_panels", "width_scale"]
+__all__ = ["ATTACHED_NAMES", "Measurements", "grade", "height_map", "midline_panels", "reaches_midline",
+           "width_scale"]

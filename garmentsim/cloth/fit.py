@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from patterns.grade import ATTACHED_NAMES
+from patterns.grade import reaches_midline
 
 from . import kernels as K
 
@@ -82,12 +82,8 @@ def core_panels(pm, positions: np.ndarray, axis_x: float, tol: float = 0.03) -> 
     """(P,) bool: panels that reach the body's midline (bodices, skirt and pants pieces), except collars, lapels and
     hoods: a back collar reaches the midline too, and taken as the bodice's top it would put the bodice a collar's
     height too low."""
-    out = np.zeros(len(pm.panel_names), bool)
-    for pid, name in enumerate(pm.panel_names):
-        x = positions[pm.vertex_panel == pid, 0]
-        attached = any(k in name.lower() for k in ATTACHED_NAMES)
-        out[pid] = not attached and x.min() <= axis_x + tol and x.max() >= axis_x - tol
-    return out
+    return np.array([reaches_midline(name, positions[pm.vertex_panel == pid, 0], axis_x, tol)
+                     for pid, name in enumerate(pm.panel_names)], bool)
 
 
 def attach_to_core(pm, positions: np.ndarray, core: np.ndarray) -> np.ndarray:
