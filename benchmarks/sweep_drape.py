@@ -28,6 +28,7 @@ def main():
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--method", default="auto", help="solver method (auto, gauss-seidel, jacobi)")
     ap.add_argument("--substeps", type=int, default=None, help="solver substeps a frame (default: SimConfig's)")
+    ap.add_argument("--iterations", type=int, default=None, help="constraint sweeps a substep (default: the solver's)")
     ap.add_argument("--friction", type=float, default=None, help="body friction (default: the material's)")
     ap.add_argument("--seeds", default=None, help="comma-separated seeds to run instead of start..n")
     ap.add_argument("--out", required=True)
@@ -64,8 +65,9 @@ def main():
         t = time.perf_counter()
         d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
                      material=material,
-                     config=SimConfig(method=args.method, **({} if args.substeps is None else
-                                                             {"substeps": args.substeps})))
+                     config=SimConfig(method=args.method, **{k: v for k, v in (("substeps", args.substeps),
+                                                                                ("iterations", args.iterations))
+                                                             if v is not None}))
         rec = {"seed": seed, "garment": args.garment, "pattern_hash": d.meta["pattern_hash"],
                "resolution": args.resolution, "device": args.device,
                "method": args.method, "solver": d.meta["solver"], "friction": d.meta["material"]["friction"],

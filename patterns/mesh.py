@@ -21,16 +21,23 @@ _MESH_DENSITY = 1.6  # vertices of a mesh_pattern mesh over those of an equilate
 def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, int], int]:
     """Number of segments per (panel, edge) at target spacing ``resolution`` [m].
 
-    Both edges of a stitch get the count of the longer one, so their vertices pair one to one. Curved edges get at
-    least 2 segments, unless they are shorter than half the spacing (GarmentCode rounds its seam junctions with
-    curves of 1-5 mm: split in two at a 2 cm mesh, they made edges of 0.4 mm, stretched 280 % by a millimetre).
+    Both edges of a stitch get the count of the longer one, so their vertices pair one to one. Curved edges at least
+    one spacing long get at least 2 segments, so no outline segment (but a gather's shorter side) is shorter than half
+    the spacing. An edge shorter than half the spacing gets none: the mesh cannot resolve it, so its start and end
+    become one outline vertex (a stitch whose two edges are both that short becomes one seam pair there). GarmentCode
+    rounds its seam junctions with edges of 1-5 mm; kept as one segment each at a 2 cm mesh, the jumpsuit's 4 mm
+    underarm edges between two stitches ended 88 % stretched by a 3.6 mm misfit, and split in two they had made
+    edges of 0.4 mm, stretched 280 % by a millimetre.
     """
     counts = {}
     for p in pattern.ordered_panels:
         for k, e in enumerate(p.edges):
             length = p.edge_length(k)
+            if length < 0.5 * resolution:
+                counts[(p.name, k)] = 0
+                continue
             n = int(np.ceil(length / resolution - 1e-9))
-            counts[(p.name, k)] = max(n, 1 if e.curvature is None or length < 0.5 * resolution else 2)
+            counts[(p.name, k)] = max(n, 1 if e.curvature is None or length < resolution else 2)
     for s in pattern.stitches:
         ka, kb = (s.a.panel, s.a.edge), (s.b.panel, s.b.edge)
         counts[ka] = counts[kb] = max(counts[ka], counts[kb])
@@ -77,7 +84,8 @@ class PatternMesh:
         vertex_panel: (V,) int32 panel index (into ``panel_names``) of each vertex.
         face_panel: (F,) int32 panel index of each triangle.
         panel_names: Panel names in ``pattern.panel_order``.
-        edge_vertices: (panel, edge) -> ordered int64 vertex indices along that edge, start to end inclusive.
+        edge_vertices: (panel, edge) -> ordered int64 vertex indices along that edge, start to end inclusive (one
+            vertex for an edge shorter than half the resolution).
         seam_pairs: (S, 2) int64 vertex pairs joined by the stitches (one partner per seam vertex and stitch).
         seam_stitch: (S,) int32 index of the stitch each pair belongs to.
         boundary: (B,) int64 indices of all outline vertices.
@@ -175,9 +183,11 @@ def max_mesh_vertices() -> int:
 def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, min_angle: float = 30.0) -> PatternMesh:
     """Mesh every panel of ``pattern`` with target edge length ``resolution`` [m].
 
-    Each edge is sampled at equal arc-length spacing; both edges of a stitch get the same vertex count. Panels are
-    triangulated with a quality constrained Delaunay triangulation (max area of an equilateral triangle of side
-    ``resolution``, min angle ``min_angle``) that keeps the boundary samples unchanged.
+    Each edge is sampled at equal arc-length spacing; both edges of a stitch get the same vertex count; an edge
+    shorter than half the spacing is not resolved (:func:`edge_segment_counts`: its ``edge_vertices`` entry is the one
+    vertex its start and end share). Panels are triangulated with a quality constrained Delaunay triangulation (max
+    area of an equilateral triangle of side ``resolution``, min angle ``min_angle``) that keeps the boundary samples
+    unchanged.
     """
     if not resolution > 0:
         raise PatternError(f"resolution must be positive, got {resolution}")
@@ -197,8 +207,12 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
         loop, starts = [], []
         for k in range(len(p.edges)):
             starts.append(sum(len(x) for x in loop))
-            loop.append(p.sample_edge(k, counts[(p.name, k)])[:-1])
-        bnd = np.concatenate(loop)
+            if counts[(p.name, k)]:  # an unresolved edge (no segment) adds no sample: its start is the next edge's
+                loop.append(p.sample_edge(k, counts[(p.name, k)])[:-1])
+        bnd = np.concatenate(loop) if loop else np.zeros((0, 2))
+        if len(bnd) < 3:
+            raise PatternError(f"panel {p.name!r} is smaller than the mesh resolution {resolution:g} m (its outline "
+                               f"has {len(bnd)} samples); use a finer resolution")
         nb = len(bnd)
         v, f = triangulate_polygon(bnd, max_area, min_angle)
         if polygon_area(bnd) < 0:  # a clockwise outline (GarmentCode's back panels) is seen from its outside

@@ -277,9 +277,10 @@ def test_gathered_stitch_meshes_with_own_rest_lengths(tmp_path):
     assert la == pytest.approx(0.40, rel=1e-6) and lb == pytest.approx(0.25, rel=1e-6)
 
 
-def test_curved_edge_far_shorter_than_the_spacing_is_one_segment(tmp_path):
+def test_edges_shorter_than_half_the_spacing_are_not_resolved(tmp_path):
     # a square with one corner rounded by a 5.7 mm curve (as GarmentCode rounds its seam junctions): split in two at a
-    # 2 cm mesh it made boundary edges of a third of a centimetre; it is one segment until the spacing comes near it
+    # 2 cm mesh it made boundary edges of a third of a centimetre, kept whole a 5.7 mm edge among 2 cm ones; below
+    # half the spacing it is no segment (its ends are one outline vertex), below one spacing one segment
     s = _square_spec({"type": "quadratic", "params": [[0.5, 0.3]]})
     a = s["pattern"]["panels"]["a"]
     a["vertices"] = [[0, 0], [40, 0], [40, 39.6], [39.6, 40], [0, 40]]
@@ -288,12 +289,51 @@ def test_curved_edge_far_shorter_than_the_spacing_is_one_segment(tmp_path):
     a["edges"][4]["curvature"] = {"type": "quadratic", "params": [[0.5, 0.05]]}  # a 40 cm curve
     p = patterns.load(_write(tmp_path, s))
     assert 0.0056 < p.panels["a"].edge_length(2) < 0.0060
-    c2, c05 = edge_segment_counts(p, 0.02), edge_segment_counts(p, 0.005)
-    assert c2[("a", 2)] == 1 and c05[("a", 2)] == 2
+    c2, c1, c05 = (edge_segment_counts(p, h) for h in (0.02, 0.01, 0.005))
+    assert (c2[("a", 2)], c1[("a", 2)], c05[("a", 2)]) == (0, 1, 2)
     assert c2[("a", 4)] == 21 and c2[("a", 0)] == 20
+    for h in (0.02, 0.01, 0.005):
+        m = patterns.mesh_pattern(p, h)
+        e = m.edge_vertices[("a", 2)]
+        assert len(e) == c2[("a", 2)] + 1 if h == 0.02 else len(e) >= 2
+        bnd = m.rest_2d[m.boundary[m.vertex_panel[m.boundary] == 0]]
+        seg = np.linalg.norm(bnd - np.roll(bnd, -1, axis=0), axis=1)
+        assert seg.min() >= 0.5 * h - 1e-9, (h, seg.min())
     m = patterns.mesh_pattern(p, 0.02)
-    e = m.edge_vertices[("a", 2)]
-    assert len(e) == 2 and np.linalg.norm(m.rest_2d[e[1]] - m.rest_2d[e[0]]) > 0.005
+    (v,) = m.edge_vertices[("a", 2)]
+    assert m.edge_vertices[("a", 3)][0] == v  # the next edge starts at the unresolved one's vertex
+    assert np.allclose(m.rest_2d[v], [0.396, 0.40])
+
+
+def test_a_stitch_of_two_unresolved_edges_becomes_one_seam_pair(tmp_path):
+    # GarmentCode's junction stitches: 4-5 mm edges between two longer stitches, sewn to each other
+    s = _square_spec()
+    for name in ("a", "b"):
+        q = s["pattern"]["panels"][name]
+        q["vertices"] = [[0, 0], [40, 0], [40, 20], [40, 20.45], [40, 40], [0, 40]] if name == "a" else \
+            [[0, 0], [40, 0], [40, 40], [0, 40], [0, 20.4], [0, 20]]
+        q["edges"] = [{"endpoints": [i, (i + 1) % 6]} for i in range(6)]
+    s["pattern"]["stitches"] = [[{"panel": "a", "edge": 1}, {"panel": "b", "edge": 5}],
+                                [{"panel": "a", "edge": 2}, {"panel": "b", "edge": 4}],
+                                [{"panel": "a", "edge": 3}, {"panel": "b", "edge": 3}]]
+    p = patterns.load(_write(tmp_path, s))
+    m2, m08 = patterns.mesh_pattern(p, 0.02), patterns.mesh_pattern(p, 0.008)
+    assert len(m2.edge_vertices[("a", 2)]) == len(m2.edge_vertices[("b", 4)]) == 1
+    pairs = m2.seam_pairs[m2.seam_stitch == 1]
+    assert pairs.shape == (1, 2) and np.allclose(m2.rest_2d[pairs[0, 0]], [0.40, 0.2045])
+    assert len(m08.edge_vertices[("a", 2)]) == 2  # a finer mesh resolves it
+    assert len(m2.seam_pairs) == len(m2.edge_vertices[("a", 1)]) + len(m2.edge_vertices[("a", 3)]) + 1
+    e = m2.edges
+    assert np.linalg.norm(m2.rest_2d[e[:, 0]] - m2.rest_2d[e[:, 1]], axis=1).min() > 0.005
+
+
+def test_a_panel_smaller_than_the_mesh_is_refused(tmp_path):
+    s = _square_spec()
+    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [0.6, 0], [0.6, 0.6], [0, 0.6]]
+    s["pattern"]["stitches"] = []
+    p = patterns.load(_write(tmp_path, s))
+    with pytest.raises(PatternError, match="panel 'b' is smaller than the mesh resolution"):
+        patterns.mesh_pattern(p, 0.02)
 
 
 def test_bad_degenerate_edge(tmp_path):
@@ -340,9 +380,15 @@ def test_random_simple_polygons_mesh(poly):
     except PatternError as e:  # a degenerate draw is reported as such, never crashes elsewhere
         assert "zero" in str(e) or "self-intersects" in str(e)
         return
+    # an edge shorter than half the spacing is not resolved: the outline keeps the vertices starting the others
+    kept = [i for i in range(n) if pat.panels["p"].edge_length(i) >= 0.015]
+    if len(kept) < 3:
+        with pytest.raises(PatternError, match="smaller than the mesh resolution"):
+            patterns.mesh_pattern(pat, 0.03)
+        return
     m = patterns.mesh_pattern(pat, 0.03)
     assert len(m.faces) > 0
-    area = abs(geometry.polygon_area(pat.panels["p"].vertices))
+    area = abs(geometry.polygon_area(pat.panels["p"].vertices[kept]))
     assert m.face_areas.sum() == pytest.approx(area, rel=1e-6)
     assert (m.min_angles > 0).all()
 
