@@ -25,7 +25,7 @@ import warp as wp
 def run_batch(n: int, device: str, resolution: float, garment: str, seed: int = 0) -> dict:
     from garmentsim import Body, sample_pose
     from garmentsim.cloth import GATES, SimConfig
-    from garmentsim.cloth.drape import _Batch, _Sample
+    from garmentsim.cloth.drape import _Batch, _Sample, phase_counts
 
     body = Body.default()
     rng = np.random.default_rng(seed)
@@ -35,7 +35,9 @@ def run_batch(n: int, device: str, resolution: float, garment: str, seed: int = 
     t0 = time.perf_counter()
     samples = [_Sample(k, job, body, resolution, dev, cfg) for k, job in enumerate(jobs)]
     t1 = time.perf_counter()
-    batch = _Batch(samples, resolution, dev, cfg, GATES, False)
+    # one batch runs every phase with the dress's counts: those of simulate_many wherever they are the pose's too
+    # (Jacobi, and Gauss-Seidel at 2 cm and coarser); finer Gauss-Seidel meshes pose in smaller steps there
+    batch = _Batch(samples, resolution, dev, cfg, GATES, False, phase_counts(cfg, dev, resolution)[0])
     wp.synchronize_device(dev)
     t2 = time.perf_counter()
     batch.run(cfg)

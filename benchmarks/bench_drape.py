@@ -30,6 +30,7 @@ def device_name(device: str) -> str:
 def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     from garmentsim import Body, simulate
     from garmentsim.cloth import SimConfig
+    from garmentsim.cloth.drape import phase_counts
 
     body = Body.default()
     t = time.perf_counter()
@@ -38,10 +39,12 @@ def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     r = d.report
     sim_s = sum(r.wall_time_s[k] for k in ("dress", "pose", "settle") if k in r.wall_time_s)
     frames = sum(r.frames.values())
+    (dress_sub, _), (pose_sub, _) = phase_counts(SimConfig(), device, SIZES[size])
+    substeps = sum(n * (dress_sub if k == "dress" else pose_sub) for k, n in r.frames.items())
     return {"garment": garment, "size": size, "vertices": len(d.vertices), "device": device_name(device),
             "method": "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel",
             "sample_s": wall, "sim_s": sim_s, "frames": r.frames, "ms_per_frame": 1e3 * sim_s / frames,
-            "ms_per_substep": 1e3 * sim_s / (frames * SimConfig().substeps), "report": r.to_dict(), "drape": d}
+            "ms_per_substep": 1e3 * sim_s / substeps, "report": r.to_dict(), "drape": d}
 
 
 def main():

@@ -361,3 +361,35 @@ def _collider_follows_the_bodies(device):
 
 
 add_device_tests(globals(), _collider_follows_the_bodies, "test_collider_follows_the_bodies")
+
+
+def test_phase_counts():
+    from garmentsim.cloth.drape import SimConfig, phase_counts
+
+    cfg = SimConfig()
+    assert phase_counts(cfg, "cpu", 0.02) == ((20, 4), (20, 4))  # 2 cm and coarser: one count for every phase
+    assert phase_counts(cfg, "cpu", 0.05) == ((20, 4), (20, 4))
+    assert phase_counts(cfg, "cpu", 0.01) == ((20, 8), (40, 4))  # finer: the motion in smaller steps
+    assert phase_counts(cfg, "cpu", 0.015) == ((20, 6), (27, 4))
+    assert phase_counts(SimConfig(method="jacobi"), "cpu", 0.01) == ((20, 8), (20, 8))
+    assert phase_counts(SimConfig(iterations=6), "cpu", 0.01) == ((20, 6), (20, 6))  # counts given: kept
+    assert phase_counts(SimConfig(pose_substeps=30), "cpu", 0.02) == ((20, 4), (30, 4))
+    with pytest.raises(SimulationError, match="at least 1"):
+        phase_counts(SimConfig(substeps=0), "cpu", 0.02)
+
+
+def test_pose_counts_of_their_own(body):
+    # the pose and settle phases at their own counts: the dress runs apart first (as with reuse_dress), and each
+    # drape is still the one it gets alone, bit for bit, in a batch of other garments
+    from garmentsim.cloth.drape import SimConfig
+
+    cfg = SimConfig(pose_substeps=30, pose_iterations=2)
+    many = simulate_many(JOBS[:2], body, resolution=RES, gates=coarse_gates(), config=cfg)
+    alone = simulate("tshirt", body, "walk", resolution=RES, seed=3, gates=coarse_gates(), config=cfg)
+    assert np.array_equal(alone.vertices, many[0].vertices) and _metrics(alone) == _metrics(many[0])
+    assert alone.meta["solver"] == "gauss-seidel, 30 substeps x 2 sweeps (dress: 20 x 4)"
+    assert not alone.meta["dress_reused"]
+    same = simulate("tshirt", body, "walk", resolution=RES, seed=3, gates=coarse_gates())
+    assert same.meta["solver"] == "gauss-seidel, 20 substeps x 4 sweeps"
+    assert same.report.frames["dress"] == alone.report.frames["dress"]  # the same dress, then another motion
+    assert not np.array_equal(same.vertices, alone.vertices)

@@ -380,16 +380,19 @@ def test_random_simple_polygons_mesh(poly):
     except PatternError as e:  # a degenerate draw is reported as such, never crashes elsewhere
         assert "zero" in str(e) or "self-intersects" in str(e)
         return
-    # an edge shorter than half the spacing is not resolved: the outline keeps the vertices starting the others
-    kept = [i for i in range(n) if pat.panels["p"].edge_length(i) >= 0.015]
-    if len(kept) < 3:
+    # an edge shorter than half the spacing is not resolved (its ends become one outline vertex): the mesh covers
+    # its outline exactly, and that outline differs from the polygon by at most those edges' slivers
+    lengths = np.array([pat.panels["p"].edge_length(i) for i in range(n)])
+    if (lengths >= 0.015).sum() < 3:
         with pytest.raises(PatternError, match="smaller than the mesh resolution"):
             patterns.mesh_pattern(pat, 0.03)
         return
     m = patterns.mesh_pattern(pat, 0.03)
     assert len(m.faces) > 0
-    area = abs(geometry.polygon_area(pat.panels["p"].vertices[kept]))
-    assert m.face_areas.sum() == pytest.approx(area, rel=1e-6)
+    outline = abs(geometry.polygon_area(m.rest_2d[m.boundary]))
+    assert m.face_areas.sum() == pytest.approx(outline, rel=1e-6)
+    area = abs(geometry.polygon_area(pat.panels["p"].vertices))
+    assert abs(outline - area) <= 0.03 * lengths[lengths < 0.015].sum() + 1e-9 * area
     assert (m.min_angles > 0).all()
 
 

@@ -12,7 +12,7 @@ from garmentsim import Body, simulate
 from garmentsim.body.body import PART_NAMES
 from garmentsim.cloth import GarmentBuilder, SimConfig
 from garmentsim.cloth import kernels as K
-from garmentsim.cloth.report import body_face_parts, measure_drape, panel_region
+from garmentsim.cloth.report import body_face_parts, measure_drape, panel_region, turned_panels
 
 FAST = SimConfig(dress_min_s=0.8, dress_max_s=1.2, pose_s=1.0, settle_max_s=0.5)
 
@@ -163,6 +163,24 @@ def test_mirrored_panel_fails_inside_out(good):
     assert set(r.failed) == {"inside_out"} and r.inside_out_panels == ["back"], r.summary()
 
 
+def test_panel_turned_over_by_design_must_face_the_body_with_its_outside(good):
+    # GarmentCode sews a lapel onto the front neckline wrong side to right side: worn as designed it lies turned over,
+    # its outside towards the body. A sleeve sewn so to the bodice: as draped (not turned) it fails, turned it passes
+    d, m, _ = good
+    pm = copy.deepcopy(d.pattern_mesh)
+    pm.pattern.stitches = [dataclasses.replace(st, right_wrong=True) if {st.a.panel, st.b.panel} == {"front",
+                           "sleeve_r_front"} else st for st in pm.pattern.stitches]
+    assert turned_panels(pm.pattern) == {"sleeve_r_front"} and turned_panels(d.pattern_mesh.pattern) == set()
+    r = _measure(good, model=dataclasses.replace(m, pattern_mesh=pm))
+    assert set(r.failed) == {"inside_out"} and r.inside_out_panels == ["sleeve_r_front"], r.summary()
+    assert r.panels["sleeve_r_front"]["turned"] and "turned" not in r.panels["front"]
+    faces = m.faces.copy()
+    sel = _panel(d, "sleeve_r_front")[faces[:, 0]]
+    faces[sel] = faces[sel][:, ::-1]  # turned over
+    r = _measure(good, model=dataclasses.replace(m, pattern_mesh=pm, faces=faces))
+    assert r.passed, r.summary()
+
+
 def test_seam_open_when_the_weld_engages_is_not_welded():
     # seams given no time to close: the weld refuses them, and the report says open instead of 0 mm
     cfg = SimConfig(dress_min_s=0.3, dress_max_s=0.3, seam_close_s=0.02, weld_after_s=0.0, hold_s=0.2, pose_s=0.2,
@@ -190,7 +208,8 @@ def test_count_segment_hits_and_exclusions():
 @pytest.mark.parametrize("name,label,region", [
     ("front", "torso", "torso"), ("sleeve_l_back", "arm.L", "arm.L"), ("left_sleeve_f", None, "arm.L"),
     ("right_sleeve_b", "", "arm.R"), ("hood_left", None, "head"), ("skirt_front", None, "lower"),
-    ("pant_l_front", None, "leg.L"), ("wb_back", None, "lower"), ("mystery", None, None)])
+    ("pant_l_front", None, "leg.L"), ("wb_back", None, "lower"), ("right_collar_front", None, "collar"),
+    ("mystery", None, None)])
 def test_panel_region_from_label_or_name(name, label, region):
     assert panel_region(name, label) == region
 

@@ -19,7 +19,7 @@ from .builder import GarmentBuilder
 from .materials import Material, get_material
 from .model import concatenate_models
 from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
-from .solver import BodyCollider, ClothSolver
+from .solver import BodyCollider, ClothSolver, default_iterations
 
 DEFAULT_RESOLUTION = 0.02  # m: ~2.5K vertices for the T-shirt; 0.01 gives the ~10K-vertex "default" benchmark mesh
 
@@ -33,6 +33,8 @@ class SimConfig:
         substeps: Solver substeps per frame.
         iterations: Constraint sweeps per substep (None: the solver's default for its method and the mesh resolution,
             :func:`garmentsim.cloth.solver.default_iterations`).
+        pose_substeps, pose_iterations: The same for the pose and settle phases (None: :func:`phase_counts`). The
+            dress wants sweeps (seams close against the body); the motion wants small steps.
         method: Constraint solver, ``"auto"`` (Gauss-Seidel on the CPU, Jacobi on CUDA), ``"gauss-seidel"`` or
             ``"jacobi"`` (see :class:`ClothSolver`).
         seam_close_s: Time over which seam rest lengths shrink from their initial gap to 0 [s]; gravity is off
@@ -55,6 +57,8 @@ class SimConfig:
     fps: float = 60.0
     substeps: int = 20
     iterations: int | None = None
+    pose_substeps: int | None = None
+    pose_iterations: int | None = None
     method: str = "auto"
     seam_close_s: float = 0.6
     hold_s: float = 1.0
@@ -218,6 +222,36 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
     """
     return simulate_many([dict(garment=garment, pose=pose, seed=seed, material=material)], body,
                          resolution=resolution, device=device, config=config, gates=gates, progress=progress)[0]
+
+
+def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Solver substeps and constraint sweeps a frame, ``(dress, pose)``: the dress phase's, and the pose and settle
+    phases'.
+
+    The dress phase runs ``cfg.substeps`` x ``cfg.iterations`` (default :func:`~garmentsim.cloth.solver.
+    default_iterations`). So do the others, except with the CPU's Gauss-Seidel sweeps on a mesh finer than 2 cm
+    when neither count is given: they take ``ceil(substeps * 2 cm / h)`` substeps of the 2 cm mesh's 4 sweeps, about
+    the dress's work a frame in smaller steps. Under a motion, strain that the sweeps of a substep cannot carry away
+    stays where it is (the body's friction holds it); 1 cm pants in ``walk`` with 20 substeps of 8 sweeps ended
+    with a crotch edge 44.7 % stretched, with 40 of 4 at 37 % (seeds 13 and 23 of the 1 cm sweep: 44 -> 26 % and
+    49 -> 22 %). The dress stays as it was: with 40 of 4 there, 5 of the sweep's first 10 dresses left an inseam
+    open. ``cfg.pose_substeps`` and ``cfg.pose_iterations`` override the pose counts.
+    """
+    from .solver import REFERENCE_RESOLUTION
+
+    method = cfg.method
+    if method == "auto":
+        method = "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel"
+    dress = (int(cfg.substeps), int(cfg.iterations or default_iterations(method, resolution)))
+    sub, it = dress
+    if (method == "gauss-seidel" and cfg.iterations is None and resolution < REFERENCE_RESOLUTION - 1e-12
+            and cfg.pose_substeps is None and cfg.pose_iterations is None):
+        sub = int(np.ceil(cfg.substeps * REFERENCE_RESOLUTION / resolution - 1e-9))
+        it = default_iterations(method, REFERENCE_RESOLUTION)
+    pose = (int(cfg.pose_substeps or sub), int(cfg.pose_iterations or it))
+    if min(*dress, *pose) < 1:
+        raise SimulationError(f"substeps and iterations must be at least 1 (got dress {dress}, pose {pose})")
+    return dress, pose
 
 
 def _keep_latest(cache: dict, n: int) -> None:
@@ -468,8 +502,11 @@ class _Sample:
         from .. import __version__
 
         solver = self.batch.solver
+        desc = f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps"
+        if self.batch.dress_counts != (solver.substeps, solver.iterations):
+            desc += " (dress: {} x {})".format(*self.batch.dress_counts)
         meta = dict(garment=self.pattern.name, pattern_hash=self.pattern_hash, device=str(dev),
-                    seed=self.seed, solver=f"{solver.method}, {solver.substeps} substeps x {solver.iterations} sweeps",
+                    seed=self.seed, solver=desc,
                     resolution=float(self.batch.resolution), material=self.model.material.to_dict(),
                     body=self.body.name, code_version=__version__, batch=self.batch.model.sample_count)
         pm = self.pm
@@ -481,10 +518,12 @@ class _Sample:
 class _Batch:
     """The shared solver, collider and state of :func:`simulate_many`."""
 
-    def __init__(self, samples: list[_Sample], resolution: float, dev, cfg: SimConfig, gates: dict, progress: bool):
+    def __init__(self, samples: list[_Sample], resolution: float, dev, cfg: SimConfig, gates: dict, progress: bool,
+                 counts: tuple[int, int], dress_counts: tuple[int, int] | None = None):
         self.samples, self.resolution, self.progress = samples, resolution, progress
+        self.dress_counts = dress_counts or counts  # (substeps, sweeps) the dress ran with, for the drapes' records
         self.model = _batch_model([x.model for x in samples], dev)
-        self.solver = ClothSolver(self.model, method=cfg.method, substeps=cfg.substeps, iterations=cfg.iterations,
+        self.solver = ClothSolver(self.model, method=cfg.method, substeps=counts[0], iterations=counts[1],
                                   self_collision=cfg.self_collision)
         self.collider = _take_collider([x.body for x in samples], self.model.group_names, dev)
         self.state = self.solver.state()  # the solver's own arrays: stepped in place
@@ -520,7 +559,7 @@ class _Batch:
             if self.skin is not None and (self.skin_frames >= 0).any():
                 self.skin.skin(self.skin_frames, self.collider.next_points)
                 self.skin_frames[:] = -1
-            self.collider.update(cfg.substeps)  # the bodies that move this frame, all at once
+            self.collider.update(self.solver.substeps)  # the bodies that move this frame, all at once
             self.solver.step(self.state, self.state, self.collider, dt)
             counts = self.solver.sample_motion(self.state, cfg.static_tol)
             for x in live:
@@ -620,8 +659,9 @@ def _with_patterns(jobs: list[dict]) -> list[dict]:
 
 
 def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict, size: int,
-                progress: bool) -> list[Dressed]:
-    """The dress of every job, from the cache or simulated: one dress-only sample per distinct dress, batched."""
+                progress: bool, cache: bool = True) -> list[Dressed]:
+    """The dress of every job, from the cache or simulated: one dress-only sample per distinct dress, batched
+    (``cache=False``: simulated, and not kept)."""
     import patterns
 
     gap_limit = gates.get("seam_gap", ("", math.inf))[1] / 1000.0
@@ -630,7 +670,7 @@ def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimCo
     found: dict = {}
     todo = {}
     for k, job in zip(keys, jobs, strict=True):
-        hit = _DRESSED.get(k)
+        hit = _DRESSED.get(k) if cache else None
         if hit is not None and hit[0] is body:
             found[k] = hit[1]
             _DRESSED[k] = _DRESSED.pop(k)  # most recently used last
@@ -640,13 +680,14 @@ def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimCo
     for first in range(0, len(items), size):
         chunk = items[first:first + size]
         samples = [_Sample(i, job, body, resolution, dev, cfg, dress_key=k) for i, (k, job) in enumerate(chunk)]
-        batch = _Batch(samples, resolution, dev, cfg, gates, progress)
+        batch = _Batch(samples, resolution, dev, cfg, gates, progress, phase_counts(cfg, dev, resolution)[0])
         batch.run(cfg)
         batch.release()
         for x in samples:
             found[x.dress_key] = x.made_dress
-            _DRESSED.pop(x.dress_key, None)
-            _DRESSED[x.dress_key] = (body, x.made_dress)
+            if cache:
+                _DRESSED.pop(x.dress_key, None)
+                _DRESSED[x.dress_key] = (body, x.made_dress)
     _keep_latest(_DRESSED, DRESS_CACHE)  # only now: this call's dresses are all in hand
     return [found[k] for k in keys]
 
@@ -703,17 +744,18 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     jobs = _with_patterns(jobs)
     out: list[Drape] = []
     dressed = [None] * len(jobs)
-    if reuse_dress:
-        dressed = _dress_many(jobs, body, resolution, dev, cfg, gates, size, progress)
+    dress_counts, pose_counts = phase_counts(cfg, dev, resolution)
+    if reuse_dress or dress_counts != pose_counts:  # a dress of its own, then the poses start from it
+        dressed = _dress_many(jobs, body, resolution, dev, cfg, gates, size, progress, cache=reuse_dress)
     for first in range(0, len(jobs), size):
         samples = [_Sample(k, job, body, resolution, dev, cfg, dressed=dressed[first + k])
                    for k, job in enumerate(jobs[first:first + size])]
-        batch = _Batch(samples, resolution, dev, cfg, gates, progress)
+        batch = _Batch(samples, resolution, dev, cfg, gates, progress, pose_counts, dress_counts)
         batch.run(cfg)
         wp.synchronize_device(dev)
         for x in samples:
             d = x.drape(gates, dev)
-            d.meta["dress_reused"] = x.dressed is not None
+            d.meta["dress_reused"] = reuse_dress and x.dressed is not None
             out.append(d)
         batch.release()
     return out

@@ -17,7 +17,9 @@ be bad, one defect each):
 - ``placement``: each panel ends near the body part its label (or, for a GarmentCode file without labels, its
   name) names: torso panels around the torso, sleeves around their arm, legs around their leg, a hood behind the
   head.
-- ``inside_out``: no panel faces the body with its outside.
+- ``inside_out``: no panel faces the body with its outside; a panel sewn to the garment's body panels wrong side to
+  right side (GarmentCode's ``right_wrong`` stitches: a lapel) is turned over by design and must face the body with
+  its outside.
 - ``slid``: no panel sank more than 8 cm while the garment was put on in the rest pose (a top sliding off the
   shoulders, a hood falling onto a shoulder, a skirt falling off the waist).
 """
@@ -60,6 +62,7 @@ REGION_PARTS = {
     "leg.R": ("thigh.R", "shin.R", "foot.R", "torso"),
     "lower": ("torso", "thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R"),
     "head": ("head", "torso"),
+    "collar": ("torso", "head"),  # round the neck, where the head's part meets the torso's
 }
 REGION_OWN = {"arm.L": ("upperarm.L", "forearm.L", "hand.L"), "arm.R": ("upperarm.R", "forearm.R", "hand.R"),
               "leg.L": ("thigh.L", "shin.L", "foot.L"), "leg.R": ("thigh.R", "shin.R", "foot.R"), "head": ("head",)}
@@ -74,15 +77,16 @@ OUTWARD_FRACTION = 0.5
 def panel_region(name: str, label: str | None) -> str | None:
     """The body region a panel is made for, from its label (``torso``, ``arm.L``, ``leg.R``, ...) or, for a
     GarmentCode file without labels, its name (``left_sleeve_f`` -> ``arm.L``, ``hood_right`` -> ``head``,
-    ``skirt_front`` -> ``lower``); ``None`` when neither says (the panel is not checked)."""
+    ``right_collar_front`` -> ``collar``, ``skirt_front`` -> ``lower``); ``None`` when neither says (the panel is
+    not checked)."""
     lab = (label or "").strip()
     if lab in REGION_PARTS:
         return lab
     n = name.lower()
     side = "L" if ("left" in n or n.endswith("_l") or "_l_" in n) else "R" if (
         "right" in n or n.endswith("_r") or "_r_" in n) else None
-    if "hood" in n or "collar" in n:
-        return "head" if "hood" in n else "torso"
+    if "hood" in n or "collar" in n or "lapel" in n:
+        return "head" if "hood" in n else "collar"
     if any(k in n for k in ("sleeve", "cuff", "arm")):
         return f"arm.{side}" if side else None
     if any(k in n for k in ("pant", "leg", "trouser", "short")):
@@ -92,6 +96,23 @@ def panel_region(name: str, label: str | None) -> str | None:
     if any(k in n for k in ("torso", "bodice", "front", "back", "top", "shirt")):
         return "torso"
     return None
+
+
+#: Regions of a garment's body panels (those a turned-over panel is sewn to).
+BODY_REGIONS = ("torso", "lower", "leg.L", "leg.R")
+
+
+def turned_panels(pattern) -> set[str]:
+    """Panels turned over by design: each is not a body panel (:data:`BODY_REGIONS`) and is sewn to body panels by
+    ``right_wrong`` stitches only (its wrong side to their right side, as GarmentCode sews a lapel onto the front
+    neckline), so worn as designed it faces the body with its outside."""
+    region = {n: panel_region(n, p.label) for n, p in pattern.panels.items()}
+    rw: dict[str, list[bool]] = {}
+    for st in pattern.stitches:
+        for me, other in ((st.a.panel, st.b.panel), (st.b.panel, st.a.panel)):
+            if region[me] not in BODY_REGIONS and region[other] in BODY_REGIONS:
+                rw.setdefault(me, []).append(bool(st.right_wrong))
+    return {n for n, flags in rw.items() if all(flags)}
 
 
 @dataclass
@@ -112,8 +133,8 @@ class DrapeReport:
         overstretched_edges: edges stretched above :data:`OVERSTRETCH`.
         strain_p50, strain_p95, strain_max: absolute edge strain ``| |e| / |e_rest| - 1 |``.
         panels: per panel: its region, the fraction of its vertices nearest the region's parts (``on_region``) and
-            nearest its own limb (``on_own``), and the area fraction of its faces facing away from the body
-            (``outward``).
+            nearest its own limb (``on_own``), the area fraction of its faces facing away from the body
+            (``outward``), and ``turned`` (True) for a panel turned over by design (:func:`turned_panels`).
         misplaced_panels, inside_out_panels: names of the panels failing those checks (and their counts, gated).
         dress_drop_mm: per panel, how far it sank while dressing (median over its vertices; ``nan``: not
             measured). dress_drop_max_mm: the largest of them (gated).
@@ -216,6 +237,7 @@ def check_panels(q: np.ndarray, pattern_mesh, faces: np.ndarray, vertex_part: np
     away = np.einsum("ij,ij->i", normals, q[faces].mean(1) - face_closest) > 0
     face_panel = pattern_mesh.vertex_panel[faces[:, 0]]
     idx = {n: i for i, n in enumerate(part_names)}
+    turned = turned_panels(pattern_mesh.pattern)
     out = {}
     for pid, name in enumerate(pattern_mesh.panel_names):
         sel = pattern_mesh.vertex_panel == pid
@@ -223,6 +245,8 @@ def check_panels(q: np.ndarray, pattern_mesh, faces: np.ndarray, vertex_part: np
         region = panel_region(name, pattern_mesh.pattern.panels[name].label)
         a = area[fsel]
         rec = {"region": region, "outward": float((a * away[fsel]).sum() / max(a.sum(), 1e-12))}
+        if name in turned:
+            rec["turned"] = True
         if region is not None and sel.any():
             parts = vertex_part[sel]
             rec["on_region"] = float(np.isin(parts, [idx[p] for p in REGION_PARTS[region]]).mean())
@@ -325,7 +349,7 @@ def measure_drape(q: np.ndarray, model, body_mesh, *, body_face_part: np.ndarray
                 bad = bool(head.any()) and q[sel, 1].mean() < _head_center_y(body_mesh, head)
             if bad:
                 rep.misplaced_panels.append(name)
-        if rec["outward"] < OUTWARD_FRACTION:
+        if (rec["outward"] < OUTWARD_FRACTION) != rec.get("turned", False):  # a turned panel faces the body
             rep.inside_out_panels.append(name)
     if dress_drops:
         rep.dress_drop_mm = {k: v * 1000.0 for k, v in dress_drops.items()}
