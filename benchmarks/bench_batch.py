@@ -7,7 +7,10 @@ Every batch runs the full protocol of ``garmentsim.simulate`` per sample (dress,
 ending when that sample is static) in one :func:`garmentsim.cloth.simulate_many`. The wall time is split into setup
 (meshing, fitting and building each sample's model, then the batched model, solver and collider), the simulation
 and the quality reports. Kernels are compiled by a warm-up batch first. Each sample's drape is the one it gets alone
-(tests/test_batch.py), so samples/s compare like for like.
+(tests/test_batch.py), so samples/s compare like for like. One batch runs every phase with the dress's solver counts:
+that is ``simulate``'s protocol wherever the pose phase has the same counts (Jacobi, the GPU's method; Gauss-Seidel
+at 2 cm and coarser). Gauss-Seidel on a finer mesh poses in smaller steps in ``simulate`` (``drape.phase_counts``),
+which this benchmark does not time; each row records the counts it ran.
 """
 
 from __future__ import annotations
@@ -35,9 +38,9 @@ def run_batch(n: int, device: str, resolution: float, garment: str, seed: int = 
     t0 = time.perf_counter()
     samples = [_Sample(k, job, body, resolution, dev, cfg) for k, job in enumerate(jobs)]
     t1 = time.perf_counter()
-    # one batch runs every phase with the dress's counts: those of simulate_many wherever they are the pose's too
-    # (Jacobi, and Gauss-Seidel at 2 cm and coarser); finer Gauss-Seidel meshes pose in smaller steps there
-    batch = _Batch(samples, resolution, dev, cfg, GATES, False, phase_counts(cfg, dev, resolution)[0])
+    # one batch runs every phase with the dress's counts (the module docstring says when that is simulate's protocol)
+    counts = phase_counts(cfg, dev, resolution)[0]
+    batch = _Batch(samples, resolution, dev, cfg, GATES, False, counts)
     wp.synchronize_device(dev)
     t2 = time.perf_counter()
     batch.run(cfg)
@@ -49,7 +52,7 @@ def run_batch(n: int, device: str, resolution: float, garment: str, seed: int = 
     return {"n": n, "vertices": int(batch.model.particle_count // n), "wall_s": t4 - t0, "samples_per_s": n / (t4 - t0),
             "setup_samples_s": t1 - t0, "setup_batch_s": t2 - t1, "sim_s": t3 - t2, "report_s": t4 - t3,
             "frames": frames, "ms_per_frame": 1e3 * (t3 - t2) / frames,
-            "passed": int(sum(d.report.passed for d in drapes))}
+            "passed": int(sum(d.report.passed for d in drapes)), "substeps_x_sweeps": list(counts)}
 
 
 def main():

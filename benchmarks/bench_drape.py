@@ -40,6 +40,7 @@ def bench_ours(garment: str, size: str, device: str, pose: str) -> dict:
     sim_s = sum(r.wall_time_s[k] for k in ("dress", "pose", "settle") if k in r.wall_time_s)
     frames = sum(r.frames.values())
     (dress_sub, _), (pose_sub, _) = phase_counts(SimConfig(), device, SIZES[size])
+    # ms_per_substep: over every phase's substeps (below 2 cm on the CPU the dress's have 2x the pose's sweeps)
     substeps = sum(n * (dress_sub if k == "dress" else pose_sub) for k, n in r.frames.items())
     return {"garment": garment, "size": size, "vertices": len(d.vertices), "device": device_name(device),
             "method": "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel",

@@ -25,6 +25,8 @@ def main():
     ap.add_argument("--resolution", type=float, default=0.02)
     ap.add_argument("--pose", default=None)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--seeds", default="0", help="comma-separated drape seeds (the placement jitter); pictures are "
+                    "of the first")
     ap.add_argument("--grade-from", default=None, help="grade each garment from this GarmentCode body file "
                     "(e.g. GC/assets/bodies/mean_all.yaml) onto ours first")
     a = ap.parse_args()
@@ -43,22 +45,26 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     for spec in a.specs:
         name = Path(spec).name.replace("_specification.json", "").replace(".json", "")
-        t = time.perf_counter()
-        try:
-            garment = grade_to_body(spec, body, a.grade_from) if a.grade_from else spec
-            d = simulate(garment, body, a.pose, resolution=a.resolution, device=a.device)
-        except DeepironError as e:
-            rec = {"garment": name, "error": " ".join(str(e).split())}
-            print(f"{name}: {rec['error']}", flush=True)
-        else:
-            rec = {"garment": name, "graded_from": a.grade_from, "resolution": a.resolution, "pose": a.pose,
-                   "vertices": len(d.vertices),
-                   "wall_s": time.perf_counter() - t, "report": d.report.to_dict()}
-            save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)), out / f"{name}.png", force=True)
-            pictures.append(out / f"{name}.png")
-            print(f"{name} ({len(d.vertices)} vertices, {rec['wall_s']:.0f} s): {d.report.summary()}", flush=True)
-        with open(a.jsonl, "a") as fh:
-            fh.write(json.dumps(rec) + "\n")
+        for k, seed in enumerate(int(s) for s in a.seeds.split(",")):
+            t = time.perf_counter()
+            try:
+                garment = grade_to_body(spec, body, a.grade_from) if a.grade_from else spec
+                d = simulate(garment, body, a.pose, resolution=a.resolution, device=a.device, seed=seed)
+            except DeepironError as e:
+                rec = {"garment": name, "seed": seed, "error": " ".join(str(e).split())}
+                print(f"{name}: {rec['error']}", flush=True)
+            else:
+                rec = {"garment": name, "seed": seed, "graded_from": a.grade_from, "resolution": a.resolution,
+                       "pose": a.pose, "vertices": len(d.vertices),
+                       "wall_s": time.perf_counter() - t, "report": d.report.to_dict()}
+                if k == 0:
+                    save_image(drape_image(d, ("front", "back", "side"), size=(300, 440)), out / f"{name}.png",
+                               force=True)
+                    pictures.append(out / f"{name}.png")
+                print(f"{name} seed {seed} ({len(d.vertices)} vertices, {rec['wall_s']:.0f} s): "
+                      f"{d.report.summary()}", flush=True)
+            with open(a.jsonl, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
     if a.gallery and pictures:
         save_image(gallery(pictures), a.gallery, force=True)
 

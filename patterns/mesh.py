@@ -22,26 +22,51 @@ def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, 
     """Number of segments per (panel, edge) at target spacing ``resolution`` [m].
 
     Both edges of a stitch get the count of the longer one, so their vertices pair one to one. Curved edges at least
-    one spacing long get at least 2 segments, so no outline segment (but a gather's shorter side) is shorter than half
-    the spacing. An edge shorter than half the spacing gets none: the mesh cannot resolve it, so its start and end
-    become one outline vertex (a stitch whose two edges are both that short becomes one seam pair there). GarmentCode
+    one spacing long get at least 2 segments. An edge shorter than half the spacing, with the short edges next to it
+    (a run of them along the outline) shorter than half the spacing in all, gets none: the mesh cannot resolve it,
+    so the run's ends become one outline vertex at their middle (:func:`mesh_pattern`), and a stitch of two such
+    edges one seam pair there. A run
+    that is longer in all (a curve drawn as many short straight edges) keeps one segment per edge. GarmentCode
     rounds its seam junctions with edges of 1-5 mm; kept as one segment each at a 2 cm mesh, the jumpsuit's 4 mm
     underarm edges between two stitches ended 88 % stretched by a 3.6 mm misfit, and split in two they had made
     edges of 0.4 mm, stretched 280 % by a millimetre.
     """
     counts = {}
+    half = 0.5 * resolution
     for p in pattern.ordered_panels:
+        lengths = [p.edge_length(k) for k in range(len(p.edges))]
+        short = [length < half for length in lengths]
         for k, e in enumerate(p.edges):
-            length = p.edge_length(k)
-            if length < 0.5 * resolution:
-                counts[(p.name, k)] = 0
-                continue
-            n = int(np.ceil(length / resolution - 1e-9))
-            counts[(p.name, k)] = max(n, 1 if e.curvature is None or length < resolution else 2)
+            n = int(np.ceil(lengths[k] / resolution - 1e-9))
+            counts[(p.name, k)] = max(n, 1 if e.curvature is None or lengths[k] < resolution else 2)
+        for run in _short_runs(short):
+            if sum(lengths[k] for k in run) < half:
+                for k in run:
+                    counts[(p.name, k)] = 0
     for s in pattern.stitches:
         ka, kb = (s.a.panel, s.a.edge), (s.b.panel, s.b.edge)
         counts[ka] = counts[kb] = max(counts[ka], counts[kb])
     return counts
+
+
+def _short_runs(flags: list[bool]) -> list[list[int]]:
+    """Maximal runs of consecutive True entries of a closed outline's per-edge ``flags`` (wrapping round), as lists of
+    edge indices in outline order; one run of every edge when all are True."""
+    n = len(flags)
+    if all(flags):
+        return [list(range(n))]
+    start = next(k for k in range(n) if not flags[k])  # begin after a False entry, so no run wraps the list's end
+    runs, cur = [], []
+    for i in range(1, n + 1):
+        k = (start + i) % n
+        if flags[k]:
+            cur.append(k)
+        elif cur:
+            runs.append(cur)
+            cur = []
+    if cur:
+        runs.append(cur)
+    return runs
 
 
 def triangulate_polygon(boundary: np.ndarray, max_area: float,
@@ -214,6 +239,17 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
             raise PatternError(f"panel {p.name!r} is smaller than the mesh resolution {resolution:g} m (its outline "
                                f"has {len(bnd)} samples); use a finer resolution")
         nb = len(bnd)
+        zero = [counts[(p.name, k)] == 0 for k in range(len(p.edges))]
+        for run in _short_runs(zero) if any(zero) else []:
+            # the run's one vertex (the next edge's first sample) goes to the middle of its ends: the same point
+            # whichever way round the outline runs, so a mirrored panel meshes as the mirror image, and the two
+            # edges around the run take up half its length each (as do their partners where two panels' junction
+            # edges are sewn to each other)
+            start, end = p.sample_edge(run[0], 1)[0], p.sample_edge(run[-1], 1)[-1]
+            bnd[starts[run[0]] % nb] = 0.5 * (start + end)
+        if abs(polygon_area(bnd)) < 0.01 * resolution**2:
+            raise PatternError(f"panel {p.name!r} is thinner than the mesh resolution {resolution:g} m can hold (its "
+                               f"outline encloses {abs(polygon_area(bnd)) * 1e4:.2g} cm2); use a finer resolution")
         v, f = triangulate_polygon(bnd, max_area, min_angle)
         if polygon_area(bnd) < 0:  # a clockwise outline (GarmentCode's back panels) is seen from its outside
             f = f[:, ::-1]  # from local -z: its triangles face that way

@@ -374,8 +374,10 @@ def test_phase_counts():
     assert phase_counts(SimConfig(method="jacobi"), "cpu", 0.01) == ((20, 8), (20, 8))
     assert phase_counts(SimConfig(iterations=6), "cpu", 0.01) == ((20, 6), (20, 6))  # counts given: kept
     assert phase_counts(SimConfig(pose_substeps=30), "cpu", 0.02) == ((20, 4), (30, 4))
-    with pytest.raises(SimulationError, match="at least 1"):
-        phase_counts(SimConfig(substeps=0), "cpu", 0.02)
+    assert phase_counts(SimConfig(pose_substeps=40), "cpu", 0.01) == ((20, 8), (40, 8))  # the other: the dress's
+    for bad in (dict(substeps=0), dict(iterations=0), dict(pose_substeps=0), dict(pose_iterations=0)):
+        with pytest.raises(SimulationError, match="at least 1"):
+            phase_counts(SimConfig(**bad), "cpu", 0.01)
 
 
 def test_pose_counts_of_their_own(body):
@@ -391,5 +393,8 @@ def test_pose_counts_of_their_own(body):
     assert not alone.meta["dress_reused"]
     same = simulate("tshirt", body, "walk", resolution=RES, seed=3, gates=coarse_gates())
     assert same.meta["solver"] == "gauss-seidel, 20 substeps x 4 sweeps"
-    assert same.report.frames["dress"] == alone.report.frames["dress"]  # the same dress, then another motion
+    # the same dress (its own counts), then another motion
+    assert same.report.frames["dress"] == alone.report.frames["dress"]
+    assert same.report.dress_drop_mm == alone.report.dress_drop_mm
+    assert same.report.seam_gap_at_weld_mm == alone.report.seam_gap_at_weld_mm
     assert not np.array_equal(same.vertices, alone.vertices)

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import patterns
@@ -301,8 +301,8 @@ def test_edges_shorter_than_half_the_spacing_are_not_resolved(tmp_path):
         assert seg.min() >= 0.5 * h - 1e-9, (h, seg.min())
     m = patterns.mesh_pattern(p, 0.02)
     (v,) = m.edge_vertices[("a", 2)]
-    assert m.edge_vertices[("a", 3)][0] == v  # the next edge starts at the unresolved one's vertex
-    assert np.allclose(m.rest_2d[v], [0.396, 0.40])
+    assert m.edge_vertices[("a", 3)][0] == v  # the next edge starts at the unresolved one's vertex, the middle of
+    assert np.allclose(m.rest_2d[v], [0.398, 0.398])  # its ends
 
 
 def test_a_stitch_of_two_unresolved_edges_becomes_one_seam_pair(tmp_path):
@@ -319,20 +319,62 @@ def test_a_stitch_of_two_unresolved_edges_becomes_one_seam_pair(tmp_path):
     p = patterns.load(_write(tmp_path, s))
     m2, m08 = patterns.mesh_pattern(p, 0.02), patterns.mesh_pattern(p, 0.008)
     assert len(m2.edge_vertices[("a", 2)]) == len(m2.edge_vertices[("b", 4)]) == 1
-    pairs = m2.seam_pairs[m2.seam_stitch == 1]
-    assert pairs.shape == (1, 2) and np.allclose(m2.rest_2d[pairs[0, 0]], [0.40, 0.2045])
+    pairs = m2.seam_pairs[m2.seam_stitch == 1]  # one pair, at the middle of both edges
+    assert pairs.shape == (1, 2) and np.allclose(m2.rest_2d[pairs[0]], [[0.40, 0.20225], [0.0, 0.202]])
     assert len(m08.edge_vertices[("a", 2)]) == 2  # a finer mesh resolves it
     assert len(m2.seam_pairs) == len(m2.edge_vertices[("a", 1)]) + len(m2.edge_vertices[("a", 3)]) + 1
     e = m2.edges
     assert np.linalg.norm(m2.rest_2d[e[:, 0]] - m2.rest_2d[e[:, 1]], axis=1).min() > 0.005
 
 
+def test_unresolved_edges_mesh_a_mirrored_panel_as_its_mirror_image(tmp_path):
+    # the run's vertex is the middle of its ends, whichever way round the outline runs: a panel and its mirror image
+    # (its edges in the opposite order, as GarmentCode's left and right panels) give mirrored outlines, so their
+    # seams get mirrored misfits (with the run's end kept instead, they did not)
+    s = _square_spec()
+    a = s["pattern"]["panels"]["a"]
+    a["vertices"] = [[0, 0], [40, 0], [40, 20], [40, 20.45], [40, 40], [0, 40]]
+    a["edges"] = [{"endpoints": [i, (i + 1) % 6]} for i in range(6)]
+    b = s["pattern"]["panels"]["b"]
+    b["vertices"] = [[-x, y] for x, y in a["vertices"]][::-1]
+    b["edges"] = [{"endpoints": [i, (i + 1) % 6]} for i in range(6)]
+    s["pattern"]["stitches"] = []
+    m = patterns.mesh_pattern(patterns.load(_write(tmp_path, s)), 0.02)
+    out = [m.rest_2d[m.boundary[m.vertex_panel[m.boundary] == k]] for k in (0, 1)]
+    mirrored = out[1] * [-1, 1]
+    assert len(out[0]) == len(out[1])
+    assert max(np.min(np.linalg.norm(out[0] - q, axis=1)) for q in mirrored) < 1e-9
+    assert np.allclose(out[0][np.argmin(np.abs(out[0][:, 1] - 0.202) + np.abs(out[0][:, 0] - 0.40))], [0.40, 0.20225])
+
+
+def test_runs_of_short_edges(tmp_path):
+    # a run of short edges as long as half a spacing or more (a curve drawn as short straight edges) keeps a segment
+    # each; a run shorter in all becomes one vertex
+    s = _square_spec()
+    a = s["pattern"]["panels"]["a"]
+    arc = [[20 + 20 * np.cos(t), 40 + 20 * np.sin(t)] for t in np.linspace(0, np.pi, 41)]  # 40 edges of 1.6 cm
+    a["vertices"] = [[0, 0], [40, 0]] + [[float(x), float(y)] for x, y in arc[:-1]] + [[0, 40]]
+    a["edges"] = [{"endpoints": [i, (i + 1) % len(a["vertices"])]} for i in range(len(a["vertices"]))]
+    s["pattern"]["stitches"] = []
+    p = patterns.load(_write(tmp_path, s))
+    c = edge_segment_counts(p, 0.04)  # every arc edge is shorter than half the spacing (2 cm)
+    arc_edges = range(2, 42)
+    assert all(c[("a", k)] == 1 for k in arc_edges)
+    m = patterns.mesh_pattern(p, 0.04)
+    area = abs(geometry.polygon_area(p.panels["a"].vertices))
+    assert m.face_areas[m.face_panel == 0].sum() == pytest.approx(area, rel=1e-9)
+
+
 def test_a_panel_smaller_than_the_mesh_is_refused(tmp_path):
     s = _square_spec()
-    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [0.6, 0], [0.6, 0.6], [0, 0.6]]
+    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [0.2, 0], [0.2, 0.2], [0, 0.2]]
     s["pattern"]["stitches"] = []
     p = patterns.load(_write(tmp_path, s))
     with pytest.raises(PatternError, match="panel 'b' is smaller than the mesh resolution"):
+        patterns.mesh_pattern(p, 0.02)
+    s["pattern"]["panels"]["b"]["vertices"] = [[0, 0], [10, 0], [10, 0.002], [0, 0.002]]
+    p = patterns.load(_write(tmp_path, s))
+    with pytest.raises(PatternError, match="panel 'b' is thinner than the mesh resolution"):
         patterns.mesh_pattern(p, 0.02)
 
 
@@ -367,8 +409,12 @@ def star_polygons(draw):
     return np.stack([np.cos(angles) * radii, np.sin(angles) * radii], axis=1) * 0.3  # up to 30 cm
 
 
+_CLUSTER = np.array([0, 3.0, 3.094, 3.188, 3.282]), np.array([1, 0.3, 0.3, 0.3, 0.3])  # two long edges, three short
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(star_polygons())
+@example(poly=np.stack([np.cos(_CLUSTER[0]), np.sin(_CLUSTER[0])], axis=1) * _CLUSTER[1][:, None] * 0.3)
 def test_random_simple_polygons_mesh(poly):
     n = len(poly)
     spec = {"pattern": {"panels": {"p": {"vertices": (poly * 100).tolist(),
@@ -383,16 +429,19 @@ def test_random_simple_polygons_mesh(poly):
     # an edge shorter than half the spacing is not resolved (its ends become one outline vertex): the mesh covers
     # its outline exactly, and that outline differs from the polygon by at most those edges' slivers
     lengths = np.array([pat.panels["p"].edge_length(i) for i in range(n)])
-    if (lengths >= 0.015).sum() < 3:
-        with pytest.raises(PatternError, match="smaller than the mesh resolution"):
-            patterns.mesh_pattern(pat, 0.03)
+    counts = np.array([edge_segment_counts(pat, 0.03)[("p", i)] for i in range(n)])
+    area = abs(geometry.polygon_area(pat.panels["p"].vertices))
+    slivers = 0.03 * lengths[counts == 0].sum()
+    try:
+        m = patterns.mesh_pattern(pat, 0.03)
+    except PatternError as e:  # refused only when what is left of the outline cannot hold a mesh
+        assert ("smaller than" in str(e) and counts.sum() < 3) or ("thinner than" in str(e) and
+                                                                   area < 0.01 * 0.03**2 + slivers), str(e)
         return
-    m = patterns.mesh_pattern(pat, 0.03)
     assert len(m.faces) > 0
     outline = abs(geometry.polygon_area(m.rest_2d[m.boundary]))
     assert m.face_areas.sum() == pytest.approx(outline, rel=1e-6)
-    area = abs(geometry.polygon_area(pat.panels["p"].vertices))
-    assert abs(outline - area) <= 0.03 * lengths[lengths < 0.015].sum() + 1e-9 * area
+    assert abs(outline - area) <= slivers + 1e-9 * area
     assert (m.min_angles > 0).all()
 
 

@@ -4,7 +4,7 @@ In a real photo the folds come from the real cloth and the pose from an estimate
 from the drape a method is given:
 
 * **reference drapes**: each test-split pose simulated at a finer mesh (1.5 cm: 1.8x the vertices of the 2 cm mesh a
-  method drapes; 1 cm drapes tear at the seam junctions of the current patterns, docs/drape.md) with a perturbed
+  method drapes; chosen when 1 cm drapes tore at the patterns' seam junctions, docs/drape.md) with a perturbed
   material (stretch and bend stiffness x [0.5, 2], density +-30 %, friction +-50 %) and another seed; the test view
   is rendered from it;
 * **what a method gets** (:class:`TestInput`): the image, its garment mask, the garment, the **known pose** = true
@@ -36,8 +36,8 @@ from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 from .errors import UnwarpError
 
 PROTOCOL = {
-    # m; not 1 cm: there the patterns' seam junctions (the T-shirt's sleeve-cap top, the pants' crotch point) tear a
-    # corner edge above the torn_edge gate in most test poses, and the 1 cm pants' inseams do not always close
+    # m; chosen when 1 cm drapes tore at the patterns' seam junctions (both garments pass at 1 cm since, docs/drape.md;
+    # the test sets built at 1.5 cm are the results' fixed inputs, so the protocol keeps it)
     "reference_resolution": 0.015,
     "stiffness_factor": (0.5, 2.0),  # stretch and bend stiffness, log-uniform
     "density_factor": (0.7, 1.3),

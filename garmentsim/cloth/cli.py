@@ -21,7 +21,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", default="auto", choices=["auto", "gauss-seidel", "jacobi"],
                    help="constraint solver (default auto: Gauss-Seidel on the CPU, Jacobi on CUDA)")
-    p.add_argument("--iterations", type=int, default=None, help="constraint sweeps per substep (default by method)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="constraint sweeps per substep in every phase (default by method and mesh; given, the pose "
+                   "phase's smaller steps on meshes finer than 2 cm are off)")
     p.add_argument("--grade-from", default=None, metavar="BODY_YAML",
                    help="grade the garment from the body it was drafted for onto this body first: a GarmentCode body "
                         "file (GarmentCode's own garments: its assets/bodies/mean_all.yaml)")

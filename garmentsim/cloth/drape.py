@@ -30,11 +30,12 @@ class SimConfig:
 
     Attributes:
         fps: Frames per second; one frame = one solver step [1/s].
-        substeps: Solver substeps per frame.
+        substeps: Solver substeps per frame (the dress phase's; the pose and settle phases': ``pose_substeps``).
         iterations: Constraint sweeps per substep (None: the solver's default for its method and the mesh resolution,
             :func:`garmentsim.cloth.solver.default_iterations`).
-        pose_substeps, pose_iterations: The same for the pose and settle phases (None: :func:`phase_counts`). The
-            dress wants sweeps (seams close against the body); the motion wants small steps.
+        pose_substeps, pose_iterations: The same for the pose and settle phases (None: :func:`phase_counts`; one of
+            them given, the other is the dress's). The dress wants sweeps (seams close against the body); the motion
+            wants small steps.
         method: Constraint solver, ``"auto"`` (Gauss-Seidel on the CPU, Jacobi on CUDA), ``"gauss-seidel"`` or
             ``"jacobi"`` (see :class:`ClothSolver`).
         seam_close_s: Time over which seam rest lengths shrink from their initial gap to 0 [s]; gravity is off
@@ -235,20 +236,23 @@ def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, 
     stays where it is (the body's friction holds it); 1 cm pants in ``walk`` with 20 substeps of 8 sweeps ended
     with a crotch edge 44.7 % stretched, with 40 of 4 at 37 % (seeds 13 and 23 of the 1 cm sweep: 44 -> 26 % and
     49 -> 22 %). The dress stays as it was: with 40 of 4 there, 5 of the sweep's first 10 dresses left an inseam
-    open. ``cfg.pose_substeps`` and ``cfg.pose_iterations`` override the pose counts.
+    open. ``cfg.pose_substeps`` and ``cfg.pose_iterations`` override the pose counts (one of them given, the other is
+    the dress's); ``cfg.iterations`` given, every phase runs the counts given.
     """
     from .solver import REFERENCE_RESOLUTION
 
     method = cfg.method
     if method == "auto":
         method = "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel"
-    dress = (int(cfg.substeps), int(cfg.iterations or default_iterations(method, resolution)))
+    its = default_iterations(method, resolution) if cfg.iterations is None else cfg.iterations
+    dress = (int(cfg.substeps), int(its))
     sub, it = dress
     if (method == "gauss-seidel" and cfg.iterations is None and resolution < REFERENCE_RESOLUTION - 1e-12
-            and cfg.pose_substeps is None and cfg.pose_iterations is None):
+            and cfg.pose_substeps is None and cfg.pose_iterations is None and cfg.substeps >= 1):
         sub = int(np.ceil(cfg.substeps * REFERENCE_RESOLUTION / resolution - 1e-9))
         it = default_iterations(method, REFERENCE_RESOLUTION)
-    pose = (int(cfg.pose_substeps or sub), int(cfg.pose_iterations or it))
+    pose = (int(sub if cfg.pose_substeps is None else cfg.pose_substeps),
+            int(it if cfg.pose_iterations is None else cfg.pose_iterations))
     if min(*dress, *pose) < 1:
         raise SimulationError(f"substeps and iterations must be at least 1 (got dress {dress}, pose {pose})")
     return dress, pose
