@@ -25,11 +25,10 @@ def edge_segment_counts(pattern: Pattern, resolution: float) -> dict[tuple[str, 
     one spacing long get at least 2 segments. An edge shorter than half the spacing, with the short edges next to it
     (a run of them along the outline) shorter than half the spacing in all, gets none: the mesh cannot resolve it,
     so the run's ends become one outline vertex at their middle (:func:`mesh_pattern`), and a stitch of two such
-    edges one seam pair there. A run
-    that is longer in all (a curve drawn as many short straight edges) keeps one segment per edge. GarmentCode
-    rounds its seam junctions with edges of 1-5 mm; kept as one segment each at a 2 cm mesh, the jumpsuit's 4 mm
-    underarm edges between two stitches ended 88 % stretched by a 3.6 mm misfit, and split in two they had made
-    edges of 0.4 mm, stretched 280 % by a millimetre.
+    edges one seam pair there. A run that is longer in all (a curve drawn as many short straight edges) keeps one
+    segment per edge. GarmentCode rounds its seam junctions with edges of 1-5 mm; kept as one segment each at a 2 cm
+    mesh, the jumpsuit's 4 mm underarm edges between two stitches ended 88 % stretched by a 3.6 mm misfit, and split
+    in two they had made edges of 0.4 mm, stretched 280 % by a millimetre.
     """
     counts = {}
     half = 0.5 * resolution
@@ -240,7 +239,7 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
                                f"has {len(bnd)} samples); use a finer resolution")
         nb = len(bnd)
         zero = [counts[(p.name, k)] == 0 for k in range(len(p.edges))]
-        for run in _short_runs(zero) if any(zero) else []:
+        for run in _short_runs(zero):
             # the run's one vertex (the next edge's first sample) goes to the middle of its ends: the same point
             # whichever way round the outline runs, so a mirrored panel meshes as the mirror image, and the two
             # edges around the run take up half its length each (as do their partners where two panels' junction

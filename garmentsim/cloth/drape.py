@@ -19,7 +19,7 @@ from .builder import GarmentBuilder
 from .materials import Material, get_material
 from .model import concatenate_models
 from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
-from .solver import BodyCollider, ClothSolver, default_iterations
+from .solver import BodyCollider, ClothSolver, default_iterations, resolve_method
 
 DEFAULT_RESOLUTION = 0.02  # m: ~2.5K vertices for the T-shirt; 0.01 gives the ~10K-vertex "default" benchmark mesh
 
@@ -241,9 +241,7 @@ def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, 
     """
     from .solver import REFERENCE_RESOLUTION
 
-    method = cfg.method
-    if method == "auto":
-        method = "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel"
+    method = resolve_method(cfg.method, device)
     its = default_iterations(method, resolution) if cfg.iterations is None else cfg.iterations
     dress = (int(cfg.substeps), int(its))
     sub, it = dress

@@ -231,6 +231,13 @@ METHODS = ("gauss-seidel", "jacobi", "jacobi-fused")
 REFERENCE_RESOLUTION = 0.02
 
 
+def resolve_method(method: str, device) -> str:
+    """The constraint solver ``method`` runs on ``device``: ``"auto"`` is Gauss-Seidel on the CPU, Jacobi on CUDA."""
+    if method == "auto":
+        return "jacobi" if wp.get_device(device).is_cuda else "gauss-seidel"
+    return method
+
+
 def default_iterations(method: str, resolution: float | None = None) -> int:
     """Constraint sweeps per substep by default: 8 Jacobi sweeps; 4 Gauss-Seidel sweeps at 2 cm and coarser, and
     ``4 * 2 cm / h`` (rounded up) on finer meshes, whose Gauss-Seidel sweeps carry a correction one edge each, over
@@ -367,8 +374,7 @@ class ClothSolver:
                              else [float(body_thickness)] * n_samples)
         self.body_thickness = self.body_offsets[0]
         dev = model.device
-        if method == "auto":
-            method = "jacobi" if dev.is_cuda else "gauss-seidel"
+        method = resolve_method(method, dev)
         if method not in METHODS:
             raise SimulationError(f"unknown solver method '{method}' (choose from auto, {', '.join(METHODS)})")
         self.method = method
