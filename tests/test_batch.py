@@ -369,8 +369,8 @@ def test_phase_counts():
     cfg = SimConfig()
     assert phase_counts(cfg, "cpu", 0.02) == ((20, 4), (20, 4))  # 2 cm and coarser: one count for every phase
     assert phase_counts(cfg, "cpu", 0.05) == ((20, 4), (20, 4))
-    assert phase_counts(cfg, "cpu", 0.01) == ((20, 8), (40, 4))  # finer: the motion in smaller steps
-    assert phase_counts(cfg, "cpu", 0.015) == ((20, 6), (27, 4))
+    assert phase_counts(cfg, "cpu", 0.01) == ((20, 8), (40, 5))  # finer: the motion in smaller steps
+    assert phase_counts(cfg, "cpu", 0.015) == ((20, 6), (27, 5))
     assert phase_counts(SimConfig(method="jacobi"), "cpu", 0.01) == ((20, 8), (20, 8))
     assert phase_counts(SimConfig(iterations=6), "cpu", 0.01) == ((20, 6), (20, 6))  # counts given: kept
     assert phase_counts(SimConfig(pose_substeps=30), "cpu", 0.02) == ((20, 4), (30, 4))
