@@ -58,12 +58,14 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what: str, error=None) -> None:
-    """Write a resumable job's ``meta.json``, or check that the one there has the same settings.
+    """Write a resumable job's ``meta.json``, or check that the one there has the same settings and was written by
+    the same ``version`` of the code (another version may drape, render or sample differently, so a resumed job
+    would mix two versions' outputs in one folder).
 
     Values are compared after a JSON round trip (tuples become lists), so a job resumes with the settings it wrote.
 
     Raises:
-        ``error`` (default :class:`DeepironError`) naming the folder and the differing settings.
+        ``error`` (default :class:`DeepironError`) naming the folder and the differing settings or versions.
     """
     import json
 
@@ -75,6 +77,10 @@ def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what
         if diff:
             raise (error or DeepironError)(f"folder {meta_file.parent} holds a {what} with other settings {diff}; "
                                            "use another --out")
+        made = old.get("code_version")
+        if made is not None and made != version:
+            raise (error or DeepironError)(f"folder {meta_file.parent} holds a {what} made by version {made}, and this "
+                                           f"is {version}: finish it with {made}, or use another --out")
     else:
         atomic_write_text(meta_file, json.dumps(dict(norm, code_version=version), indent=1) + "\n")
 

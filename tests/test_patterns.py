@@ -602,3 +602,17 @@ def test_garmentcode_back_collar_is_not_the_bodice_top(tmp_path):
     pos = fit_placement(m, body)
     bodice = np.isin(m.vertex_panel, [m.panel_names.index("left_btorso"), m.panel_names.index("left_ftorso")])
     assert pos[bodice, 2].max() == pytest.approx(body_landmarks(body)["neck"] + 0.01, abs=1e-9)
+
+
+def test_a_job_folder_resumes_only_with_its_settings_and_version(tmp_path):
+    from patterns.io_utils import DeepironError, claim_folder
+
+    meta = tmp_path / "job" / "meta.json"
+    meta.parent.mkdir()
+    claim_folder(meta, {"res": 64, "poses": (1, 2)}, version="0.1.0", what="dataset")
+    claim_folder(meta, {"res": 64, "poses": (1, 2)}, version="0.1.0", what="dataset")  # a resume: accepted
+    assert json.loads(meta.read_text())["code_version"] == "0.1.0"
+    with pytest.raises(DeepironError, match=r"other settings \{'res': \(64, 32\)\}"):
+        claim_folder(meta, {"res": 32, "poses": (1, 2)}, version="0.1.0", what="dataset")
+    with pytest.raises(DeepironError, match="made by version 0.1.0, and this is 0.2.0"):
+        claim_folder(meta, {"res": 64, "poses": (1, 2)}, version="0.2.0", what="dataset")
