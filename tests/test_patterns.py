@@ -616,3 +616,17 @@ def test_a_job_folder_resumes_only_with_its_settings_and_version(tmp_path):
         claim_folder(meta, {"res": 32, "poses": (1, 2)}, version="0.1.0", what="dataset")
     with pytest.raises(DeepironError, match="made by version 0.1.0, and this is 0.2.0"):
         claim_folder(meta, {"res": 64, "poses": (1, 2)}, version="0.2.0", what="dataset")
+    old = tmp_path / "old" / "meta.json"  # a folder from before the version was stored: resumes
+    old.parent.mkdir()
+    old.write_text(json.dumps({"res": 64, "poses": [1, 2]}))
+    claim_folder(old, {"res": 64, "poses": (1, 2)}, version="0.2.0", what="dataset")
+
+
+def test_the_package_version_is_the_one_pyproject_gives():
+    import pathlib
+    import tomllib
+
+    import garmentsim
+
+    pyproject = pathlib.Path(__file__).parents[1] / "pyproject.toml"
+    assert garmentsim.__version__ == tomllib.loads(pyproject.read_text())["project"]["version"]

@@ -232,12 +232,13 @@ def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, 
     The dress phase runs ``cfg.substeps`` x ``cfg.iterations`` (default :func:`~garmentsim.cloth.solver.
     default_iterations`). So do the others, except with the CPU's Gauss-Seidel sweeps on a mesh finer than 2 cm
     when neither count is given: they take ``ceil(substeps * 2 cm / h)`` substeps of one sweep more than the 2 cm
-    mesh's 4, a little more than the dress's work a frame, in smaller steps. Under a motion, strain that the sweeps
-    of a substep cannot carry away stays where it is (the body's friction holds it); 1 cm pants in ``walk`` with 20
-    substeps of 8 sweeps ended with a crotch edge 44.7 % stretched, with 40 of 4 at 37 %, 40 of 5 at 35.9 % (seeds
-    13 and 23 of the 1 cm sweep: 44 -> 26 % and 49 -> 22 % with 40 of 4), and 30 of 6 tore them (41.8 %). The fifth
-    sweep settles the 1 cm T-shirt in ``walk`` in 15 frames, where with 4 a sleeve hem fluttered to the 90-frame
-    cap. The dress stays as it was: with 40 of 4 there, 5 of the sweep's first 10 dresses left an inseam open.
+    mesh's 4 (at 1 cm 40 of 5: 1.25x the dress's work a frame), in smaller steps. Under a motion, strain that the
+    sweeps of a substep cannot carry away stays where it is (the body's friction holds it); 1 cm pants in ``walk``
+    with 20 substeps of 8 sweeps ended with a crotch edge 44.7 % stretched, with 40 of 4 at 37 %, 40 of 5 at 35.9 %
+    (seeds 13 and 23 of the 1 cm sweep: 44.4 -> 26.3 % and 45.3 -> 21.4 % with 40 of 5), and 30 of 6 tore the crotch
+    again (41.8 %). The fifth sweep settles the 1 cm T-shirt in ``walk`` in 15 frames, where with 4 a sleeve hem
+    fluttered to the 90-frame cap. Meshes between 1 and 2 cm follow the rule unmeasured (1.5 cm: 27 of 5). The
+    dress stays as it was: with 40 of 4 there, 5 of the sweep's first 10 dresses left an inseam open.
     ``cfg.pose_substeps`` and ``cfg.pose_iterations`` override the pose counts (one of them given, the other is the
     dress's); ``cfg.iterations`` given, every phase runs the counts given.
     """
@@ -250,7 +251,7 @@ def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, 
     if (method == "gauss-seidel" and cfg.iterations is None and resolution < REFERENCE_RESOLUTION - 1e-12
             and cfg.pose_substeps is None and cfg.pose_iterations is None and cfg.substeps >= 1):
         sub = int(np.ceil(cfg.substeps * REFERENCE_RESOLUTION / resolution - 1e-9))
-        it = default_iterations(method, REFERENCE_RESOLUTION) + 1
+        it = default_iterations(method, REFERENCE_RESOLUTION) + 1  # one more: the settle of the 1 cm walk T-shirt
     pose = (int(sub if cfg.pose_substeps is None else cfg.pose_substeps),
             int(it if cfg.pose_iterations is None else cfg.pose_iterations))
     if min(*dress, *pose) < 1:
