@@ -237,7 +237,7 @@ def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, 
     with 20 substeps of 8 sweeps ended with a crotch edge 44.7 % stretched, with 40 of 4 at 37 %, 40 of 5 at 35.9 %
     (seeds 13 and 23 of the 1 cm sweep: 44.4 -> 26.3 % and 45.3 -> 21.4 % with 40 of 5), and 30 of 6 tore the crotch
     again (41.8 %). The fifth sweep settles the 1 cm T-shirt in ``walk`` in 15 frames, where with 4 a sleeve hem
-    fluttered to the 90-frame cap. Meshes between 1 and 2 cm follow the rule unmeasured (1.5 cm: 27 of 5). The
+    fluttered to the 90-frame cap. At 1.5 cm (27 of 5) the first 6 sweep poses of each garment pass. The
     dress stays as it was: with 40 of 4 there, 5 of the sweep's first 10 dresses left an inseam open.
     ``cfg.pose_substeps`` and ``cfg.pose_iterations`` override the pose counts (one of them given, the other is the
     dress's); ``cfg.iterations`` given, every phase runs the counts given.
