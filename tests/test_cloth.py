@@ -650,3 +650,38 @@ def test_leg_panels_are_centered_over_the_legs(body):
     facing = sp[(np.abs(d[:, 0]) < 1e-3) & (np.abs(d[:, 2]) < 1e-3) & (flat[sp[:, 0], 2] < -0.3)]
     assert len(facing) >= 4
     np.testing.assert_allclose(pos[facing[:, 0]][:, [0, 2]], pos[facing[:, 1]][:, [0, 2]], atol=1e-3)
+
+
+def test_a_panel_turned_over_by_design_is_placed_turned_over(body):
+    # a lapel (sewn wrong side to the bodice's right side) is placed folded over about its stitched edge, its
+    # outside towards the body, just outside the panel it is sewn to; the other panels stay where they were. Here a
+    # T-shirt sleeve sewn so to the front stands in for a lapel (the T-shirt has none)
+    import dataclasses
+
+    from garmentsim.cloth.fit import turn_over_panels
+
+    pat = patterns.load("tshirt")
+    pat.stitches = [dataclasses.replace(st, right_wrong=True) if {st.a.panel, st.b.panel} == {"front",
+                    "sleeve_r_front"} else st for st in pat.stitches]
+    pm = patterns.mesh_pattern(pat, COARSE)
+    before = pm.positions_3d
+    after = turn_over_panels(pm, before, body, offset=0.03)
+    lapel = pm.vertex_panel == pm.panel_names.index("sleeve_r_front")
+    np.testing.assert_array_equal(after[~lapel], before[~lapel])
+
+    def mean_normal(x):
+        f = pm.faces[lapel[pm.faces[:, 0]]]
+        n = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]).sum(0)
+        return n / np.linalg.norm(n)
+
+    assert mean_normal(after) @ mean_normal(before) < -0.99  # turned over: the other side out
+    # the stitched edge's line is kept, the panel lies 3 cm outside the front along its normal
+    sp = pm.seam_pairs
+    front = pm.vertex_panel == pm.panel_names.index("front")
+    own = np.r_[sp[:, 0][lapel[sp[:, 0]] & front[sp[:, 1]]], sp[:, 1][lapel[sp[:, 1]] & front[sp[:, 0]]]]
+    partner = np.r_[sp[:, 1][lapel[sp[:, 0]] & front[sp[:, 1]]], sp[:, 0][lapel[sp[:, 1]] & front[sp[:, 0]]]]
+    n = -mean_normal(after)  # the lapel's outward normal (its outside now faces the body)
+    n = n if np.dot(after[lapel].mean(0) - body.rest_vertices.mean(0), n) > 0 else -n
+    gap = np.dot(after[own].mean(0) - before[partner].mean(0), n)
+    assert abs(gap - 0.03) < 1e-6, gap
+    assert turn_over_panels(patterns.mesh_pattern(patterns.load("tshirt"), COARSE), before, body) is before  # none

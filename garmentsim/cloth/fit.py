@@ -211,6 +211,56 @@ def grade_to_body(pattern, body, source):
                  target_floor=body_landmarks(body)["floor"])
 
 
+def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> np.ndarray:
+    """Place each panel turned over by design (:func:`~garmentsim.cloth.report.turned_panels`, a lapel) as worn:
+    folded over about the line of its vertices stitched to the body panels (reflected across it in its own plane, so
+    that its outside faces the body), ``offset`` [m] outside the panels it is sewn to. GarmentCode places a lapel
+    flat in front of the neckline, right side out, and the dress phase must then fold it over; which way it folds
+    was a coin toss (1 of 4 seeds of ``standing_lapel`` turned both lapels).
+
+    Args:
+        pm: The pattern mesh. positions: (V, 3) [m], the other panels placed. body: The body (its rest centroid gives
+            outward).
+
+    Returns:
+        (V, 3) positions [m].
+    """
+    from .report import panel_region, turned_panels
+
+    turned = turned_panels(pm.pattern)
+    if not turned:
+        return positions
+    pos = positions.copy()
+    vp, pairs = pm.vertex_panel, pm.seam_pairs
+    center = body.rest_vertices.mean(0)
+    body_panel = np.array([panel_region(n, pm.pattern.panels[n].label) in ("torso", "lower", "leg.L", "leg.R")
+                           for n in pm.panel_names], bool)
+    for pid, name in enumerate(pm.panel_names):
+        if name not in turned:
+            continue
+        a, b = pairs[:, 0], pairs[:, 1]
+        mine_a, mine_b = (vp[a] == pid) & body_panel[vp[b]], (vp[b] == pid) & body_panel[vp[a]]
+        own = np.concatenate([a[mine_a], b[mine_b]])
+        partner = np.concatenate([b[mine_a], a[mine_b]])
+        sel = vp == pid
+        pts = pos[sel]
+        c = pts.mean(0)
+        normal = np.linalg.svd(pts - c, full_matrices=False)[2][2]  # the panel's plane
+        if np.dot(c - center, normal) < 0:
+            normal = -normal
+        line0 = pos[own].mean(0)
+        u = np.linalg.svd(pos[own] - line0, full_matrices=False)[2][0] if len(own) > 1 else np.array([0.0, 0.0, 1.0])
+        u = u - np.dot(u, normal) * normal
+        u /= np.linalg.norm(u)
+        r = pts - line0
+        w = r - np.outer(r @ u, u) - np.outer(r @ normal, normal)  # in the plane, across the line
+        pts = pts - 2.0 * w
+        # depth: offset outside the stitched partners, along the panel's outward normal
+        depth = np.dot(pos[partner].mean(0) - pts[np.isin(np.flatnonzero(sel), own)].mean(0), normal)
+        pos[sel] = pts + (depth + offset) * normal
+    return pos
+
+
 def top_threshold(pattern) -> float:
     """Height [m] above which a GarmentCode garment's bodice reaches if it is a top: :data:`GC_TOP_MIN_Z` on
     GarmentCode's body, where that height maps to once the pattern is graded onto another (a graded top on a short
@@ -244,4 +294,6 @@ def fit_placement(pm, body) -> np.ndarray:
         pos[:, 2] += lm["waist"] - top
     pos = attach_to_core(pm, pos, core)
     # the core panels brought in to the clearance first: GarmentCode places them round its own, bigger body
-    return clear_panels(pm, center_legs(pm, pos, body), body, snug=core)
+    pos = clear_panels(pm, center_legs(pm, pos, body), body, snug=core)
+    turned = turn_over_panels(pm, pos, body)
+    return pos if turned is pos else clear_panels(pm, turned, body)
