@@ -6,8 +6,9 @@ Wings: ``body/`` (the posable body), ``cloth/`` (builder, model, solver, kernels
 
 # The package version (pyproject.toml's). It goes up with every change to what a drape, render or sample gives: a
 # resumable folder (dataset, test set, gap bank) refuses to go on under another one (patterns.io_utils.claim_folder).
-# 0.2.0: the pose phase below 2 cm in one more sweep a substep (40 x 5 at 1 cm).
-__version__ = "0.2.0"
+# 0.2.0: the pose phase below 2 cm in one more sweep a substep (40 x 5 at 1 cm). 0.3.0: a panel turned over by
+# design (a lapel) placed turned over.
+__version__ = "0.3.0"
 
 from . import render  # noqa: E402 (garmentsim.render.photo / export)
 from .body import Body, Pose, named_pose, sample_pose  # noqa: E402
