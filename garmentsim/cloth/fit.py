@@ -225,7 +225,7 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
     Returns:
         (V, 3) positions [m].
     """
-    from .report import panel_region, turned_panels
+    from .report import BODY_REGIONS, panel_region, turned_panels
 
     turned = turned_panels(pm.pattern)
     if not turned:
@@ -233,8 +233,7 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
     pos = positions.copy()
     vp, pairs = pm.vertex_panel, pm.seam_pairs
     center = body.rest_vertices.mean(0)
-    body_panel = np.array([panel_region(n, pm.pattern.panels[n].label) in ("torso", "lower", "leg.L", "leg.R")
-                           for n in pm.panel_names], bool)
+    body_panel = np.array([panel_region(n, pm.pattern.panels[n].label) in BODY_REGIONS for n in pm.panel_names], bool)
     for pid, name in enumerate(pm.panel_names):
         if name not in turned:
             continue
@@ -242,6 +241,8 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
         mine_a, mine_b = (vp[a] == pid) & body_panel[vp[b]], (vp[b] == pid) & body_panel[vp[a]]
         own = np.concatenate([a[mine_a], b[mine_b]])
         partner = np.concatenate([b[mine_a], a[mine_b]])
+        if len(own) == 0:  # its stitches fell below the mesh resolution: left as placed
+            continue
         sel = vp == pid
         pts = pos[sel]
         c = pts.mean(0)
