@@ -210,6 +210,24 @@ def test_dress_cache_evicts_only_after_a_call(body, fresh_dresses, monkeypatch):
     assert sorted(k[4] for k in fresh_dresses) == [1, 3]
 
 
+def test_simulate_reuses_a_kept_dress_when_asked(body, fresh_dresses):
+    # re-draping one garment pose after pose (the demo, the pose-aware baseline): the second call starts from the
+    # first call's dress and gives the drape a fresh call gives, bit for bit
+    from garmentsim.cloth import drape
+
+    cfg = drape.SimConfig(dress_min_s=0.5, dress_max_s=0.5, settle_max_s=0.05)
+    kw = dict(resolution=0.08, gates=coarse_gates(), config=cfg)
+    first = simulate("tshirt", body, "walk", reuse_dress=True, **kw)
+    assert len(fresh_dresses) == 1
+    kept = next(iter(fresh_dresses.values()))[1]
+    again = simulate("tshirt", body, "t-pose", reuse_dress=True, **kw)
+    assert again.meta["dress_reused"] and next(iter(fresh_dresses.values()))[1] is kept  # taken, not made again
+    fresh = simulate("tshirt", body, "t-pose", **kw)
+    assert not fresh.meta["dress_reused"] and len(fresh_dresses) == 1
+    np.testing.assert_array_equal(again.vertices, fresh.vertices)
+    assert not np.array_equal(again.vertices, first.vertices)
+
+
 def test_a_blown_up_dress_fails():
     from garmentsim.cloth.drape import Dressed
 

@@ -187,7 +187,8 @@ class ProjectionBaseline:
 
             if self._body is None:
                 self._body = Body.default()
-            drape = simulate(self.garment, self._body, pose, resolution=self.resolution, device=self.device)
+            drape = simulate(self.garment, self._body, pose, resolution=self.resolution, device=self.device,
+                             reuse_dress=True)  # one dress for every pose it drapes
             view = view_of_drape(drape, camera, self.res, self.atlas.side, device=self.device)
             if f is not None:
                 from patterns.io_utils import atomic_write

@@ -114,7 +114,8 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         p, pid = (as_pose(pose), None) if pose is not None else demo_pose(garment)
         res["pose"] = pose if isinstance(pose, str) else f"test pose {pid}" if pid is not None else "given"
         step(f"{garment}: drape in {res['pose']}")
-        drape = garmentsim.simulate(garment, pose=p, resolution=RESOLUTION, device=_warp_device(device))
+        drape = garmentsim.simulate(garment, pose=p, resolution=RESOLUTION, device=_warp_device(device),
+                                    reuse_dress=True)  # the re-drapes below start from its dress
         true, res["texture"] = demo_texture(garment, 256, texture)
         step(f"{garment}: render the input ({res['texture']})")
         img, msk = garmentsim.render.photo(drape, texture=true, res=IMAGE_RES, device=_warp_device(device))
@@ -152,7 +153,8 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
     renders = []
     for new in NEW_POSES:
         step(f"{garment}: re-drape in {new}")
-        again = garmentsim.simulate(garment, pose=new, resolution=RESOLUTION, device=_warp_device(device))
+        again = garmentsim.simulate(garment, pose=new, resolution=RESOLUTION, device=_warp_device(device),
+                                    reuse_dress=True)
         row = []
         for label, tex in [(f"predicted ({best})", preds[best])] + ([("true", true)] if true is not None else []):
             im, _ = garmentsim.render.photo(again, texture=tex, res=IMAGE_RES, azimuth=25, device=_warp_device(device))

@@ -202,7 +202,7 @@ def open_seam_particles(model, seam_pairs: np.ndarray, gaps: np.ndarray, limit: 
 def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None = "walk", *,
              resolution: float = DEFAULT_RESOLUTION, material: Material | str | None = None, device: str = "cpu",
              seed: int = 0, config: SimConfig | None = None, gates: dict | None = None,
-             progress: bool = False) -> Drape:
+             progress: bool = False, reuse_dress: bool = False) -> Drape:
     """Dress ``garment`` on ``body`` (default: :meth:`Body.default`), pose the body, settle; return a :class:`Drape`.
 
     Args:
@@ -216,13 +216,17 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         config: Protocol settings (:class:`SimConfig`).
         gates: Gate limits (default :data:`report.GATES`).
         progress: Show a tqdm bar per phase.
+        reuse_dress: Keep this garment's dress (the rest-pose phase, the same for every pose) for later calls and
+            start from a kept one (:func:`simulate_many`): re-draping one garment in pose after pose skips the dress
+            of each but the first, and gives the same drape bit for bit (``meta["dress_reused"]`` says so).
 
     Returns:
         The drape; ``drape.report.failed`` names the failed gates (never silently bad). It is the same, bit for bit,
         as this sample's drape in any batch of :func:`simulate_many` on the same device.
     """
     return simulate_many([dict(garment=garment, pose=pose, seed=seed, material=material)], body,
-                         resolution=resolution, device=device, config=config, gates=gates, progress=progress)[0]
+                         resolution=resolution, device=device, config=config, gates=gates, progress=progress,
+                         reuse_dress=reuse_dress)[0]
 
 
 def phase_counts(cfg: SimConfig, device, resolution: float) -> tuple[tuple[int, int], tuple[int, int]]:
