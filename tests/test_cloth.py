@@ -675,13 +675,47 @@ def test_a_panel_turned_over_by_design_is_placed_turned_over(body):
         return n / np.linalg.norm(n)
 
     assert mean_normal(after) @ mean_normal(before) < -0.99  # turned over: the other side out
-    # the stitched edge's line is kept, the panel lies 3 cm outside the front along its normal
+    # folded about the line of its stitched vertices: along that line nothing moves, across it every vertex goes to
+    # the other side at the same distance, and the panel lies 3 cm outside the front along its normal
     sp = pm.seam_pairs
     front = pm.vertex_panel == pm.panel_names.index("front")
     own = np.r_[sp[:, 0][lapel[sp[:, 0]] & front[sp[:, 1]]], sp[:, 1][lapel[sp[:, 1]] & front[sp[:, 0]]]]
     partner = np.r_[sp[:, 1][lapel[sp[:, 0]] & front[sp[:, 1]]], sp[:, 0][lapel[sp[:, 1]] & front[sp[:, 0]]]]
-    n = -mean_normal(after)  # the lapel's outward normal (its outside now faces the body)
-    n = n if np.dot(after[lapel].mean(0) - body.rest_vertices.mean(0), n) > 0 else -n
+    n = mean_normal(before)
+    n = n if np.dot(before[front].mean(0) - body.rest_vertices.mean(0), n) > 0 else -n  # outward, as the front faces
+    p0 = before[np.unique(own)].mean(0)
+    u = np.linalg.svd(before[np.unique(own)] - p0)[2][0]
+    u -= (u @ n) * n
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    rel_b, rel_a = before[lapel] - p0, after[lapel] - p0
+    np.testing.assert_allclose(rel_a @ u, rel_b @ u, atol=1e-9)
+    np.testing.assert_allclose(rel_a @ v, -(rel_b @ v), atol=1e-9)
+    assert np.abs(rel_b @ v).max() > 0.05  # a real fold: the panel reaches well off the seam line
     gap = np.dot(after[own].mean(0) - before[partner].mean(0), n)
     assert abs(gap - 0.03) < 1e-6, gap
     assert turn_over_panels(patterns.mesh_pattern(patterns.load("tshirt"), COARSE), before, body) is before  # none
+
+
+def test_a_foreign_pattern_is_fitted_with_its_turned_panels_turned(body):
+    # GarmentCode's files go through fit_placement's foreign path, which turns the panels turned by design: the same
+    # pattern with the stitch sewn right side to right side is fitted the same, but for that panel's side out
+    import dataclasses
+
+    from garmentsim.cloth.fit import fit_placement
+
+    def foreign(right_wrong):
+        pat = patterns.load("tshirt")
+        pat.properties = {k: v for k, v in (pat.properties or {}).items() if k != "deepiron"}
+        pat.stitches = [dataclasses.replace(st, right_wrong=right_wrong) if {st.a.panel, st.b.panel} == {
+            "front", "sleeve_r_front"} else st for st in pat.stitches]
+        return patterns.mesh_pattern(pat, COARSE)
+
+    plain, turned = foreign(False), foreign(True)
+    a, b = fit_placement(plain, body), fit_placement(turned, body)
+    lapel = turned.vertex_panel == turned.panel_names.index("sleeve_r_front")
+    np.testing.assert_array_equal(a[~lapel], b[~lapel])
+    f = turned.faces[lapel[turned.faces[:, 0]]]
+    na = np.cross(a[f[:, 1]] - a[f[:, 0]], a[f[:, 2]] - a[f[:, 0]]).sum(0)
+    nb = np.cross(b[f[:, 1]] - b[f[:, 0]], b[f[:, 2]] - b[f[:, 0]]).sum(0)
+    assert na @ nb / np.linalg.norm(na) / np.linalg.norm(nb) < -0.99

@@ -218,7 +218,8 @@ def simulate(garment="tshirt", body: Body | None = None, pose: Pose | str | None
         progress: Show a tqdm bar per phase.
         reuse_dress: Keep this garment's dress (the rest-pose phase, the same for every pose) for later calls and
             start from a kept one (:func:`simulate_many`): re-draping one garment in pose after pose skips the dress
-            of each but the first, and gives the same drape bit for bit (``meta["dress_reused"]`` says so).
+            of each but the first, and gives the same drape bit for bit (its report's dress frames and time are
+            those of the call that made the dress).
 
     Returns:
         The drape; ``drape.report.failed`` names the failed gates (never silently bad). It is the same, bit for bit,

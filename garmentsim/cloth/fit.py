@@ -216,7 +216,9 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
     folded over about the line of its vertices stitched to the body panels (reflected across it in its own plane, so
     that its outside faces the body), ``offset`` [m] outside the panels it is sewn to. GarmentCode places a lapel
     flat in front of the neckline, right side out, and the dress phase must then fold it over; which way it folds
-    was a coin toss (1 of 4 seeds of ``standing_lapel`` turned both lapels).
+    was a coin toss (1 of 4 seeds of ``standing_lapel`` turned both lapels). A panel whose stitched vertices do not
+    lie on a line (within a quarter of the mesh spacing, RMS) is left as placed: folding it about a curved seam would
+    move the seam off its partner.
 
     Args:
         pm: The pattern mesh. positions: (V, 3) [m], the other panels placed. body: The body (its rest centroid gives
@@ -241,17 +243,25 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
         mine_a, mine_b = (vp[a] == pid) & body_panel[vp[b]], (vp[b] == pid) & body_panel[vp[a]]
         own = np.concatenate([a[mine_a], b[mine_b]])
         partner = np.concatenate([b[mine_a], a[mine_b]])
-        if len(own) == 0:  # its stitches fell below the mesh resolution: left as placed
-            continue
+        own_u = np.unique(own)
         sel = vp == pid
         pts = pos[sel]
         c = pts.mean(0)
         normal = np.linalg.svd(pts - c, full_matrices=False)[2][2]  # the panel's plane
-        if np.dot(c - center, normal) < 0:
-            normal = -normal
-        line0 = pos[own].mean(0)
-        u = np.linalg.svd(pos[own] - line0, full_matrices=False)[2][0] if len(own) > 1 else np.array([0.0, 0.0, 1.0])
-        u = u - np.dot(u, normal) * normal
+        # outward: as the body panels it is sewn to face (their centroid far from the body's axis; a lapel's own
+        # centroid is near the neck, where "away from the body's mean vertex" can point inwards)
+        psel = np.isin(vp, np.unique(vp[partner])) if len(partner) else sel
+        pc = pos[psel].mean(0)
+        pn = np.linalg.svd(pos[psel] - pc, full_matrices=False)[2][2]
+        pn = pn if np.dot(pc - center, pn) >= 0 else -pn
+        normal = normal if np.dot(normal, pn) >= 0 else -normal
+        if len(own_u) < 2:  # no seam line to fold about (its stitches fell below the mesh resolution): as placed
+            continue
+        line0 = pos[own_u].mean(0)
+        sv = np.linalg.svd(pos[own_u] - line0, full_matrices=False)
+        u = sv[2][0] - np.dot(sv[2][0], normal) * normal
+        if np.linalg.norm(u) < 1e-9 or (len(own_u) > 2 and sv[1][1] > 0.25 * pm.resolution * np.sqrt(len(own_u))):
+            continue  # a seam across the panel's plane, or a curved one (a fold about it would move the seam)
         u /= np.linalg.norm(u)
         r = pts - line0
         w = r - np.outer(r @ u, u) - np.outer(r @ normal, normal)  # in the plane, across the line
