@@ -1,7 +1,7 @@
 """Re-draping one garment in pose after pose, as the demo and the pose-aware baseline do: each `simulate` call
 dressing the garment again, against `simulate(..., reuse_dress=True)` starting every call but the first from the
-kept dress (the same drapes, bit for bit). Both in one process, alternating ``--repeat`` times; each call's time is
-its fastest over the repeats (the shared CPU here is noisy).
+kept dress (the same drapes, bit for bit). Both in one process, ``--repeat`` times, which goes first alternating;
+each call's time is its fastest over the repeats (the shared CPU here is noisy).
 
     python benchmarks/bench_redrape.py --garment tshirt --resolution 0.03 --poses walk,arm-raised,crouch --repeat 3
 """
@@ -28,10 +28,10 @@ def main() -> None:
 
     poses = a.poses.split(",")
     body = garmentsim.Body.default()
-    garmentsim.simulate(a.garment, body, None, resolution=0.08, device=a.device)  # kernels compiled, body built
+    garmentsim.simulate(a.garment, body, poses[0], resolution=0.08, device=a.device)  # kernels, body, pose code
     out = {False: ([np.inf] * len(poses), None), True: ([np.inf] * len(poses), None)}
-    for _ in range(a.repeat):
-        for reuse in (False, True):
+    for r in range(a.repeat):
+        for reuse in ((False, True) if r % 2 == 0 else (True, False)):
             clear_caches()
             times, drapes = [], []
             for p in poses:

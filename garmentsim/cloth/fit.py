@@ -221,8 +221,8 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
     move the seam off its partner.
 
     Args:
-        pm: The pattern mesh. positions: (V, 3) [m], the other panels placed. body: The body (its rest centroid gives
-            outward).
+        pm: The pattern mesh. positions: (V, 3) [m], the other panels placed. body: The body (its rest centroid: the
+            side the sewn-to body panels face away from).
 
     Returns:
         (V, 3) positions [m].
@@ -244,19 +244,18 @@ def turn_over_panels(pm, positions: np.ndarray, body, offset: float = 0.03) -> n
         own = np.concatenate([a[mine_a], b[mine_b]])
         partner = np.concatenate([b[mine_a], a[mine_b]])
         own_u = np.unique(own)
+        if len(own_u) < 2:  # no seam line to fold about (its stitches fell below the mesh resolution): as placed
+            continue
         sel = vp == pid
         pts = pos[sel]
-        c = pts.mean(0)
-        normal = np.linalg.svd(pts - c, full_matrices=False)[2][2]  # the panel's plane
+        normal = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][2]  # the panel's plane
         # outward: as the body panels it is sewn to face (their centroid far from the body's axis; a lapel's own
         # centroid is near the neck, where "away from the body's mean vertex" can point inwards)
-        psel = np.isin(vp, np.unique(vp[partner])) if len(partner) else sel
+        psel = np.isin(vp, np.unique(vp[partner]))
         pc = pos[psel].mean(0)
         pn = np.linalg.svd(pos[psel] - pc, full_matrices=False)[2][2]
         pn = pn if np.dot(pc - center, pn) >= 0 else -pn
         normal = normal if np.dot(normal, pn) >= 0 else -normal
-        if len(own_u) < 2:  # no seam line to fold about (its stitches fell below the mesh resolution): as placed
-            continue
         line0 = pos[own_u].mean(0)
         sv = np.linalg.svd(pos[own_u] - line0, full_matrices=False)
         u = sv[2][0] - np.dot(sv[2][0], normal) * normal
