@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .correspondence import frame_targets
 from .errors import UnwarpError
 
 CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
@@ -373,6 +374,10 @@ class PairBatch:
         projected, visible: (N, 3, R, R) and (N, 1, R, R) the image projected onto the atlas, when asked for: through
             the hybrid's own drape of the known pose where the bank has gap views (:func:`real_projection`), else
             with a simulated reality gap (:func:`gapped_projection`).
+        uv, panel, shading: the correspondence targets of :meth:`PairSynthesizer.dense_batch`, framed exactly like
+            ``image`` (:func:`unwarp.correspondence.frame_targets`): (N, S, S, 2) atlas UV (-1 off the garment),
+            (N, S, S) long panel class (0 background, k + 1 panel k), (N, S, S, 3) shading.
+        full_image: (N, 3, H, W) the unframed image at the views' resolution (``box`` is in its pixels).
     """
 
     image: torch.Tensor
@@ -383,6 +388,10 @@ class PairBatch:
     box: torch.Tensor
     projected: torch.Tensor | None = None
     visible: torch.Tensor | None = None
+    uv: torch.Tensor | None = None
+    panel: torch.Tensor | None = None
+    shading: torch.Tensor | None = None
+    full_image: torch.Tensor | None = None
 
 
 class PairSynthesizer:
@@ -442,6 +451,62 @@ class PairSynthesizer:
         if self.augment > 0 and not real:
             img = augment(img, gen, self.augment)
         return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box, proj, vis)
+
+    def dense_batch(self, n: int, step: int, lut: torch.Tensor, *, seed: int = 0,
+                    texture_split: str = "train") -> PairBatch:
+        """The ``step``-th batch of a seeded stream of pairs with correspondence targets, for the ``dense`` method.
+
+        Augmented more widely than :meth:`batch`: one pair in sixteen with no garment (its place painted as skin,
+        every pixel a background target: a body alone must read as no garment), a quarter of the skins any colour,
+        a third of the backgrounds another fabric, the lighting rescaled (a global gain, a tint and a smooth gain field on the garment's and
+        the body's shading, carried into the shading target), the camera distance and framing varied (the crop box
+        scaled by 0.9-2.2 and shifted), then the camera corruption of :func:`augment` on the whole view.
+
+        Args:
+            n: Pairs. step: Stream position. lut: (L, L) long panel look-up of the atlas
+                (:meth:`unwarp.correspondence.PanelLayout.tensors`). seed: Stream seed.
+        """
+        idx, tseeds, s = self._draw(n, step, seed, texture_split)
+        gen = torch.Generator(device=self.device).manual_seed(s)
+        dev = self.device
+        view_idx = idx.to(dev)
+        r = lambda *sh: torch.rand(*sh, generator=gen, device=dev)  # noqa: E731
+        tex = self._textures(tseeds, gen).float()
+        h = w = self.views.res
+        skin = SKIN_TONES.to(dev)[torch.randint(0, len(SKIN_TONES), (n,), generator=gen, device=dev)]
+        skin = torch.where(r(n, 1) < 0.25, 0.1 + 0.85 * r(n, 3), skin * (0.9 + 0.2 * r(n, 1)))
+        bg = random_backgrounds(n, h, w, gen, dev)
+        other = tex[torch.randperm(n, generator=gen, device=dev)]
+        other = F.interpolate(other, size=(h, w), mode="bilinear", align_corners=False).flip(-1)
+        bg = torch.where(r(n, 1, 1, 1) < 1 / 3, other, bg)
+        light = torch.exp(0.35 * (2 * r(n, 1, 1, 1) - 1)) * (1 + 0.08 * (2 * r(n, 3, 1, 1) - 1))
+        light = light * (1 + 0.25 * _smooth_noise(n, 1, h, 4, gen, dev))
+        uv = self.views.uv[view_idx].float()
+        cov = self.views.coverage[view_idx].float() / 255
+        sh = self.views.shading[view_idx].float().permute(0, 3, 1, 2) * light
+        bo = self.views.body_only[view_idx].float()[:, None] / 255
+        bsh = self.views.body_shading[view_idx].float().permute(0, 3, 1, 2) * light
+        garment = F.grid_sample(tex, uv_grid(uv), mode="bilinear", padding_mode="border", align_corners=False) * sh
+        # one pair in sixteen shows no garment: its place painted as skin (a body alone), every target background
+        bare = r(n) < 1 / 16
+        garment = torch.where(bare[:, None, None, None], skin[:, :, None, None] * sh, garment)
+        behind = bo * skin[:, :, None, None] * bsh + (1 - bo) * bg
+        c = cov[:, None]
+        img = (c * garment + (1 - c) * behind).clamp(0, 1)
+        if self.augment > 0:
+            img = augment(img, gen, self.augment)
+        box = garment_box(cov >= 0.5)
+        zoom = torch.where(r(n) < 0.5, torch.exp(np.log(0.9) + (np.log(2.2) - np.log(0.9)) * r(n)),
+                           0.95 + 0.15 * r(n))
+        shift = (2 * r(n, 2) - 1) * 0.08 * box[:, 2:3]
+        box = torch.cat([box[:, :2] + shift, box[:, 2:3] * zoom[:, None]], 1)
+        framed, mask = crop_to_garment(img, cov, self.image_res, box=box)
+        grid = crop_grid(box, (h, w), self.image_res)
+        t_uv, t_panel, t_sh = frame_targets(uv, cov, sh.permute(0, 2, 3, 1), grid, lut)
+        t_panel = torch.where(bare[:, None, None], torch.zeros_like(t_panel), t_panel)
+        t_uv = torch.where(bare[:, None, None, None], torch.full_like(t_uv, -1.0), t_uv)
+        return PairBatch(framed.float(), mask.float(), tex, self.atlas_mask, view_idx, box, uv=t_uv, panel=t_panel,
+                         shading=t_sh, full_image=img.float())
 
     def _textures(self, texture_seeds, gen: torch.Generator) -> torch.Tensor:
         """(N, 3, R, R) textures: pool entries recoloured, or freshly generated ones."""

@@ -1,0 +1,200 @@
+"""The ``dense`` method: read where each pixel sits on the pattern, copy what is seen, complete what is hidden.
+
+``predict(image, mask=None, pose=None, camera=None)``:
+
+1. frame the garment: by the given mask, else by the correspondence network's own coverage of the whole image
+   (a first reading of the image letterboxed into a square, then a second of the garment's box);
+2. read the framed image (:mod:`unwarp.correspondence`): coverage, panel, UV, shading, confidence;
+3. splat the image's own pixels, at its full resolution, de-shaded, into the atlas (:mod:`unwarp.splat`);
+4. complete the atlas (:mod:`unwarp.completion`).
+
+:meth:`DensePredictor.read` returns every intermediate (:class:`DenseReading`) for pictures. The known pose and
+camera are accepted and not used: this model reads everything from the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .baselines import to_uint8
+from .completion import CompletionConfig, CompletionNet
+from .correspondence import Correspondence2D, CorrespondenceConfig, CorrespondenceNet, decode, panel_layout
+from .data import CROP_MARGIN, crop_to_garment, garment_box
+from .errors import UnwarpError
+from .splat import push_pull_fill, splat
+
+MAX_SIDE = 4096  # px: larger images are downscaled to this first (area filter)
+MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
+
+
+def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """A user image and optional mask -> ``(H, W, 3) float32 [0, 1], (H, W) bool or None``. RGBA: the alpha is the
+    mask when none is given. Images over :data:`MAX_SIDE` are downscaled first."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
+    if min(img.shape[:2]) < 32:
+        raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
+    f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
+    m = None
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.ndim == 3:
+            m = m[..., 0]
+        if m.shape != img.shape[:2]:
+            raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
+        m = m > (127 if m.dtype == np.uint8 else 0.5)
+        if m.sum() < 16:
+            raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
+    elif img.shape[2] == 4:
+        m = f[..., 3] >= 0.5
+        if m.sum() < 16:
+            m = None  # an opaque or empty alpha says nothing about the garment
+    f = np.clip(f[..., :3], 0, 1)
+    if max(f.shape[:2]) > MAX_SIDE:
+        k = MAX_SIDE / max(f.shape[:2])
+        size = (max(32, round(f.shape[0] * k)), max(32, round(f.shape[1] * k)))
+        t = torch.from_numpy(f).permute(2, 0, 1)[None]
+        f = F.interpolate(t, size=size, mode="area")[0].permute(1, 2, 0).numpy()
+        if m is not None:
+            mt = torch.from_numpy(m.astype(np.float32))[None, None]
+            m = F.interpolate(mt, size=size, mode="area")[0, 0].numpy() >= 0.5
+    return f, m
+
+
+@dataclass
+class DenseReading:
+    """Everything the ``dense`` method made of one image.
+
+    Attributes:
+        atlas: (R, R, 3) uint8 the completed atlas. splat: (R, R, 3) uint8 the seen colours (black: unseen).
+        weight: (R, R) float the splat's accumulated confidence (0: the image did not show the texel).
+        correspondence: The :class:`Correspondence2D` of the framed image (N = 1).
+        framed: (S, S, 3) uint8 the framed image the network read.
+        mask_from: ``"mask"`` (given) or ``"coverage"`` (read).
+    """
+
+    atlas: np.ndarray
+    splat: np.ndarray
+    weight: np.ndarray
+    correspondence: Correspondence2D
+    framed: np.ndarray
+    mask_from: str
+
+    def uv_picture(self) -> np.ndarray:
+        """(S, S, 3) uint8: the read (u, v) as colour (:func:`unwarp.correspondence.uv_picture`)."""
+        return self.correspondence.uv_image()[0]
+
+
+class DensePredictor:
+    """A ``dense`` file (:func:`unwarp.train_dense.export_dense`) as a predictor.
+
+    Args:
+        path: The exported file (or a file of the same kind). device: torch device. name: Label in tables.
+        completion: ``"net"`` (the completion network), or ``"fill"`` (the splat with :func:`push_pull_fill`,
+            no completion network: the ablation row).
+    """
+
+    def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net"):
+        from .train import load_checkpoint
+
+        ck = load_checkpoint(path)
+        if ck["kind"] != "DenseUnwarper":
+            raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
+                              "--export)")
+        if completion not in ("net", "fill"):
+            raise UnwarpError(f"completion must be 'net' or 'fill', got '{completion}'")
+        self.meta = {k: v for k, v in ck.items() if k != "model"}
+        self.garment = ck["garment"]
+        self.pattern_hash = ck.get("pattern_hash")
+        self.kind = "DenseUnwarper"
+        self.device = torch.device(device)
+        self.layout = panel_layout(self.garment)
+        self.lo, self.hi, _ = self.layout.tensors(self.device)
+        self.corr = CorrespondenceNet(CorrespondenceConfig.from_dict(ck["corr_config"]))
+        self.comp = CompletionNet(CompletionConfig.from_dict(ck["completion_config"]), self.layout)
+        state = ck["model"]
+        for pre, net in (("corr.", self.corr), ("completion.", self.comp)):
+            sub = {k[len(pre):]: v.float() for k, v in state.items() if k.startswith(pre)}
+            missing, unexpected = net.load_state_dict(sub, strict=False)
+            if missing or unexpected:
+                raise UnwarpError(f"file {path}: weights do not match their config (missing {missing[:2]}, "
+                                  f"unexpected {unexpected[:2]})")
+            net.to(self.device).eval()
+        self.image_res = self.corr.cfg.res
+        self.atlas_res = self.comp.cfg.res
+        self.completion = completion
+        self.name = name or ("dense" if completion == "net" else "dense-fill")
+
+    # ------------------------------------------------------------------ reading
+    def _read(self, img: torch.Tensor, box: torch.Tensor) -> Correspondence2D:
+        """(1, 3, H, W) image, (1, 3) box -> the correspondences of the framed box."""
+        h, w = img.shape[-2:]
+        ones = torch.ones(1, h, w, device=img.device)
+        framed, _ = crop_to_garment(img, ones, self.image_res, box=box)
+        logits = self.corr(framed.clamp(0, 1))
+        d = decode(logits, self.lo, self.hi)
+        c = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], box, (h, w),
+                             logits.float())
+        c.framed = framed  # kept for pictures
+        return c
+
+    def _frame_from_coverage(self, img: torch.Tensor) -> Correspondence2D:
+        h, w = img.shape[-2:]
+        whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]], device=img.device)
+        first = self._read(img, whole)
+        g = first.panel[0] >= 0
+        n = int(g.sum())
+        if n < MIN_COVERAGE_PX:
+            raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment pixels "
+                              f"of {g.numel()} (at least {MIN_COVERAGE_PX} needed); is a {self.garment} in it?")
+        s = self.image_res
+        ys, xs = torch.nonzero(g, as_tuple=True)
+        side = float(whole[0, 2])
+        # framed pixel -> image pixel: x = cx + ((i + 0.5) / S - 0.5) * side
+        x0 = float(whole[0, 0]) + (float(xs.min()) / s - 0.5) * side
+        x1 = float(whole[0, 0]) + ((float(xs.max()) + 1) / s - 0.5) * side
+        y0 = float(whole[0, 1]) + (float(ys.min()) / s - 0.5) * side
+        y1 = float(whole[0, 1]) + ((float(ys.max()) + 1) / s - 0.5) * side
+        tight = max(x1 - x0, y1 - y0) * CROP_MARGIN
+        if tight > 0.8 * side:
+            return first
+        box = torch.tensor([[(x0 + x1) / 2, (y0 + y1) / 2, tight]], device=img.device)
+        return self._read(img, box)
+
+    @torch.no_grad()
+    def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
+        """Every intermediate of one prediction (see :class:`DenseReading`)."""
+        f, m = check_rgb(image, mask)
+        img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
+        if m is not None:
+            mt = torch.from_numpy(m)[None].to(self.device)
+            corr = self._read(img, garment_box(mt))
+            mask_from = "mask"
+        else:
+            mt = None
+            corr = self._frame_from_coverage(img)
+            mask_from = "coverage"
+        if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
+            raise UnwarpError(f"no garment found in the image: the correspondence network reads "
+                              f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
+        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt)
+        if self.completion == "net":
+            atlas = self.comp(colour, weight)
+        else:
+            atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
+        if float(weight.sum()) <= 0:
+            raise UnwarpError("no garment found in the image: no pixel could be copied onto the pattern")
+        framed = to_uint8(corr.framed[0].permute(1, 2, 0).cpu().numpy())
+        return DenseReading(to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy()),
+                            to_uint8(colour[0].permute(1, 2, 0).cpu().numpy()), weight[0, 0].cpu().numpy(), corr,
+                            framed, mask_from)
+
+    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
+        """(R, R, 3) uint8 atlas of the garment in ``image``; ``mask`` optional (read from the image otherwise)."""
+        return self.read(image, mask, pose, camera).atlas
+
