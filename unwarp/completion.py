@@ -153,6 +153,6 @@ class CompletionNet(nn.Module):
             y = F.interpolate(y, size=colour.shape[-2:], mode="bilinear", align_corners=False)
         rgb = torch.sigmoid(y[:, :3].float())
         seen = weight > 1e-6
-        a = torch.sigmoid(y[:, 3:4].float() + 2.0) * seen
+        a = torch.sigmoid(y[:, 3:4].float() + 4.0) * seen  # starts by copying what is seen
         out = a * colour + (1 - a) * rgb
         return torch.where(self.atlas_mask, out, torch.full_like(out, 0.5))

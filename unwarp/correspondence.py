@@ -227,15 +227,32 @@ class _Res(nn.Module):
         return F.relu(x + self.b(self.a(x)))
 
 
+class _GlobalContext(nn.Module):
+    """Every position gets an MLP of the whole map's mean added (one decision per image, e.g. front or back view,
+    instead of a patchwork of local ones)."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+
+    def forward(self, x):
+        return x + self.mlp(x.mean((2, 3)))[:, :, None, None]
+
+
 class UNet(nn.Module):
-    """A plain U-Net: a stride-2 convolution and a 3x3 convolution per level down, bilinear upsampling, the skip
-    concatenated and two 3x3 convolutions per level up, a 1x1 head. BatchNorm (inference is batch 1)."""
+    """A U-Net: a stride-2 convolution and a 3x3 convolution per level down, residual blocks with a global context
+    at the lowest level, bilinear upsampling, the skip concatenated and two 3x3 convolutions per level up, a 1x1
+    head. BatchNorm (inference is batch 1)."""
 
     def __init__(self, in_ch: int, out_ch: int, widths: tuple[int, ...], blocks: int = 2):
         super().__init__()
         self.stem = nn.Sequential(_conv(in_ch, widths[0]), _conv(widths[0], widths[0]))
-        self.down = nn.ModuleList(nn.Sequential(_conv(a, b, 2), _conv(b, b)) for a, b in zip(widths, widths[1:], strict=False))
-        self.mid = nn.Sequential(*[_Res(widths[-1]) for _ in range(blocks)])
+        self.down = nn.ModuleList(nn.Sequential(_conv(a, b, 2), _conv(b, b))
+                                  for a, b in zip(widths, widths[1:], strict=False))
+        mid = []
+        for _ in range(blocks):
+            mid += [_Res(widths[-1]), _GlobalContext(widths[-1])]
+        self.mid = nn.Sequential(*mid)
         self.up = nn.ModuleList(nn.Sequential(_conv(b + a, a), _conv(a, a))
                                 for a, b in zip(widths[:-1][::-1], widths[1:][::-1], strict=True))
         self.head = nn.Conv2d(widths[0], out_ch, 1)
@@ -252,21 +269,28 @@ class UNet(nn.Module):
 
 
 class CorrespondenceNet(nn.Module):
-    """Framed RGB image (N, 3, S, S) in [0, 1] -> raw correspondence logits (N, 3P + 5, S, S) (:func:`decode`)."""
+    """Framed RGB image (N, 3, S, S) in [0, 1] -> raw correspondence logits (N, 3P + 5, S, S) (:func:`decode`).
+    Two coordinate channels are appended to the input (CoordConv)."""
 
     def __init__(self, cfg: CorrespondenceConfig):
         super().__init__()
         self.cfg = cfg
-        self.net = UNet(cfg.in_ch, cfg.out_ch, cfg.widths, cfg.blocks)
+        self.net = UNet(cfg.in_ch + 2, cfg.out_ch, cfg.widths, cfg.blocks)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.net(image * 2 - 1)
+        n, _, h, w = image.shape
+        ys = torch.linspace(-1, 1, h, device=image.device, dtype=image.dtype)
+        xs = torch.linspace(-1, 1, w, device=image.device, dtype=image.dtype)
+        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+        coords = torch.stack([xx, yy])[None].expand(n, 2, h, w)  # where in the frame (CoordConv)
+        return self.net(torch.cat([image * 2 - 1, coords], 1))
 
 
 # ------------------------------------------------------------------------------------------------ the loss
 def correspondence_loss(logits: torch.Tensor, uv: torch.Tensor, panel: torch.Tensor, shading: torch.Tensor,
                         lo: torch.Tensor, hi: torch.Tensor, side: float) -> tuple[torch.Tensor, dict]:
-    """Panel cross-entropy + UV L1 in cm on the true panel's channels + shading L1 + confidence BCE.
+    """Cross-entropy of the classes (background + panels), and of the panels alone on garment pixels, + UV L1 in cm
+    on the true panel's channels + shading L1 + confidence BCE.
 
     Args:
         logits: (N, 3P + 5, S, S). uv, panel, shading: the framed targets (:func:`frame_targets`).
@@ -280,6 +304,9 @@ def correspondence_loss(logits: torch.Tensor, uv: torch.Tensor, panel: torch.Ten
     logits = logits.float()
     ce = F.cross_entropy(logits[:, :p + 1], panel)
     g = panel > 0
+    # the panel alone, on garment pixels (the full cross-entropy is mostly the easy background)
+    ce_panel = (F.cross_entropy(logits[:, 1:p + 1], (panel - 1).clamp(min=0), reduction="none") * g).sum() \
+        / g.sum().clamp(min=1)
     n, _, s1, s2 = logits.shape
     st = torch.sigmoid(logits[:, p + 1:3 * p + 1]).view(n, p, 2, s1, s2)
     tp = (panel - 1).clamp(min=0)
@@ -296,7 +323,7 @@ def correspondence_loss(logits: torch.Tensor, uv: torch.Tensor, panel: torch.Ten
         where = g | (d["panel"] >= 0)
     l_conf = (F.binary_cross_entropy_with_logits(logits[:, 3 * p + 4], right.float(), reduction="none")
               * where).sum() / where.sum().clamp(min=1)
-    loss = ce + 0.1 * l_uv + 2.0 * l_sh + 0.2 * l_conf
+    loss = ce + ce_panel + 0.1 * l_uv + 2.0 * l_sh + 0.2 * l_conf
     with torch.no_grad():
         pg = d["panel"] >= 0
         iou = float((pg & g).sum() / (pg | g).sum().clamp(min=1))

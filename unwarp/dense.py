@@ -128,6 +128,7 @@ class DensePredictor:
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
         self.completion = completion
+        self.margin = float(ck.get("margin", CROP_MARGIN))  # framing: the crop's side / the garment box' side
         self.name = name or ("dense" if completion == "net" else "dense-fill")
 
     # ------------------------------------------------------------------ reading
@@ -173,7 +174,7 @@ class DensePredictor:
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
         if m is not None:
             mt = torch.from_numpy(m)[None].to(self.device)
-            corr = self._read(img, garment_box(mt))
+            corr = self._read(img, garment_box(mt, self.margin))
             mask_from = "mask"
         else:
             mt = None
