@@ -65,16 +65,20 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     u = sub.add_parser("unwarp", help="one image of a person wearing the garment -> the garment's atlas texture")
     u.add_argument("image")
     u.add_argument("--garment", default="tshirt")
-    u.add_argument("--mask", default=None, help="garment mask image (default: the image's alpha)")
+    u.add_argument("--mask", default=None,
+                   help="garment mask image (default: the image's alpha; dense: else read from the image)")
     u.add_argument("--pose", default=None, help="the image's pose: a name or pose JSON (hybrid, projection)")
     u.add_argument("--camera", default=None,
                    help="camera JSON (hybrid, projection; default: the framing garmentsim.render.photo uses)")
     u.add_argument("--method", default=None,
-                   help="hybrid | unwarper | unet | projection | mean (default: the garment's best shipped method)")
+                   help="dense | dense-fill | hybrid | unwarper | unet | projection | mean (default: the garment's "
+                        "best shipped method)")
     u.add_argument("--pattern", default=None, metavar="DIR",
                    help="also write the sewing pattern filled with the atlas (panel PNGs, sheet PNG + SVG, JSON)")
     u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
     u.add_argument("--weights", default=None, help="a checkpoint instead of the shipped weights")
+    u.add_argument("--read", default=None, metavar="DIR",
+                   help="dense: also write what was read (uv.png, coverage.png, confidence.png, splat.png, framed.png)")
     u.add_argument("--device", default="cpu")
     u.add_argument("--out", required=True)
     u.add_argument("--force", action="store_true")
@@ -101,7 +105,9 @@ def _gapbank(a) -> None:
 
 def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):
     from .baselines import MeanTexture, ProjectionBaseline
+    from .dense import DensePredictor
     from .predict import LearnedPredictor, shipped_weights
+    from .train import load_checkpoint
 
     out = []
     for item in [s.strip() for s in spec.split(",") if s.strip()]:
@@ -110,7 +116,13 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             path, _, opt = path.partition(":")  # NAME=FILE.pt:cm -> colour-matched
             if opt not in ("", "cm"):
                 raise UnwarpError(f"method '{item}': the only option after ':' is 'cm' (colour match)")
-            p = LearnedPredictor(path, device=device, name=name, color_match=opt == "cm")
+            if load_checkpoint(path).get("kind") == "DenseUnwarper":
+                if opt:
+                    raise UnwarpError(f"method '{item}': a dense file takes no ':cm'")
+                comp = "fill" if name.endswith("-fill") else "net"
+                p = DensePredictor(path, device=device, name=name, completion=comp)
+            else:
+                p = LearnedPredictor(path, device=device, name=name, color_match=opt == "cm")
             if p.garment != garment:
                 raise UnwarpError(f"file {path}: weights of garment '{p.garment}', evaluating '{garment}'")
             out.append(p)
@@ -120,12 +132,16 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             out.append(ProjectionBaseline(garment, res, cache_dir=cache_dir))
         elif name == "oracle":
             out.append("oracle")
+        elif name in ("dense", "dense-fill"):
+            out.append(DensePredictor(shipped_weights(garment, "dense"), device=device, name=name,
+                                      completion="net" if name == "dense" else "fill"))
         elif name in ("unwarper", "unet", "hybrid"):
             out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name,
                                         unwarper_only=name == "unwarper"))
         else:
-            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, unwarper, unet, hybrid, "
-                              "NAME=FILE.pt)")
+            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, dense-fill, unwarper, "
+                              "unet, hybrid, NAME=FILE.pt; a NAME ending in -fill takes a dense file without its "
+                              "completion network)")
     import patterns
 
     installed = patterns.load(garment).content_hash()
@@ -201,6 +217,25 @@ def _read_image(path, what: str) -> np.ndarray:
     return np.asarray(im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB"))
 
 
+def _write_reading(rd, folder: Path, force: bool) -> None:
+    """The intermediates of a dense prediction as PNGs in ``folder``."""
+    from PIL import Image
+
+    from patterns.io_utils import atomic_write, check_output
+
+    folder.mkdir(parents=True, exist_ok=True)
+    c = rd.correspondence
+    u8 = lambda x: (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)  # noqa: E731
+    w = rd.weight / max(float(rd.weight.max()), 1e-6)
+    pics = {"uv": rd.uv_picture(), "coverage": u8(c.coverage[0].cpu().numpy()),
+            "confidence": u8(c.confidence[0].cpu().numpy() * (c.panel[0] >= 0).cpu().numpy()), "splat": rd.splat,
+            "splat_weight": u8(np.sqrt(w)), "framed": rd.framed}
+    for name, im in pics.items():
+        p = check_output(folder / f"{name}.png", force)
+        atomic_write(p, lambda tmp, im=im: Image.fromarray(im).save(tmp, format="PNG"))
+    print(f"{folder}: what was read ({', '.join(f'{k}.png' for k in pics)}; framed by the {rd.mask_from})")
+
+
 def _unwarp(a) -> None:
     from PIL import Image
 
@@ -226,7 +261,15 @@ def _unwarp(a) -> None:
         except (OSError, ValueError, KeyError) as e:
             raise UnwarpError(f"file {a.camera}: not a camera JSON ({e})") from None
     pred = load(a.garment, a.method, device=a.device, weights=a.weights)
-    atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
+    if a.read and not hasattr(pred, "read"):
+        raise UnwarpError(f"--read: method '{pred.name}' reads no correspondences (use --method dense)")
+    if hasattr(pred, "read"):
+        rd = pred.read(img, mask=mask, pose=pose, camera=cam)
+        atlas = rd.atlas
+        if a.read:
+            _write_reading(rd, Path(a.read), a.force)
+    else:
+        atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
     atomic_write(out, lambda tmp: Image.fromarray(atlas).save(tmp))
     print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({pred.name})")
     if a.pattern:

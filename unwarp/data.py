@@ -452,19 +452,21 @@ class PairSynthesizer:
             img = augment(img, gen, self.augment)
         return PairBatch(img.float(), mask.float(), tex.float(), self.atlas_mask, view_idx, box, proj, vis)
 
-    def dense_batch(self, n: int, step: int, lut: torch.Tensor, *, seed: int = 0,
-                    texture_split: str = "train") -> PairBatch:
+    def dense_batch(self, n: int, step: int, lut: torch.Tensor, *, seed: int = 0, texture_split: str = "train",
+                    reframe: bool = True) -> PairBatch:
         """The ``step``-th batch of a seeded stream of pairs with correspondence targets, for the ``dense`` method.
 
         Augmented more widely than :meth:`batch`: one pair in sixteen with no garment (its place painted as skin,
         every pixel a background target: a body alone must read as no garment), a quarter of the skins any colour,
-        a third of the backgrounds another fabric, the lighting rescaled (a global gain, a tint and a smooth gain field on the garment's and
-        the body's shading, carried into the shading target), the camera distance and framing varied (the crop box
-        scaled by 0.9-2.2 and shifted), then the camera corruption of :func:`augment` on the whole view.
+        a third of the backgrounds another fabric, the lighting rescaled (a global gain, a tint and a smooth gain
+        field on the garment's and the body's shading, carried into the shading target), the camera distance and
+        framing varied (the crop box scaled by 0.9-2.2 and shifted), then the camera corruption of :func:`augment`
+        on the whole view.
 
         Args:
             n: Pairs. step: Stream position. lut: (L, L) long panel look-up of the atlas
                 (:meth:`unwarp.correspondence.PanelLayout.tensors`). seed: Stream seed.
+            reframe: Vary the camera distance and framing (False: the plain garment box, as at test time).
         """
         idx, tseeds, s = self._draw(n, step, seed, texture_split)
         gen = torch.Generator(device=self.device).manual_seed(s)
@@ -479,8 +481,9 @@ class PairSynthesizer:
         other = tex[torch.randperm(n, generator=gen, device=dev)]
         other = F.interpolate(other, size=(h, w), mode="bilinear", align_corners=False).flip(-1)
         bg = torch.where(r(n, 1, 1, 1) < 1 / 3, other, bg)
-        light = torch.exp(0.35 * (2 * r(n, 1, 1, 1) - 1)) * (1 + 0.08 * (2 * r(n, 3, 1, 1) - 1))
-        light = light * (1 + 0.25 * _smooth_noise(n, 1, h, 4, gen, dev))
+        a = self.augment  # the lighting's variation scales with the augmentation strength (0: as rendered)
+        light = torch.exp(a * 0.35 * (2 * r(n, 1, 1, 1) - 1)) * (1 + a * 0.08 * (2 * r(n, 3, 1, 1) - 1))
+        light = light * (1 + a * 0.25 * _smooth_noise(n, 1, h, 4, gen, dev))
         uv = self.views.uv[view_idx].float()
         cov = self.views.coverage[view_idx].float() / 255
         sh = self.views.shading[view_idx].float().permute(0, 3, 1, 2) * light
@@ -499,7 +502,8 @@ class PairSynthesizer:
         zoom = torch.where(r(n) < 0.5, torch.exp(np.log(0.9) + (np.log(2.2) - np.log(0.9)) * r(n)),
                            0.95 + 0.15 * r(n))
         shift = (2 * r(n, 2) - 1) * 0.08 * box[:, 2:3]
-        box = torch.cat([box[:, :2] + shift, box[:, 2:3] * zoom[:, None]], 1)
+        if reframe:
+            box = torch.cat([box[:, :2] + shift, box[:, 2:3] * zoom[:, None]], 1)
         framed, mask = crop_to_garment(img, cov, self.image_res, box=box)
         grid = crop_grid(box, (h, w), self.image_res)
         t_uv, t_panel, t_sh = frame_targets(uv, cov, sh.permute(0, 2, 3, 1), grid, lut)

@@ -114,7 +114,7 @@ class DensePredictor:
         self.kind = "DenseUnwarper"
         self.device = torch.device(device)
         self.layout = panel_layout(self.garment)
-        self.lo, self.hi, _ = self.layout.tensors(self.device)
+        self.lo, self.hi, self.lut = self.layout.tensors(self.device)
         self.corr = CorrespondenceNet(CorrespondenceConfig.from_dict(ck["corr_config"]))
         self.comp = CompletionNet(CompletionConfig.from_dict(ck["completion_config"]), self.layout)
         state = ck["model"]
@@ -183,7 +183,7 @@ class DensePredictor:
         if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads "
                               f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
-        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt)
+        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut)
         if self.completion == "net":
             atlas = self.comp(colour, weight)
         else:

@@ -11,11 +11,12 @@ import numpy as np
 import torch
 
 from .baselines import check_image, to_uint8
+from .dense import DensePredictor
 from .errors import UnwarpError
 from .textures import ATLAS_BACKGROUND
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-METHODS = ("unwarper", "unet", "hybrid", "projection", "mean")
+METHODS = ("dense", "dense-fill", "unwarper", "unet", "hybrid", "projection", "mean")
 
 
 class LearnedPredictor:
@@ -164,18 +165,33 @@ def shipped_weights(garment: str, method: str = "unwarper") -> Path:
     return p
 
 
+def load_weights(path, *, device: str = "cpu", name: str | None = None):
+    """A predictor from any checkpoint or exported file: a ``dense`` file gives a :class:`DensePredictor`, the
+    others a :class:`LearnedPredictor`."""
+    from .train import load_checkpoint
+
+    if load_checkpoint(path).get("kind") == "DenseUnwarper":
+        return DensePredictor(path, device=device, name=name)
+    return LearnedPredictor(path, device=device, name=name)
+
+
 def load(garment: str = "tshirt", method: str | None = None, *, device: str = "cpu", weights=None):
     """A predictor: ``unwarp.load("tshirt").predict(image, mask=mask)`` -> (R, R, 3) uint8 atlas.
 
     Args:
         garment: ``"tshirt"`` or ``"pants"``.
-        method: ``unwarper`` (the Texture Unwarper), ``unet`` (direct U-Net), ``projection`` or ``mean``.
+        method: ``dense`` (read the pattern position of every pixel, copy, complete: :mod:`unwarp.dense`),
+            ``dense-fill`` (the same without the completion network), ``unwarper`` (the Texture Unwarper), ``unet``
+            (direct U-Net), ``hybrid``, ``projection`` or ``mean``.
         weights: A checkpoint to use instead of the shipped weights.
         method: None: the garment's best shipped method (:func:`default_method`).
     """
     method = method or default_method(garment)
     if method not in METHODS:
         raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
+    if method in ("dense", "dense-fill"):
+        return DensePredictor(weights or shipped_weights(garment, "dense"), device=device, name=method,
+                              completion="net" if method == "dense" else "fill")
     if method == "projection":
         from .baselines import ProjectionBaseline
 

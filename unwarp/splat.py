@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .correspondence import Correspondence2D, decode
+from .correspondence import Correspondence2D, decode, panel_of_uv
 
 
 def pixel_correspondences(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, *, region=None) -> dict:
@@ -57,8 +57,8 @@ def pixel_correspondences(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Te
 
 
 def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, res: int, *,
-          mask: torch.Tensor | None = None, min_shading: float = 0.05, power: float = 2.0,
-          fill_holes: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+          mask: torch.Tensor | None = None, lut: torch.Tensor | None = None, min_shading: float = 0.05,
+          power: float = 2.0, fill_holes: bool = True, nearest: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Image colours, de-shaded, accumulated into the atlas at the read UVs.
 
     Args:
@@ -66,6 +66,8 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
         corr: The correspondences read from the framed images. lo, hi: (P, 2) panel boxes.
         res: Atlas resolution R.
         mask: Optional (N, H, W) garment mask given by the user: pixels outside it are not copied.
+        lut: Optional (L, L) panel look-up (:meth:`PanelLayout.tensors`): a pixel whose read UV falls off its
+            read panel's fabric is not copied.
         min_shading: Shading floor of the de-shading. power: Weight = confidence ** power (read-wrong pixels count
             far less). fill_holes: Texels between splatted texels (one-texel holes of a sparse splat) are filled
             from their 3 x 3 neighbours, at a third of their weight.
@@ -81,6 +83,8 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
     ok = d["panel"] >= 0
     if mask is not None:
         ok = ok & (mask[:, y0:y1, x0:x1] > 0.5)
+    if lut is not None:
+        ok = ok & (panel_of_uv(d["uv"], lut) == d["panel"])
     col = (img / d["shading"].movedim(-1, 1).clamp(min=min_shading)).clamp(0, 1)
     wt = d["confidence"].clamp(1e-4, 1) ** power * ok
     uv = d["uv"]
@@ -90,10 +94,13 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
     sums = torch.zeros(n * res * res, 4, device=img.device)
     base = torch.arange(n, device=img.device)[:, None, None] * res * res
     vals = torch.cat([col.movedim(1, -1), torch.ones_like(wt)[..., None]], -1)  # (N, h, w, 4)
-    for dc in (0, 1):
-        for dr in (0, 1):
+    taps = ((0, 0),) if nearest else ((0, 0), (0, 1), (1, 0), (1, 1))
+    if nearest:
+        c0, r0 = (fx + 0.5).floor(), (fy + 0.5).floor()
+    for dc, dr in taps:
+        if True:
             cc, rr = c0 + dc, r0 + dr
-            bw = (1 - (fx - cc).abs()) * (1 - (fy - rr).abs()) * wt
+            bw = wt if nearest else (1 - (fx - cc).abs()) * (1 - (fy - rr).abs()) * wt
             inside = ok & (cc >= 0) & (cc < res) & (rr >= 0) & (rr < res) & (bw > 0)
             idx = (base + rr.clamp(0, res - 1).long() * res + cc.clamp(0, res - 1).long())[inside]
             sums.index_add_(0, idx, vals[inside] * bw[inside][:, None])

@@ -166,7 +166,7 @@ class DenseTrainer:
             return correspondence_loss(logits, b.uv, b.panel, b.shading, self.lo, self.hi, self.layout.side)
         with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
             c2d = read_framed(corr, b.image, b.box, b.full_image.shape[-2:], self.lo, self.hi)
-        colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res)
+        colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res, lut=self.lut)
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
             pred = model(colour, weight)
         loss, logs = texture_loss(pred.float(), b.texture, b.atlas_mask, chroma_weight=self.cfg.chroma_weight)

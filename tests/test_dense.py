@@ -1,0 +1,190 @@
+"""The ``dense`` method: correspondence targets, the splat, training and resuming, the predictor and its errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from unwarp.correspondence import Correspondence2D, decode, layout_of_atlas, logits_of_truth, panel_of_uv
+from unwarp.errors import UnwarpError
+from unwarp.metrics import image_metrics
+from unwarp.splat import push_pull_fill, splat
+
+
+@pytest.fixture(scope="module")
+def views256(tmp_path_factory):
+    """Two T-shirt views at 256^2 (a 5 cm mesh): a garment pixel covers less than one texel of a 64^2 atlas."""
+    from garmentsim.render.dataset import generate
+    from tests.conftest import coarse_gates
+
+    out = tmp_path_factory.mktemp("ds256") / "tshirt"
+    generate("tshirt", out, poses=2, views=1, res=256, resolution=0.05, supersample=1, ao_rays=0,
+             gates=coarse_gates())
+    return out
+
+
+def _synth(folder, atlas_res=48, image_res=128, pool=0):
+    import patterns
+
+    from unwarp.data import PairSynthesizer, ViewBank
+    from unwarp.textures import TextureSampler
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    views = ViewBank.from_datasets(folder, ("train", "val"))
+    # fabrics whose detail a 64^2 atlas resolves (its finest stripes are at the atlas' Nyquist limit)
+    tex = TextureSampler(atlas, atlas_res, families=("dots", "plaid", "camo"))
+    return PairSynthesizer(views, tex, image_res=image_res, augment=0.0, pool=pool), layout_of_atlas(atlas)
+
+
+def test_framed_targets_name_the_panel_their_uv_lies_on(views256):
+    synth, layout = _synth(views256)
+    lo, hi, lut = layout.tensors("cpu")
+    b = synth.dense_batch(4, 0, lut, seed=3)
+    g = b.panel > 0
+    assert g.any() and (~g).any()
+    # nearest at seams: every garment pixel's UV lies on the panel it is labelled with, none straddles a seam
+    assert bool((panel_of_uv(b.uv, lut)[g] == b.panel[g] - 1).all())
+    assert bool((b.uv[~g] == -1).all())
+
+
+def test_splat_through_true_uv_recovers_the_seen_texels_and_a_shift_does_not(views256):
+    synth, layout = _synth(views256, image_res=256)
+    lo, hi, lut = layout.tensors("cpu")
+    b = synth.dense_batch(4, 0, lut, seed=3, reframe=False)
+    keep = (b.panel > 0).flatten(1).any(1)  # drop a pair drawn without a garment
+    scores = []
+    for shift in (0.0, 3 / 48):
+        uv = b.uv.clone()
+        uv[..., 0] = torch.where(b.panel > 0, uv[..., 0] + shift, uv[..., 0])
+        lg = logits_of_truth(uv, b.panel, b.shading, lo, hi)
+        d = decode(lg, lo, hi)
+        c = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], b.box,
+                             tuple(b.full_image.shape[-2:]), lg)
+        colour, weight = splat(b.full_image, c, lo, hi, 48, lut=lut)
+        seen = (weight[:, 0] > 0.3) & (b.atlas_mask[:, 0] > 0)
+        # unseen texels filled (so the SSIM window at the edge of what was seen compares fabric with fabric)
+        filled = push_pull_fill(colour, weight, b.atlas_mask[0, 0] > 0)
+        m = image_metrics(filled, b.texture, {"seen": seen})
+        scores.append(float(m["ssim_seen"][keep].mean()))
+        if shift == 0:
+            assert float(seen[keep].float().mean() / b.atlas_mask.mean()) > 0.15  # a view shows a good part
+            off = b.atlas_mask[0, 0] == 0
+            assert bool(((filled - 0.5).abs() < 1e-6)[:, :, off].all())
+    assert scores[0] >= 0.9, scores
+    assert scores[1] < scores[0] - 0.15, scores
+
+
+def test_dense_training_resumes_to_the_same_weights_and_exports(views256, tmp_path):
+    from unwarp.train_dense import DenseTrainer, config_by_name, export_dense
+
+    def run(out, stop_after=None):
+        cfg = config_by_name("smoke")
+        tr = DenseTrainer(cfg, "tshirt", views256, out, progress=False)
+        if stop_after is not None:
+            tr.cfg.steps = dict(tr.cfg.steps)
+            tr.run_stage("corr", max_seconds=-1.0)  # stops (checkpointed) after one step, as a kill would
+        tr.run()
+        return tr
+
+    a = run(tmp_path / "a")
+    b = run(tmp_path / "b", stop_after=1)
+    for s in ("corr", "completion"):
+        ca = torch.load(a.ckpt_path(s), weights_only=False)
+        cb = torch.load(b.ckpt_path(s), weights_only=False)
+        assert ca["step"] == cb["step"] == ca["total_steps"]
+        assert ca["kind"] in ("DenseCorrespondence", "DenseCompletion") and ca["pattern_hash"]
+        for k in ca["model"]:
+            assert torch.equal(ca["model"][k], cb["model"][k]), (s, k)
+    f = export_dense(tmp_path / "a", tmp_path / "d.pt")
+    ck = torch.load(f, weights_only=False)
+    assert ck["kind"] == "DenseUnwarper" and all(v.dtype != torch.float32 for v in ck["model"].values())
+    with pytest.raises(UnwarpError, match="exists"):
+        export_dense(tmp_path / "a", tmp_path / "d.pt")
+
+
+def _test_image(views256, texture_family="plaid", res=128):
+    """A composited 256^2 test image of view 0 with a texture of the family, its mask and true texture."""
+    import patterns
+
+    from unwarp.data import ViewBank, composite, random_backgrounds
+    from unwarp.textures import TextureSampler, texture_seed
+
+    atlas = patterns.Atlas(patterns.load("tshirt"))
+    views = ViewBank.from_datasets(views256, ("train", "val"))
+    tex = TextureSampler(atlas, res, families=(texture_family,)).sample([texture_seed("test", 7)])
+    gen = torch.Generator().manual_seed(5)
+    bg = random_backgrounds(1, views.res, views.res, gen, "cpu")
+    img, cov = composite(views, torch.tensor([0]), tex, torch.tensor([[0.8, 0.6, 0.45]]), bg)
+    u8 = (img[0].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+    return u8, (cov[0] >= 0.5).numpy(), tex, views, atlas
+
+
+def _shipped(method):
+    from unwarp.predict import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / f"tshirt_{method}.pt").is_file():
+        pytest.skip(f"no shipped tshirt_{method}.pt")
+    import unwarp
+
+    return unwarp.load("tshirt", method)
+
+
+def test_shipped_dense_reads_what_the_unet_paints_over(views256):
+    from unwarp import geometry as G
+
+    dense, unet = _shipped("dense"), _shipped("unet")
+    img, mask, tex, views, atlas = _test_image(views256, "plaid")
+    # the texels the view sees: where its true UV lands
+    uv = views.uv[0].float()
+    ok = (views.coverage[0] >= 250) & (uv[..., 0] >= 0)
+    r, c = ((1 - uv[..., 1][ok]) * 128).long().clamp(0, 127), (uv[..., 0][ok] * 128).long().clamp(0, 127)
+    seen = torch.zeros(128, 128, dtype=torch.bool)
+    seen[r, c] = True
+    seen &= torch.from_numpy(atlas.mask(128))
+    assert G is not None and seen.sum() > 500
+    scores = {}
+    for name, p in (("dense", dense), ("unet", unet)):
+        a = p.predict(img, mask=mask)
+        t = torch.from_numpy(np.asarray(a)).permute(2, 0, 1)[None].float() / 255
+        if t.shape[-1] != 128:
+            t = torch.nn.functional.interpolate(t, size=(128, 128), mode="bilinear", antialias=True)
+        scores[name] = float(image_metrics(t, tex, {"v": seen[None]})["ssim_v"][0])
+    assert scores["dense"] >= scores["unet"] + 0.1, scores
+
+
+def test_dense_predicts_without_mask_or_pose_and_refuses_an_image_without_garment(views256):
+    dense = _shipped("dense")
+    img, mask, *_ = _test_image(views256, "stripes")
+    a = dense.predict(img)
+    assert a.shape == (dense.atlas_res, dense.atlas_res, 3) and a.dtype == np.uint8
+    rd = dense.read(img)
+    assert rd.mask_from == "coverage" and rd.weight.max() > 0 and rd.uv_picture().shape[-1] == 3
+    # the read coverage agrees with the true garment mask
+    from unwarp.splat import pixel_correspondences
+
+    lo, hi, _ = dense.layout.tensors("cpu")
+    d = pixel_correspondences(rd.correspondence, lo, hi, region=(0, 0, 256, 256))
+    read = (d["panel"][0] >= 0).numpy()
+    assert (read & mask).sum() / (read | mask).sum() > 0.8
+    with pytest.raises(UnwarpError, match="no garment"):
+        dense.predict(np.full((256, 256, 3), 128, np.uint8))
+    skin = img.copy()
+    skin[mask] = (np.array([200, 150, 115]) * (img[mask].mean(1, keepdims=True) / 255 + 0.3)).clip(0, 255)
+    with pytest.raises(UnwarpError, match="no garment"):
+        dense.predict(skin)
+
+
+def test_cli_unwarp_says_one_line_and_exits_2_on_an_image_without_garment(tmp_path):
+    _shipped("dense")
+    from PIL import Image
+
+    p = tmp_path / "blank.png"
+    Image.fromarray(np.full((200, 160, 3), 90, np.uint8)).save(p)
+    r = subprocess.run([sys.executable, "-m", "unwarp.cli", "unwarp", str(p), "--garment", "tshirt", "--method",
+                        "dense", "--out", str(tmp_path / "a.png")], capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and "no garment" in lines[0], r.stderr
+    assert not (tmp_path / "a.png").exists()
