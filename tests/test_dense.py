@@ -25,9 +25,8 @@ def views256(tmp_path_factory):
     return out
 
 
-def _synth(folder, atlas_res=48, image_res=128, pool=0):
+def _synth(folder, atlas_res=64, image_res=128, pool=0):
     import patterns
-
     from unwarp.data import PairSynthesizer, ViewBank
     from unwarp.textures import TextureSampler
 
@@ -52,18 +51,19 @@ def test_framed_targets_name_the_panel_their_uv_lies_on(views256):
 def test_splat_through_true_uv_recovers_the_seen_texels_and_a_shift_does_not(views256):
     synth, layout = _synth(views256, image_res=256)
     lo, hi, lut = layout.tensors("cpu")
-    b = synth.dense_batch(4, 0, lut, seed=3, reframe=False)
+    b = synth.dense_batch(8, 0, lut, seed=3, reframe=False)
     keep = (b.panel > 0).flatten(1).any(1)  # drop a pair drawn without a garment
     scores = []
-    for shift in (0.0, 3 / 48):
+    for shift in (0.0, 3 / 64):
         uv = b.uv.clone()
         uv[..., 0] = torch.where(b.panel > 0, uv[..., 0] + shift, uv[..., 0])
         lg = logits_of_truth(uv, b.panel, b.shading, lo, hi)
         d = decode(lg, lo, hi)
         c = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], b.box,
                              tuple(b.full_image.shape[-2:]), lg)
-        colour, weight = splat(b.full_image, c, lo, hi, 48, lut=lut)
-        seen = (weight[:, 0] > 0.3) & (b.atlas_mask[:, 0] > 0)
+        interior = synth.views.coverage[b.view_idx] >= 250  # pixels not mixed with the background at the silhouette
+        colour, weight = splat(b.full_image, c, lo, hi, 64, lut=lut, mask=interior)
+        seen = (weight[:, 0] > 1.0) & (b.atlas_mask[:, 0] > 0)  # texels the image shows (a pixel or more)
         # unseen texels filled (so the SSIM window at the edge of what was seen compares fabric with fabric)
         filled = push_pull_fill(colour, weight, b.atlas_mask[0, 0] > 0)
         m = image_metrics(filled, b.texture, {"seen": seen})
@@ -100,14 +100,15 @@ def test_dense_training_resumes_to_the_same_weights_and_exports(views256, tmp_pa
     f = export_dense(tmp_path / "a", tmp_path / "d.pt")
     ck = torch.load(f, weights_only=False)
     assert ck["kind"] == "DenseUnwarper" and all(v.dtype != torch.float32 for v in ck["model"].values())
-    with pytest.raises(UnwarpError, match="exists"):
+    from patterns.errors import DeepironError
+
+    with pytest.raises(DeepironError, match="exists"):
         export_dense(tmp_path / "a", tmp_path / "d.pt")
 
 
 def _test_image(views256, texture_family="plaid", res=128):
     """A composited 256^2 test image of view 0 with a texture of the family, its mask and true texture."""
     import patterns
-
     from unwarp.data import ViewBank, composite, random_backgrounds
     from unwarp.textures import TextureSampler, texture_seed
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UnwarpError
+from .eval import ALL_ROWS, ROWS
 
 
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
@@ -50,6 +51,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--textures-per-pose", type=int, default=21)
     e.add_argument("--textures", default=None, help="photo folder: adds the photo-print row (its test photos)")
     e.add_argument("--res", type=int, default=256, help="atlas resolution of the scores")
+    e.add_argument("--rows", default=",".join(ROWS),
+                   help=f"comma list of {', '.join(ALL_ROWS)} (photo needs --textures)")
     e.add_argument("--out", required=True)
     e.add_argument("--figure-n", type=int, default=6)
     e.add_argument("--device", default="cpu")
@@ -167,7 +170,8 @@ def _eval(a) -> None:
         raise UnwarpError(f"folder {a.testset}: no test set; make one with `deepiron testset build --garment "
                           f"{a.garment} --out {a.testset}`")
     photos = PhotoBank(a.textures) if a.textures else None
-    ev = Evaluator(a.testset, res=a.res, textures_per_pose=a.textures_per_pose, photos=photos)
+    ev = Evaluator(a.testset, res=a.res, textures_per_pose=a.textures_per_pose, photos=photos,
+                   rows=tuple(r.strip() for r in a.rows.split(",") if r.strip()))
     if ev.garment != a.garment:
         raise UnwarpError(f"test set {a.testset} is for garment '{ev.garment}', not '{a.garment}'")
     methods = make_methods(a.method, a.garment, a.res, Path(a.testset) / "method_cache", a.device)

@@ -119,19 +119,27 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         true, res["texture"] = demo_texture(garment, 256, texture)
         step(f"{garment}: render the input ({res['texture']})")
         img, msk = garmentsim.render.photo(drape, texture=true, res=IMAGE_RES, device=_warp_device(device))
+        true_uv = _true_correspondence(drape, garment, device)
         known_pose = p
     else:
         img, msk, true, known_pose = image, mask, None, (as_pose(pose) if pose is not None else None)
+        true_uv = None
         res["pose"], res["texture"] = (str(pose) if pose is not None else "unknown"), "the user's image"
     files = res["files"]
     files["input"] = save_image(img, out / f"{garment}_input.png", force=force)
-    preds = {}
+    preds, read_uv = {}, {}
     for method in shipped_methods(garment):
         step(f"{garment}: unwarp ({method})")
         if method == "hybrid" and known_pose is None:  # the hybrid needs the pose
             continue
         pr = load(garment, method, device=device)
-        preds[method] = pr.predict(img, mask=msk, pose=known_pose)
+        if hasattr(pr, "read"):  # the dense method: keep what it read, as a picture of the whole input
+            rd = pr.read(img, mask=msk, pose=known_pose)
+            preds[method] = rd.atlas
+            read_uv[method] = _read_correspondence(pr, rd, img.shape[:2])
+            files[f"read_{method}"] = save_image(read_uv[method], out / f"{garment}_read_{method}.png", force=force)
+        else:
+            preds[method] = pr.predict(img, mask=msk, pose=known_pose)
         files[f"atlas_{method}"] = save_image(preds[method], out / f"{garment}_atlas_{method}.png", force=force)
         if true is not None:
             res["ssim"][method] = round(atlas_ssim(preds[method], true, garment), 3)
@@ -174,6 +182,9 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
                                                            texture=preds[best], force=force)[0]
     tiles = [_tile(img, f"input ({res['texture']})")]
     tiles += [_tile(a, f"{m}" + (f"  SSIM {res['ssim'][m]:.3f}" if m in res["ssim"] else "")) for m, a in preds.items()]
+    tiles += [_tile(u, f"read correspondence ({m})") for m, u in read_uv.items()]
+    if true_uv is not None:
+        tiles.append(_tile(true_uv, "true correspondence"))
     if true is not None:
         tiles.append(_tile(true, "true atlas"))
     from PIL import Image
@@ -188,6 +199,33 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         {k: (v if k != "files" else {a: Path(b).name for a, b in v.items()}) for k, v in res.items() if k != "rows"},
         indent=1)))
     return res
+
+
+def _true_correspondence(drape, garment: str, device: str) -> np.ndarray:
+    """(H, W, 3) uint8 picture of the demo input's true correspondence (u, v, panel as colour), rendered with the
+    camera ``garmentsim.render.photo`` frames it with."""
+    import torch
+
+    from garmentsim.render import Scene, render_correspondence
+    from garmentsim.render.photo import default_camera
+
+    from .correspondence import panel_layout, panel_of_uv, uv_picture
+
+    cam = default_camera(garment, drape.body_vertices, res=IMAGE_RES)
+    corr = render_correspondence(Scene.from_drapes([drape], _warp_device(device)), cam)
+    uv = torch.from_numpy(np.asarray(corr.uv, np.float32))
+    _, _, lut = panel_layout(garment).tensors("cpu")
+    panel = torch.where(torch.from_numpy(np.asarray(corr.coverage) >= 0.5), panel_of_uv(uv, lut), -1)
+    return uv_picture(uv[None], panel[None])[0]
+
+
+def _read_correspondence(predictor, reading, size) -> np.ndarray:
+    """(H, W, 3) uint8 picture of what a dense predictor read, over the whole input image."""
+    from .correspondence import uv_picture
+    from .splat import pixel_correspondences
+
+    d = pixel_correspondences(reading.correspondence, predictor.lo, predictor.hi, region=(0, 0, size[1], size[0]))
+    return uv_picture(d["uv"], d["panel"])[0]
 
 
 def _warp_device(device: str) -> str:

@@ -4,7 +4,9 @@ Rows (each on the same test poses, ``textures_per_pose`` textures per pose, fixe
 
 * ``procedural``: the training families, test seeds (never a training seed);
 * ``held-out family``: :data:`unwarp.textures.HELD_OUT_FAMILY`, never trained on;
-* ``photo``: prints of test photos of a photo folder (never a training photo), when one is given.
+* ``photo``: prints of test photos of a photo folder (never a training photo), when one is given;
+* ``rendered`` (asked for by name): the procedural row's inputs drawn by ``garmentsim.render.render_textured``
+  instead of the pair compositor (another rendering than training's).
 
 Metrics over the atlas mask: SSIM, PSNR, L1 for all / visible / occluded texels (visibility from the reference
 view), and the **novel-pose re-render**: the predicted atlas and the true one on the reference garments of two other
@@ -29,6 +31,11 @@ from .metrics import image_metrics
 from .protocol import TestInput, TestSet
 
 ROWS = ("procedural", "held-out family", "photo")
+# the robustness row: the procedural row's test poses and textures, drawn by the package's own textured renderer
+# (garmentsim.render.render_textured: the body drawn and lit in one colour, a white background, no camera
+# corruption) instead of the pair compositor
+ROBUST_ROW = "rendered"
+ALL_ROWS = ROWS + (ROBUST_ROW,)
 
 
 @dataclass
@@ -64,16 +71,21 @@ class Evaluator:
         self.atlas = patterns.Atlas(patterns.load(self.garment))
         self.atlas_mask = self.atlas.mask(res)
         self.k = textures_per_pose
+        bad = [r for r in rows if r not in ALL_ROWS]
+        if bad:
+            raise UnwarpError(f"unknown row '{bad[0]}' (rows: {', '.join(ALL_ROWS)})")
         self.rows = [r for r in rows if r != "photo" or photos is not None]
         self.seed = seed
         self.samplers = {"procedural": TextureSampler(self.atlas, res, families=TRAIN_FAMILIES),
                          "held-out family": TextureSampler(self.atlas, res, families=(HELD_OUT_FAMILY,))}
+        self.samplers[ROBUST_ROW] = self.samplers["procedural"]
         if photos is not None:
             self.samplers["photo"] = TextureSampler(self.atlas, res, families=("photo_print", "photo_tile"),
                                                     photos=photos, photo_split="test")
         refs = [self.ts.reference(i) for i in range(len(self.ts))]
         self.bank = ViewBank.from_correspondences([r.corr for r in refs], self.garment,
                                                   [r.pose_id for r in refs])
+        self._corrs = [r.corr for r in refs]
         self.visible = []
         uvg = G.texel_uv_grid(res)
         for r in refs:
@@ -85,6 +97,7 @@ class Evaluator:
     def texture_seed(self, row: str, case: int, j: int) -> int:
         from .textures import texture_seed
 
+        row = "procedural" if row == ROBUST_ROW else row  # the same textures
         return texture_seed("test", (ROWS.index(row) * 10_000 + case) * 100 + j)
 
     def cases(self, row: str, *, limit: int | None = None):
@@ -105,6 +118,12 @@ class Evaluator:
 
     def _images(self, i: int, tex: torch.Tensor, row: str) -> tuple[np.ndarray, np.ndarray]:
         n = tex.shape[0]
+        if row == ROBUST_ROW:
+            from garmentsim.render import render_textured
+
+            c = self._corrs[i]
+            imgs = [render_textured(c, tex[j].permute(1, 2, 0).numpy()) for j in range(n)]
+            return np.stack(imgs), np.stack([np.asarray(c.coverage) >= 0.5] * n)
         gen = torch.Generator().manual_seed(1_000_003 * (ROWS.index(row) + 1) + i)
         from .data import SKIN_TONES
 
