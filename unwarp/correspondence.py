@@ -234,6 +234,8 @@ class _GlobalContext(nn.Module):
     def __init__(self, c: int):
         super().__init__()
         self.mlp = nn.Sequential(nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+        nn.init.zeros_(self.mlp[-1].weight)  # starts as the identity
+        nn.init.zeros_(self.mlp[-1].bias)
 
     def forward(self, x):
         return x + self.mlp(x.mean((2, 3)))[:, :, None, None]

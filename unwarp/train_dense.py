@@ -108,7 +108,7 @@ class DenseTrainer:
     """One garment's ``dense`` training into a run folder (resumable)."""
 
     def __init__(self, cfg: DenseConfig, garment: str, data, out, *, device="cpu", views=None,
-                 dist: DistInfo | None = None, progress: bool = True):
+                 dist: DistInfo | None = None, progress: bool = True, init=None):
         import patterns
 
         from .data import PairSynthesizer, ViewBank
@@ -133,7 +133,8 @@ class DenseTrainer:
         self.ccfg = CorrespondenceConfig(self.layout.n_panels, cfg.image_res, cfg.corr_widths)
         self.kcfg = CompletionConfig(self.layout.n_panels, cfg.atlas_res, cfg.comp_widths,
                                      scale=2 if cfg.atlas_res >= 128 else 1)
-        self._pool_next = 0
+        self.init = None if init is None else Path(init)
+        self.init_info = None
 
     def ckpt_path(self, stage: str) -> Path:
         return self.out / f"{stage}.pt"
@@ -147,6 +148,35 @@ class DenseTrainer:
         if stage == "corr":
             return CorrespondenceNet(self.ccfg)
         return CompletionNet(self.kcfg, self.layout)
+
+    def warm_start(self, model: torch.nn.Module, stage: str) -> None:
+        """Copy the weights of :attr:`init` (an exported dense file, or a stage checkpoint) into a fresh model:
+        every tensor of the same name and shape; a convolution whose input grew (new input channels) gets the old
+        channels and zeros for the new ones. Recorded in the checkpoints (``init``)."""
+        ck = load_checkpoint(self.init)
+        state = ck["model"]
+        if ck["kind"] == "DenseUnwarper":
+            pre = "corr." if stage == "corr" else "completion."
+            state = {k[len(pre):]: v for k, v in state.items() if k.startswith(pre)}
+        elif ck["kind"] != KIND[stage]:
+            return
+        own = model.state_dict()
+        copied = 0
+        for k, v in state.items():
+            if k not in own:
+                continue
+            t = own[k]
+            if t.shape == v.shape:
+                own[k] = v.float().to(t.dtype)
+                copied += 1
+            elif t.dim() == 4 and t.shape[0] == v.shape[0] and t.shape[2:] == v.shape[2:] and t.shape[1] > v.shape[1]:
+                w = torch.zeros_like(t)
+                w[:, :v.shape[1]] = v.float()
+                own[k] = w
+                copied += 1
+        model.load_state_dict(own)
+        self.init_info = dict(file=str(self.init), kind=ck["kind"], steps=ck.get("steps", ck.get("step")),
+                              tensors=copied)
 
     def frozen_corr(self) -> CorrespondenceNet:
         if not self.done("corr"):
@@ -241,6 +271,9 @@ class DenseTrainer:
                 opt.load_state_dict(ck["optimizer"])
                 sched.load_state_dict(ck["scheduler"])
             step, metrics, history = ck["step"], ck["metrics"], ck.get("history", [])
+            self.init_info = ck.get("init")
+        elif self.init is not None:
+            self.warm_start(model, stage)
         for s in range(100, step + 1, 100):  # the pool as it was at ``step``
             self._refresh_pool(s)
         ddp = model
@@ -301,6 +334,7 @@ class DenseTrainer:
                 model_config=cfg.to_dict(), garment=self.garment, pattern_hash=self.pattern_hash,
                 atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res, metrics=metrics, history=history,
                 code_version=code_version(), n_views=self.n_views, device=str(self.device), ranks=self.dist.world,
+                init=self.init_info,
                 model=model.state_dict(), optimizer=opt.state_dict() if step < total else None,
                 scheduler=sched.state_dict() if step < total else None))
         if self.dist.world > 1:
@@ -351,6 +385,7 @@ def export_dense(run_dir, out_path, *, force: bool = False) -> Path:
                    atlas_res=c["atlas_res"], image_res=c["image_res"],
                    metrics={"corr": c["metrics"], "completion": k["metrics"]},
                    steps={"corr": c["step"], "completion": k["step"]}, code_version=k["code_version"],
+                   init={"corr": c.get("init"), "completion": k.get("init")},
                    device=k["device"], n_views=c["n_views"],
                    model={n: v.half() if v.is_floating_point() else v for n, v in model.items()})
     save_checkpoint(out_path, payload)
@@ -392,6 +427,8 @@ def main(argv=None) -> int:
     p.add_argument("--export", default=None, metavar="RUN", help="export a finished run folder (with --to)")
     p.add_argument("--to", default=None, metavar="FILE.pt")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--init", default=None, metavar="FILE.pt",
+                   help="start each new stage from these weights (an exported dense file; same-shaped tensors)")
     a = p.parse_args(argv)
     try:
         if a.export:
@@ -410,7 +447,7 @@ def main(argv=None) -> int:
         for s in stages:
             if s not in STAGES:
                 raise UnwarpError(f"unknown stage '{s}' (stages: {', '.join(STAGES)})")
-        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist)
+        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init)
         minutes = parse_minutes(a.minutes)
         t0 = time.perf_counter()
         for s in stages:
