@@ -24,7 +24,7 @@ from patterns.io_utils import atomic_write_text
 from unwarp.predict import WEIGHTS_DIR
 from unwarp.train import load_checkpoint
 
-MAX_FILE, MAX_TOTAL = 10e6, 40e6
+MAX_FILE, MAX_TOTAL = 10e6, 60e6
 
 
 def main():
@@ -33,6 +33,9 @@ def main():
     ap.add_argument("--results", nargs="*", default=[], help="GARMENT:METHOD=RESULTS.json#ROW_NAME")
     ap.add_argument("--also", nargs="*", default=[], help="GARMENT:METHOD=SHIPPED_METHOD (served by another file)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--default", nargs="*", default=[], metavar="GARMENT:METHOD",
+                    help="put this method first (the default of unwarp.load) whatever its SSIM rank; the reason "
+                         "belongs in --note")
     a = ap.parse_args()
     WEIGHTS_DIR.mkdir(exist_ok=True)
     man = {"note": a.note, "files": {}, "methods": {}, "ranking": {}}
@@ -67,8 +70,12 @@ def main():
     for garment, ms in man["methods"].items():
         man["ranking"][garment] = sorted(ms, key=lambda m: -ms[m].get("eval", {}).get("rows", {})
                                          .get("procedural", {}).get("ssim_all", 0))
+    for item in a.default:
+        garment, method = item.split(":")
+        assert method in man["ranking"][garment], (item, man["ranking"][garment])
+        man["ranking"][garment] = [method] + [m for m in man["ranking"][garment] if m != method]
     total = sum(f.stat().st_size for f in WEIGHTS_DIR.glob("*.pt"))
-    assert total <= MAX_TOTAL, f"{total / 1e6:.1f} MB > 40 MB"
+    assert total <= MAX_TOTAL, f"{total / 1e6:.1f} MB > {MAX_TOTAL / 1e6:.0f} MB"
     atomic_write_text(WEIGHTS_DIR / "manifest.json", json.dumps(man, indent=1))
     print(f"shipped {len(man['files'])} files, {total / 1e6:.1f} MB; ranking {man['ranking']}")
 
