@@ -36,7 +36,7 @@ def rows_for(garment: str, weights: str, testset: str, picks, row: str = "proced
         d = pixel_correspondences(rd.correspondence, lo, hi, region=(0, 0, w, h))
         s = h
 
-        def big(a):
+        def big(a, s=s):
             return np.asarray(Image.fromarray(a).resize((s, s), Image.Resampling.NEAREST))
 
         truth = (np.clip(c.texture, 0, 1) * 255 + 0.5).astype(np.uint8)
