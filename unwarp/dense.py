@@ -8,13 +8,15 @@
 3. splat the image's own pixels, at its full resolution, de-shaded, into the atlas (:mod:`unwarp.splat`);
 4. complete the atlas (:mod:`unwarp.completion`).
 
-:meth:`DensePredictor.read` returns every intermediate (:class:`DenseReading`) for pictures. The known pose and
-camera are accepted and not used: this model reads everything from the image.
+:meth:`DensePredictor.read` returns every intermediate (:class:`DenseReading`) for pictures. A known pose (and
+camera) is used when given: the method's own drape of that pose, seen from that camera, is a soft prior on which
+panel each pixel shows (:class:`PosePrior`); everything else is read from the image.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -66,6 +68,88 @@ def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
     return f, m
 
 
+class PosePrior:
+    """Where the panels lie in the image if the garment hangs as the pipeline drapes it in the known pose: the
+    method's own drape of the pose (the pipeline's defaults, 2 cm), rendered from the known camera, as a per-pixel
+    panel map. Its drape is not the photo's (other folds, a noisy pose and camera), so it is used softly
+    (:meth:`DensePredictor.read`): it settles which panel a pixel shows where the image alone is ambiguous (the
+    front or the back of a leg), not where exactly on it.
+
+    Args:
+        garment: Garment name. cache_dir: Where panel maps are kept between runs (keyed by garment, pose, camera).
+        device: Warp device of the drape.
+    """
+
+    def __init__(self, garment: str, *, cache_dir=None, device: str = "cpu"):
+        self.garment, self.device = garment, device
+        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self._mem: dict[str, np.ndarray] = {}
+        self._body = None
+        self.seconds = 0.0  # drape and render time spent (the prior's cost, reported apart)
+
+    def panel_map(self, pose, camera, shape) -> np.ndarray:
+        """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
+        import hashlib
+        import json
+        import time
+
+        from garmentsim.body.pose import as_pose
+
+        pose = as_pose(pose)
+        key = hashlib.sha256(json.dumps([self.garment, pose.to_dict(), camera.to_dict(), "panels"],
+                                        sort_keys=True).encode()).hexdigest()[:20]
+        if key in self._mem:
+            return self._mem[key]
+        f = self.cache_dir / f"prior_{key}.npy" if self.cache_dir else None
+        if f is not None and f.is_file():
+            out = np.load(f)
+        else:
+            t0 = time.perf_counter()
+            from garmentsim import Body, simulate
+            from garmentsim.render import Scene, render_correspondence
+
+            from .correspondence import panel_of_uv
+
+            if self._body is None:
+                self._body = Body.default()
+            drape = simulate(self.garment, self._body, pose, device=self.device, reuse_dress=True)
+            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=1, ao_rays=0)
+            _, _, lut = panel_layout(self.garment).tensors("cpu")
+            uv = torch.from_numpy(np.asarray(corr.uv, np.float32))
+            pm = panel_of_uv(uv, lut)
+            out = torch.where(torch.from_numpy(np.asarray(corr.coverage) >= 0.5), pm, -1).numpy().astype(np.int16)
+            self.seconds += time.perf_counter() - t0
+            if f is not None:
+                from patterns.io_utils import atomic_write
+
+                f.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write(f, lambda tmp: np.save(tmp, out))
+        if out.shape != tuple(shape):
+            raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is {shape[1]}x{shape[0]}")
+        self._mem[key] = out
+        return out
+
+
+def prior_logits(panel_map: np.ndarray, box: torch.Tensor, res: int, n_panels: int, *, blur: int = 9,
+                 floor: float = 0.05) -> torch.Tensor:
+    """A pose prior's panel map framed like the network's input: (1, P, S, S) log-odds to add to the panel logits.
+
+    Each panel's share of the pixels within ``blur`` framed pixels (the drape's folds are a few cm off), floored at
+    ``floor`` and normalised over the panels, as ``log(P * q)``: 0 everywhere for a uniform (or absent) prior."""
+    from .data import crop_grid
+
+    pm = torch.from_numpy(panel_map.astype(np.int64))
+    h, w = pm.shape
+    oh = torch.nn.functional.one_hot(pm.clamp(min=0), n_panels).permute(2, 0, 1).float() * (pm >= 0)
+    g = crop_grid(box.float().cpu(), (h, w), res)
+    fr = F.grid_sample(oh[None], g, mode="nearest", padding_mode="zeros", align_corners=False)
+    fr = F.avg_pool2d(fr, blur, 1, blur // 2, count_include_pad=False)
+    tot = fr.sum(1, keepdim=True)
+    q = torch.where(tot > 1e-6, fr / tot.clamp(min=1e-6), torch.full_like(fr, 1.0 / n_panels))
+    q = (q + floor) / (1 + n_panels * floor)
+    return torch.log(n_panels * q)
+
+
 @dataclass
 class DenseReading:
     """Everything the ``dense`` method made of one image.
@@ -97,9 +181,12 @@ class DensePredictor:
         path: The exported file (or a file of the same kind). device: torch device. name: Label in tables.
         completion: ``"net"`` (the completion network), or ``"fill"`` (the splat with :func:`push_pull_fill`,
             no completion network: the ablation row).
+        use_pose: Use a given pose (and camera) as a prior on the panels (:class:`PosePrior`; False: the ablation
+            row without it). cache_dir: Where the prior's panel maps are kept.
     """
 
-    def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net"):
+    def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
+                 use_pose: bool = True, cache_dir=None):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -129,25 +216,32 @@ class DensePredictor:
         self.atlas_res = self.comp.cfg.res
         self.completion = completion
         self.margin = float(ck.get("margin", CROP_MARGIN))  # framing: the crop's side / the garment box' side
+        self.use_pose = use_pose
+        self.prior = PosePrior(self.garment, cache_dir=cache_dir) if use_pose else None
         self.name = name or ("dense" if completion == "net" else "dense-fill")
 
     # ------------------------------------------------------------------ reading
-    def _read(self, img: torch.Tensor, box: torch.Tensor) -> Correspondence2D:
-        """(1, 3, H, W) image, (1, 3) box -> the correspondences of the framed box."""
+    def _read(self, img: torch.Tensor, box: torch.Tensor, prior: np.ndarray | None = None) -> Correspondence2D:
+        """(1, 3, H, W) image, (1, 3) box -> the correspondences of the framed box (``prior``: a pose prior's panel
+        map of the image, :class:`PosePrior`)."""
         h, w = img.shape[-2:]
         ones = torch.ones(1, h, w, device=img.device)
         framed, _ = crop_to_garment(img, ones, self.image_res, box=box)
         logits = self.corr(framed.clamp(0, 1))
+        if prior is not None:
+            p = self.layout.n_panels
+            add = prior_logits(prior, box, self.image_res, p).to(logits.device)
+            logits = torch.cat([logits[:, :1], logits[:, 1:p + 1] + add, logits[:, p + 1:]], 1)
         d = decode(logits, self.lo, self.hi)
         c = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], box, (h, w),
                              logits.float())
         c.framed = framed  # kept for pictures
         return c
 
-    def _frame_from_coverage(self, img: torch.Tensor) -> Correspondence2D:
+    def _frame_from_coverage(self, img: torch.Tensor, prior=None) -> Correspondence2D:
         h, w = img.shape[-2:]
         whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]], device=img.device)
-        first = self._read(img, whole)
+        first = self._read(img, whole, prior)
         g = first.panel[0] >= 0
         n = int(g.sum())
         if n < MIN_COVERAGE_PX:
@@ -165,20 +259,30 @@ class DensePredictor:
         if tight > 0.8 * side:
             return first
         box = torch.tensor([[(x0 + x1) / 2, (y0 + y1) / 2, tight]], device=img.device)
-        return self._read(img, box)
+        return self._read(img, box, prior)
 
     @torch.no_grad()
     def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
         """Every intermediate of one prediction (see :class:`DenseReading`)."""
         f, m = check_rgb(image, mask)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
+        prior = None
+        if pose is not None and self.prior is not None:
+            if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
+                from .baselines import default_camera_for
+
+                camera = default_camera_for(self.garment, pose, f.shape)
+            if (camera.height, camera.width) != f.shape[:2]:
+                raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
+                                  f"{f.shape[1]}x{f.shape[0]}")
+            prior = self.prior.panel_map(pose, camera, f.shape[:2])
         if m is not None:
             mt = torch.from_numpy(m)[None].to(self.device)
-            corr = self._read(img, garment_box(mt, self.margin))
+            corr = self._read(img, garment_box(mt, self.margin), prior)
             mask_from = "mask"
         else:
             mt = None
-            corr = self._frame_from_coverage(img)
+            corr = self._frame_from_coverage(img, prior)
             mask_from = "coverage"
         if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads "

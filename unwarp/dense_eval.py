@@ -54,7 +54,7 @@ def correspondence_errors(predictor, evaluator, *, limit: int | None = None, sea
         cov = torch.from_numpy(np.asarray(ref.corr.coverage, np.float32))
         true_panel = panel_of_uv(true_uv, lut.cpu())
         garment = (cov >= 0.99) & (true_panel >= 0)
-        rd = predictor.read(c.input.image, c.input.mask)
+        rd = predictor.read(c.input.image, c.input.mask, c.input.pose, c.input.camera)
         h, w = true_uv.shape[:2]
         d = pixel_correspondences(rd.correspondence, lo, hi, region=(0, 0, w, h))
         pred_uv, pred_panel = d["uv"][0].cpu(), d["panel"][0].cpu()
@@ -125,10 +125,11 @@ def main(argv=None) -> int:
     p.add_argument("--weights", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--limit", type=int, default=None, help="test poses (default: all)")
+    p.add_argument("--no-pose", action="store_true", help="without the known-pose prior")
     a = p.parse_args(argv)
     try:
         torch.set_num_threads(2)
-        pred = DensePredictor(a.weights)
+        pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=Path(a.testset) / "method_cache")
         ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=("procedural",))
         errs = correspondence_errors(pred, ev, limit=a.limit)
         s = summarize(errs)
@@ -136,8 +137,11 @@ def main(argv=None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         from patterns.io_utils import atomic_write_text
 
-        atomic_write_text(out / f"{ev.garment}_uv_error.json", json.dumps(s, indent=1))
-        histogram_figure({f"{ev.garment} ({s['views']} test views)": errs}, out / f"{ev.garment}_uv_error.png")
+        tag = "_nopose" if a.no_pose else ""
+        s["pose_prior"] = not a.no_pose
+        atomic_write_text(out / f"{ev.garment}_uv_error{tag}.json", json.dumps(s, indent=1))
+        histogram_figure({f"{ev.garment} ({s['views']} test views{', no pose prior' if a.no_pose else ''})": errs},
+                         out / f"{ev.garment}_uv_error{tag}.png")
         print(json.dumps(s, indent=1))
     except DeepironError as e:
         print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)

@@ -162,6 +162,11 @@ class DenseTrainer:
             return
         own = model.state_dict()
         copied = 0
+        if not any(".mlp." in k for k in state):  # weights from before the global context: mid.i is now mid.2i
+            import re
+
+            state = {re.sub(r"^net\.mid\.(\d+)\.", lambda m: f"net.mid.{2 * int(m.group(1))}.", k): v
+                     for k, v in state.items()}
         for k, v in state.items():
             if k not in own:
                 continue
@@ -423,6 +428,7 @@ def main(argv=None) -> int:
     p.add_argument("--minutes", default=None, metavar="STAGE=M,...", help="plan each stage's steps to fill M min")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (checkpointed) after this long")
     p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--export", default=None, metavar="RUN", help="export a finished run folder (with --to)")
     p.add_argument("--to", default=None, metavar="FILE.pt")
@@ -441,7 +447,7 @@ def main(argv=None) -> int:
         if a.threads:
             torch.set_num_threads(a.threads)
         name = a.config if a.config != "default" else ("gpu" if str(a.device).startswith("cuda") else "cpu")
-        cfg = config_by_name(name, batch=a.batch)
+        cfg = config_by_name(name, batch=a.batch, lr=a.lr)
         dist, device = init_distributed(a.device)
         stages = [s.strip() for s in a.stage.split(",")]
         for s in stages:
