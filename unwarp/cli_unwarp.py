@@ -106,6 +106,16 @@ def _gapbank(a) -> None:
     print(f"{out}: {len(read_index(out))} poses")
 
 
+def dense_options(name: str) -> dict:
+    """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-nopose`` (no pose
+    prior), e.g. ``dense-fill-nopose``."""
+    parts = name.split("-")[1:]
+    bad = [x for x in parts if x not in ("fill", "nopose")]
+    if bad:
+        raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -nopose)")
+    return dict(completion="fill" if "fill" in parts else "net", use_pose="nopose" not in parts)
+
+
 def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):
     from .baselines import MeanTexture, ProjectionBaseline
     from .dense import DensePredictor
@@ -122,8 +132,7 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             if load_checkpoint(path).get("kind") == "DenseUnwarper":
                 if opt:
                     raise UnwarpError(f"method '{item}': a dense file takes no ':cm'")
-                comp = "fill" if name.endswith("-fill") else "net"
-                p = DensePredictor(path, device=device, name=name, completion=comp)
+                p = DensePredictor(path, device=device, name=name, cache_dir=cache_dir, **dense_options(name))
             else:
                 p = LearnedPredictor(path, device=device, name=name, color_match=opt == "cm")
             if p.garment != garment:
@@ -135,16 +144,16 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             out.append(ProjectionBaseline(garment, res, cache_dir=cache_dir))
         elif name == "oracle":
             out.append("oracle")
-        elif name in ("dense", "dense-fill"):
+        elif name.split("-")[0] == "dense":
             out.append(DensePredictor(shipped_weights(garment, "dense"), device=device, name=name,
-                                      completion="net" if name == "dense" else "fill"))
+                                      cache_dir=cache_dir, **dense_options(name)))
         elif name in ("unwarper", "unet", "hybrid"):
             out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name,
                                         unwarper_only=name == "unwarper"))
         else:
-            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, dense-fill, unwarper, "
-                              "unet, hybrid, NAME=FILE.pt; a NAME ending in -fill takes a dense file without its "
-                              "completion network)")
+            raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, unwarper, unet, hybrid, "
+                              "NAME=FILE.pt; dense and a dense file's NAME take options -fill (no completion "
+                              "network) and -nopose (no pose prior))")
     import patterns
 
     installed = patterns.load(garment).content_hash()

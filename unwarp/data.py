@@ -27,6 +27,8 @@ import torch.nn.functional as F
 
 from .correspondence import frame_targets
 from .errors import UnwarpError
+from .folders import check_pattern_hash, dataset_rows  # noqa: F401 (re-exported: unwarp.data's API)
+from .gapbank import load_gapbank
 
 CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
 
@@ -90,41 +92,6 @@ def crop_to_garment(image: torch.Tensor, mask: torch.Tensor, res: int, *, margin
 
 
 # ------------------------------------------------------------------------------------------------ views
-def check_pattern_hash(folder: str | os.PathLike, meta: dict, what: str, remake: str) -> None:
-    """Refuse a folder made from another draft of its garment's pattern than the one installed.
-
-    Its correspondences index that draft's atlas: read against another draft's atlas, a texel would land on the wrong
-    place (or off its panel) without any error. Folders that record no ``pattern_hash`` (older ones) are not checked.
-
-    Args:
-        folder: The dataset / test set / gap bank folder (for the message). meta: Its ``meta.json``.
-        what: What the folder is, e.g. ``"dataset"``. remake: The command that makes it again.
-    """
-    import patterns
-    from patterns.errors import DeepironError
-
-    want = meta.get("pattern_hash")
-    if want is None:
-        return
-    try:
-        have = patterns.load(meta["garment"]).content_hash()
-    except DeepironError:
-        return  # a garment of a specification file not installed by name: nothing to compare against
-    if have != want:
-        raise UnwarpError(f"folder {folder}: a {what} of another draft of the '{meta['garment']}' pattern (pattern "
-                          f"hash {want}, installed {have}); make it again with `{remake}`")
-
-
-def dataset_rows(path: str | os.PathLike, splits=None) -> list[dict]:
-    """The index rows of a dataset folder (``deepiron dataset generate``), optionally of some splits only."""
-    from patterns.io_utils import read_jsonl
-
-    p = Path(path)
-    if not (p / "index.jsonl").is_file() or not (p / "meta.json").is_file():
-        raise UnwarpError(f"folder {p}: not a deepiron dataset (no index.jsonl / meta.json)")
-    return [r for r in read_jsonl(p / "index.jsonl") if splits is None or r["split"] in splits]
-
-
 @dataclass
 class ViewBank:
     """Correspondences of many views as tensors (one device), ready for compositing.
@@ -176,8 +143,6 @@ class ViewBank:
         Raises:
             UnwarpError: the banks cover fewer than ``min_cover`` of the views, or the bank has no view ids.
         """
-        from .gapbank import load_gapbank
-
         if self.view_ids is None:
             raise UnwarpError("these views have no view ids (a bank made from correspondences); a gap bank needs them")
         gaps = load_gapbank(paths, self.garment)

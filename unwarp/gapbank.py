@@ -27,7 +27,11 @@ import numpy as np
 
 from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
+from . import geometry as G
+from .baselines import MIN_COS, view_of_drape
 from .errors import UnwarpError
+from .folders import check_pattern_hash, dataset_rows
+from .protocol import PROTOCOL, _rng, noisy_camera, noisy_pose
 
 GAP_RES = 128  # texel grid of a gap bank; the hybrid's training upsamples it to the atlas resolution
 
@@ -53,10 +57,6 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
     from garmentsim.camera import Camera
     from garmentsim.cloth.drape import DEFAULT_RESOLUTION, simulate_many
 
-    from . import geometry as G
-    from .baselines import MIN_COS, view_of_drape
-    from .data import dataset_rows
-    from .protocol import PROTOCOL, _rng, noisy_camera, noisy_pose
 
     if "test" in (splits or ()):
         raise UnwarpError("a gap bank is for training views: the test split's poses belong to the test set")
@@ -134,8 +134,6 @@ def load_gapbank(paths, garment: str) -> dict[tuple[int, int], tuple[np.ndarray,
         meta = json.loads((p / "meta.json").read_text())
         if meta["garment"] != garment:
             raise UnwarpError(f"folder {p}: a gap bank of garment '{meta['garment']}', training '{garment}'")
-        from .data import check_pattern_hash
-
         check_pattern_hash(p, meta, "gap bank", "deepiron gapbank build")
         if res is not None and meta["res"] != res:
             raise UnwarpError(f"folder {p}: gap banks of texel grids {res} and {meta['res']} cannot be mixed")

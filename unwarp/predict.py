@@ -16,7 +16,8 @@ from .errors import UnwarpError
 from .textures import ATLAS_BACKGROUND
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-METHODS = ("dense", "dense-fill", "unwarper", "unet", "hybrid", "projection", "mean")
+METHODS = ("dense", "dense-fill", "dense-nopose", "dense-fill-nopose", "unwarper", "unet", "hybrid", "projection",
+           "mean")
 
 
 class LearnedPredictor:
@@ -189,9 +190,10 @@ def load(garment: str = "tshirt", method: str | None = None, *, device: str = "c
     method = method or default_method(garment)
     if method not in METHODS:
         raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
-    if method in ("dense", "dense-fill"):
+    if method.startswith("dense"):
+        parts = method.split("-")[1:]
         return DensePredictor(weights or shipped_weights(garment, "dense"), device=device, name=method,
-                              completion="net" if method == "dense" else "fill")
+                              completion="fill" if "fill" in parts else "net", use_pose="nopose" not in parts)
     if method == "projection":
         from .baselines import ProjectionBaseline
 

@@ -34,6 +34,7 @@ import numpy as np
 from patterns.io_utils import atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
+from .folders import check_pattern_hash
 
 PROTOCOL = {
     # m; chosen when 1 cm drapes tore at the patterns' seam junctions (both garments pass at 1 cm since, docs/drape.md;
@@ -240,8 +241,6 @@ class TestSet:
             raise UnwarpError(f"folder {self.path}: test set has no finished cases")
         self.meta = json.loads((self.path / "meta.json").read_text())
         self.garment = self.meta["garment"]
-        from .data import check_pattern_hash
-
         check_pattern_hash(self.path, self.meta, "test set", "deepiron testset build")
         self._refs: dict[int, Reference] = {}
 
