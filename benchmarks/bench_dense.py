@@ -1,4 +1,4 @@
-"""Speed of the ``dense`` predictor per image, against the shipped U-Net in the same run.
+"""Speed of the ``dense`` predictor per image (without the pose prior), against the shipped U-Net in the same run.
 
 One composited 256^2 test image of a test set (or a synthetic one with ``--synthetic``), ``predict`` timed end to end
 (framing, correspondence network, full-resolution splat, completion), with and without a mask (without: two
@@ -34,11 +34,12 @@ def median_ms(fn, runs: int, sync) -> float:
 
 def main() -> None:
     from unwarp.dense import DensePredictor
-    from unwarp.eval import Evaluator
     from unwarp.predict import LearnedPredictor
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--testset", required=True)
+    p.add_argument("--testset", default=None, help="a test set: its first procedural test image")
+    p.add_argument("--image", default=None, help="or an image PNG (with --mask PNG)")
+    p.add_argument("--mask", default=None)
     p.add_argument("--weights", required=True)
     p.add_argument("--unet", default=None)
     p.add_argument("--device", default="cpu")
@@ -47,10 +48,18 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     sync = (lambda: torch.cuda.synchronize()) if a.device.startswith("cuda") else (lambda: None)
-    ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=("procedural",))
-    case = next(ev.cases("procedural"))
-    img, mask = case.input.image, case.input.mask
-    dense = DensePredictor(a.weights, device=a.device)
+    if a.image:
+        from PIL import Image
+
+        img = np.asarray(Image.open(a.image).convert("RGB"))
+        mask = np.asarray(Image.open(a.mask).convert("L")) > 127
+    else:
+        from unwarp.eval import Evaluator
+
+        ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=("procedural",))
+        case = next(ev.cases("procedural"))
+        img, mask = case.input.image, case.input.mask
+    dense = DensePredictor(a.weights, device=a.device, use_pose=False)
     out = {"device": a.device if a.device != "cpu" else f"cpu ({a.threads} threads, {platform.processor() or 'x86'})",
            "image": list(img.shape), "torch": torch.__version__}
     out["dense_ms_with_mask"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)

@@ -107,13 +107,14 @@ def _gapbank(a) -> None:
 
 
 def dense_options(name: str) -> dict:
-    """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-nopose`` (no pose
-    prior), e.g. ``dense-fill-nopose``."""
+    """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-learned`` (the
+    completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), e.g. ``dense-fill-nopose``."""
     parts = name.split("-")[1:]
-    bad = [x for x in parts if x not in ("fill", "nopose")]
+    bad = [x for x in parts if x not in ("fill", "learned", "nopose")]
     if bad:
-        raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -nopose)")
-    return dict(completion="fill" if "fill" in parts else "net", use_pose="nopose" not in parts)
+        raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose)")
+    comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
+    return dict(completion=comp, use_pose="nopose" not in parts)
 
 
 def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):
@@ -153,7 +154,7 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
         else:
             raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, unwarper, unet, hybrid, "
                               "NAME=FILE.pt; dense and a dense file's NAME take options -fill (no completion "
-                              "network) and -nopose (no pose prior))")
+                              "network), -learned (no explicit copy) and -nopose (no pose prior))")
     import patterns
 
     installed = patterns.load(garment).content_hash()

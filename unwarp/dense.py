@@ -30,6 +30,7 @@ from .errors import UnwarpError
 from .splat import push_pull_fill, splat
 
 MAX_SIDE = 4096  # px: larger images are downscaled to this first (area filter)
+COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 
 
@@ -179,8 +180,10 @@ class DensePredictor:
 
     Args:
         path: The exported file (or a file of the same kind). device: torch device. name: Label in tables.
-        completion: ``"net"`` (the completion network), or ``"fill"`` (the splat with :func:`push_pull_fill`,
-            no completion network: the ablation row).
+        completion: ``"net"`` (the completion network for what the image hides; what it shows is copied from
+            the splat, :data:`COPY_WEIGHT`), ``"learned"`` (the completion network's own blend of splat and colour
+            everywhere: the ablation row), or ``"fill"`` (the splat with :func:`push_pull_fill`, no completion
+            network: the ablation row).
         use_pose: Use a given pose (and camera) as a prior on the panels (:class:`PosePrior`; False: the ablation
             row without it). cache_dir: Where the prior's panel maps are kept.
     """
@@ -193,8 +196,8 @@ class DensePredictor:
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
                               "--export)")
-        if completion not in ("net", "fill"):
-            raise UnwarpError(f"completion must be 'net' or 'fill', got '{completion}'")
+        if completion not in ("net", "learned", "fill"):
+            raise UnwarpError(f"completion must be 'net', 'learned' or 'fill', got '{completion}'")
         self.meta = {k: v for k, v in ck.items() if k != "model"}
         self.garment = ck["garment"]
         self.pattern_hash = ck.get("pattern_hash")
@@ -288,8 +291,11 @@ class DensePredictor:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads "
                               f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
         colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut)
-        if self.completion == "net":
+        if self.completion in ("net", "learned"):
             atlas = self.comp(colour, weight)
+            if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
+                a = (weight / COPY_WEIGHT).clamp(0, 1)
+                atlas = torch.where(self.comp.atlas_mask, a * colour + (1 - a) * atlas, atlas)
         else:
             atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
         if float(weight.sum()) <= 0:

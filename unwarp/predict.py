@@ -16,8 +16,8 @@ from .errors import UnwarpError
 from .textures import ATLAS_BACKGROUND
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-METHODS = ("dense", "dense-fill", "dense-nopose", "dense-fill-nopose", "unwarper", "unet", "hybrid", "projection",
-           "mean")
+METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "unwarper", "unet", "hybrid",
+           "projection", "mean")
 
 
 class LearnedPredictor:
@@ -192,8 +192,9 @@ def load(garment: str = "tshirt", method: str | None = None, *, device: str = "c
         raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
     if method.startswith("dense"):
         parts = method.split("-")[1:]
+        comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
         return DensePredictor(weights or shipped_weights(garment, "dense"), device=device, name=method,
-                              completion="fill" if "fill" in parts else "net", use_pose="nopose" not in parts)
+                              completion=comp, use_pose="nopose" not in parts)
     if method == "projection":
         from .baselines import ProjectionBaseline
 
