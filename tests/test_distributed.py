@@ -91,3 +91,35 @@ def test_two_ranks_differ_from_one(runs, tiny_dataset, tmp_path):
     one = load_checkpoint(tr.ckpt_path("texture"))["model"]
     two = torch.load(res / "full_0.pt")["state"]
     assert not all(torch.equal(one[k], two[k]) for k in one)
+
+
+def _dense_worker(rank, world, port, data, out, result_dir):
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    import torch.distributed as dist
+
+    from unwarp.train import init_distributed
+    from unwarp.train_dense import DenseTrainer, config_by_name
+
+    info, device = init_distributed("cpu")
+    tr = DenseTrainer(config_by_name("smoke"), "tshirt", data, out, device=device, progress=False, dist=info)
+    first = tr.synth.dense_batch(2, 0, tr.lut, seed=tr.cfg.seed * 1000 + 1 + 7919 * info.rank)
+    tr.run()
+    dist.barrier()
+    ck = torch.load(tr.ckpt_path("corr"), weights_only=False)
+    torch.save({"ranks": ck["ranks"], "views": first.view_idx, "image": first.image[:, :, ::8, ::8]},
+               os.path.join(result_dir, f"dense_{rank}.pt"))
+    dist.destroy_process_group()
+
+
+def test_dense_training_runs_data_parallel(tiny_dataset, tmp_path):
+    # the dense recipe under 2 ranks (DDP, gloo): each rank draws its own pairs, rank 0 writes the checkpoints
+    res = tmp_path / "res"
+    res.mkdir()
+    mp.spawn(_dense_worker, args=(2, _free_port(), str(tiny_dataset), str(tmp_path / "run"), str(res)), nprocs=2,
+             join=True)
+    a, b = (torch.load(res / f"dense_{r}.pt", weights_only=False) for r in (0, 1))
+    assert a["ranks"] == b["ranks"] == 2
+    assert not torch.equal(a["image"], b["image"])
+    assert (tmp_path / "run" / "completion.pt").is_file()

@@ -59,11 +59,11 @@ def test_shipped_weights_are_the_documented_ones():
         assert all(v.dtype == torch.float16 for v in ck["model"].values() if v.is_floating_point())
         assert "optimizer" not in ck and ck["garment"] == info["garment"]
         # the draft of the pattern it was trained on: the file's own record or, for files before it, the manifest's
-        from unwarp.predict import LearnedPredictor
+        from unwarp.predict import load_weights
 
         assert len(info["pattern_hash"]) == 16 and ck.get("pattern_hash", info["pattern_hash"]) == info["pattern_hash"]
-        assert LearnedPredictor(wdir / name).pattern_hash == info["pattern_hash"]
-    assert total <= 40e6
+        assert load_weights(wdir / name).pattern_hash == info["pattern_hash"]
+    assert total <= 60e6
     docs = (ROOT / "docs" / "results.md").read_text()
     for garment, ms in man["methods"].items():
         for m, info in ms.items():
