@@ -281,7 +281,10 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
         if msk is None and img.ndim == 3 and img.shape[2] == 4:
             msk = img[..., 3] > 127
         img = img[..., :3]
-    bar = tqdm(total=len(garments) * (6 + len(NEW_POSES)), desc="deepiron demo", unit="step")
+    # per garment: drape and render the input (not for a user's image), one step per shipped method, fill the
+    # pattern, one re-drape per new pose, the orbit
+    total = sum((2 if img is None else 0) + len(shipped_methods(g)) + 1 + len(NEW_POSES) + 1 for g in garments)
+    bar = tqdm(total=total, desc="deepiron demo", unit="step")
 
     def step(msg):
         bar.set_postfix_str(msg)
