@@ -189,3 +189,20 @@ def test_cli_unwarp_says_one_line_and_exits_2_on_an_image_without_garment(tmp_pa
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "no garment" in lines[0], r.stderr
     assert not (tmp_path / "a.png").exists()
+
+
+def test_a_stage_finished_early_keeps_its_plan_on_record(views256, tmp_path):
+    from unwarp.train_dense import DenseTrainer, config_by_name, export_dense, finish_early
+
+    tr = DenseTrainer(config_by_name("smoke"), "tshirt", views256, tmp_path / "r", progress=False)
+    tr.run_stage("corr", max_seconds=-1.0)  # one step of three, checkpointed
+    assert not tr.done("corr")
+    with pytest.raises(UnwarpError, match="needs stage 'corr' finished"):
+        tr.frozen_corr()
+    ck = finish_early(tmp_path / "r", "corr")
+    assert ck["step"] == ck["total_steps"] == 1 and ck["planned_steps"] == 3
+    tr.run(["completion"])
+    f = torch.load(export_dense(tmp_path / "r", tmp_path / "d.pt"), weights_only=False)
+    assert f["steps"]["corr"] == 1 and f["planned_steps"]["corr"] == 3
+    with pytest.raises(UnwarpError, match="already finished"):
+        finish_early(tmp_path / "r", "corr")

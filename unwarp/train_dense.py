@@ -367,6 +367,22 @@ def _sync(device) -> None:
         torch.cuda.synchronize()
 
 
+def finish_early(run_dir, stage: str) -> dict:
+    """Declare a stage finished at its last checkpoint (a run that must stop before its planned steps, its
+    learning rate not yet decayed): ``total_steps`` becomes the step reached, the planned count stays on record
+    (``planned_steps``), and the optimizer state is dropped. Later stages then start from it."""
+    path = Path(run_dir) / f"{stage}.pt"
+    ck = load_checkpoint(path)
+    if ck["step"] >= ck["total_steps"]:
+        raise UnwarpError(f"file {path}: stage '{stage}' is already finished ({ck['step']} steps)")
+    ck["planned_steps"] = ck["total_steps"]
+    ck["total_steps"] = ck["step"]
+    ck["config"]["steps"][stage] = ck["step"]
+    ck["optimizer"] = ck["scheduler"] = None
+    save_checkpoint(path, ck)
+    return ck
+
+
 # ------------------------------------------------------------------------------------------------ shipping
 def export_dense(run_dir, out_path, *, force: bool = False) -> Path:
     """The finished ``corr`` and ``completion`` checkpoints of a run folder as one fp16 inference file
@@ -390,6 +406,8 @@ def export_dense(run_dir, out_path, *, force: bool = False) -> Path:
                    atlas_res=c["atlas_res"], image_res=c["image_res"],
                    metrics={"corr": c["metrics"], "completion": k["metrics"]},
                    steps={"corr": c["step"], "completion": k["step"]}, code_version=k["code_version"],
+                   planned_steps={"corr": c.get("planned_steps", c["total_steps"]),
+                                  "completion": k.get("planned_steps", k["total_steps"])},
                    init={"corr": c.get("init"), "completion": k.get("init")},
                    device=k["device"], n_views=c["n_views"],
                    model={n: v.half() if v.is_floating_point() else v for n, v in model.items()})
@@ -433,10 +451,18 @@ def main(argv=None) -> int:
     p.add_argument("--export", default=None, metavar="RUN", help="export a finished run folder (with --to)")
     p.add_argument("--to", default=None, metavar="FILE.pt")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--finish-early", default=None, metavar="STAGE",
+                   help="declare STAGE of --out finished at its last checkpoint (its planned steps kept on record)")
     p.add_argument("--init", default=None, metavar="FILE.pt",
                    help="start each new stage from these weights (an exported dense file; same-shaped tensors)")
     a = p.parse_args(argv)
     try:
+        if a.finish_early:
+            if not a.out:
+                raise UnwarpError("--finish-early needs --out RUN")
+            ck = finish_early(a.out, a.finish_early)
+            print(f"{a.out}: stage {a.finish_early} finished at step {ck['step']} of {ck['planned_steps']} planned")
+            return 0
         if a.export:
             if not a.to:
                 raise UnwarpError("--export needs --to FILE.pt")
