@@ -33,12 +33,17 @@ def main():
     ap.add_argument("--results", nargs="*", default=[], help="GARMENT:METHOD=RESULTS.json#ROW_NAME")
     ap.add_argument("--also", nargs="*", default=[], help="GARMENT:METHOD=SHIPPED_METHOD (served by another file)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--update", action="store_true",
+                    help="keep the shipped files and their manifest entries; add or replace the ones given")
     ap.add_argument("--default", nargs="*", default=[], metavar="GARMENT:METHOD",
                     help="put this method first (the default of unwarp.load) whatever its SSIM rank; the reason "
                          "belongs in --note")
     a = ap.parse_args()
     WEIGHTS_DIR.mkdir(exist_ok=True)
     man = {"note": a.note, "files": {}, "methods": {}, "ranking": {}}
+    if a.update and (WEIGHTS_DIR / "manifest.json").is_file():
+        man = json.loads((WEIGHTS_DIR / "manifest.json").read_text())
+        man["note"] = (man.get("note", "") + " | " + a.note).strip(" |") if a.note else man.get("note", "")
     for item in a.weights:
         key, _, path = item.partition("=")
         garment, method = key.split(":")
@@ -46,7 +51,8 @@ def main():
         assert ck["garment"] == garment, (path, ck["garment"])
         assert all(v.dtype in (torch.float16, torch.int64, torch.long) for v in ck["model"].values()), "fp16 only"
         dst = WEIGHTS_DIR / f"{garment}_{method}.pt"
-        shutil.copyfile(path, dst)
+        if Path(path).resolve() != dst.resolve():
+            shutil.copyfile(path, dst)
         size = dst.stat().st_size
         assert size <= MAX_FILE, f"{dst}: {size / 1e6:.1f} MB > 10 MB"
         man["files"][dst.name] = dict(garment=garment, method=method, kind=ck["kind"], stage=ck["stage"],
@@ -55,6 +61,9 @@ def main():
                                       pattern_hash=ck.get("pattern_hash"),
                                       sha256=hashlib.sha256(dst.read_bytes()).hexdigest(), source=str(path))
         man["methods"].setdefault(garment, {})[method] = {"file": dst.name}
+        for extra in ("steps", "planned_steps", "init"):  # a dense file's two stages and its warm start
+            if extra in ck:
+                man["files"][dst.name][extra] = ck[extra]
     for item in a.also:
         key, _, other = item.partition("=")
         garment, method = key.split(":")
