@@ -28,6 +28,7 @@ from .correspondence import Correspondence2D, CorrespondenceConfig, Corresponden
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
 from .splat import push_pull_fill, splat
+from .textures import ATLAS_BACKGROUND
 
 MAX_SIDE = 4096  # px: larger images are downscaled to this first (area filter)
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
@@ -217,6 +218,9 @@ class DensePredictor:
             net.to(self.device).eval()
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
+        import patterns
+
+        self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res))
         self.completion = completion
         self.margin = float(ck.get("margin", CROP_MARGIN))  # framing: the crop's side / the garment box' side
         self.use_pose = use_pose
@@ -300,6 +304,9 @@ class DensePredictor:
             atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
         if float(weight.sum()) <= 0:
             raise UnwarpError("no garment found in the image: no pixel could be copied onto the pattern")
+        # off the panels: the textures' grey, on the atlas' own mask at this resolution (the layout's mask is a
+        # subsample of a finer raster and can differ by a texel at the outlines)
+        atlas = torch.where(self.atlas_mask.to(atlas.device), atlas, torch.full_like(atlas, ATLAS_BACKGROUND))
         framed = to_uint8(corr.framed[0].permute(1, 2, 0).cpu().numpy())
         return DenseReading(to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy()),
                             to_uint8(colour[0].permute(1, 2, 0).cpu().numpy()), weight[0, 0].cpu().numpy(), corr,
