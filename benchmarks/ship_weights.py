@@ -24,7 +24,7 @@ from patterns.io_utils import atomic_write_text
 from unwarp.predict import WEIGHTS_DIR
 from unwarp.train import load_checkpoint
 
-MAX_FILE, MAX_TOTAL = 10e6, 60e6
+MAX_FILE, MAX_TOTAL = 10e6, 40 * 2**20
 
 
 def main():

@@ -63,7 +63,7 @@ def test_shipped_weights_are_the_documented_ones():
 
         assert len(info["pattern_hash"]) == 16 and ck.get("pattern_hash", info["pattern_hash"]) == info["pattern_hash"]
         assert load_weights(wdir / name).pattern_hash == info["pattern_hash"]
-    assert total <= 60e6
+    assert total <= 40 * 2**20
     docs = (ROOT / "docs" / "results.md").read_text()
     for garment, ms in man["methods"].items():
         for m, info in ms.items():
