@@ -3,7 +3,8 @@
 # Needs the staged wheels in $HOME/site (../shared/gpu/stage.sh) and the cached anny body in .gpu-cache/ (carry it).
 #   bash benchmarks/gpu_dense.sh data POSES          # deepiron dataset generate, 256^2 views, 2 cm, both garments
 #   bash benchmarks/gpu_dense.sh train CORR_MIN COMP_MIN MAX_MIN [INIT_DIR]   # python -m unwarp.train_dense, both
-#       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init)
+#       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr). A second call
+#       with the same arguments on the same warm machine resumes the runs (their plan.json keeps the step counts)
 # A call cut short keeps what it exported: the finished dense file of each garment, else the correspondence
 # network's latest fp16 weights (a partial file, not shippable), and the logs.
 set -uo pipefail
@@ -32,6 +33,7 @@ if [ "$mode" = train ]; then
   for g in tshirt pants; do
     extra=()
     [ -n "$init" ] && extra=(--init "$init/${g}_dense.pt")
+    [ -n "${LR:-}" ] && extra+=(--lr "$LR")
     python3 -m unwarp.train_dense --garment "$g" --data "data/${g}_dense" --config gpu --out "runs/${g}_dense" \
       --minutes "corr=$corr,completion=$comp" --max-minutes "$max" "${extra[@]}" > "runs/${g}_dense.log" 2>&1 &
   done

@@ -57,6 +57,58 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, w)
 
 
+def build_once(path: str | os.PathLike, build: Callable[[], object], *, load: Callable[[Path], object],
+               save: Callable[[str, object], None], timeout: float = 1800.0):
+    """The object cached at ``path``, else ``build()`` saved there atomically, built at most once across processes.
+
+    A file lock (``path`` + ``.lock``, :mod:`filelock`) is held while building, so processes started together
+    build once: the others wait, then load what was written. ``load(path)`` returns None for a file it cannot use
+    (truncated, corrupted, stale): that file is rebuilt and replaced. Where no lock can be taken (a read-only
+    folder) it builds without caching.
+
+    Args:
+        path: The cache file. build: Makes the object. load: Reads ``path``; None means "build again".
+        save: ``save(tmp_path, obj)`` writes the object (``tmp_path`` keeps ``path``'s suffix).
+        timeout: Seconds to wait for another process' build.
+    """
+    from filelock import FileLock, Timeout
+
+    path = Path(path)
+
+    def stamp():
+        try:
+            st = path.stat()
+            return st.st_mtime_ns, st.st_size, st.st_ino
+        except OSError:
+            return None
+
+    seen = stamp()
+    if seen is not None:
+        obj = load(path)
+        if obj is not None:
+            return obj
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(str(path) + ".lock", timeout=timeout)
+        lock.acquire()
+    except (OSError, Timeout):
+        return build()
+    try:
+        now = stamp()
+        if now is not None and now != seen:  # built by another process while this one waited
+            obj = load(path)
+            if obj is not None:
+                return obj
+        obj = build()
+        try:
+            atomic_write(path, lambda tmp: save(tmp, obj))
+        except OSError:
+            pass
+        return obj
+    finally:
+        lock.release()
+
+
 def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what: str, error=None) -> None:
     """Write a resumable job's ``meta.json``, or check that the one there has the same settings and was written by
     the same ``version`` of the code (another version may drape, render or sample differently, so a resumed job

@@ -350,3 +350,103 @@ def test_body_cli(tmp_path, capsys):
     assert main(["body", "show", "--pose", "moonwalk", "--out", str(tmp_path / "c.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("deepiron: error:") and "moonwalk" in err[-1]
+
+
+# ------------------------------------------------------------------ the shipped default body and its cache
+def test_shipped_default_body_equals_a_fresh_anny_build():
+    """The package's default-body arrays are anny's own: rebuilt here from the installed anny, they agree."""
+    import importlib.metadata
+
+    from garmentsim.body.body import BODY_ARRAYS, DEFAULT_PHENOTYPE, SHIPPED_DIR, _extract_anny, anny_key
+
+    pheno = tuple(sorted((k, float(v)) for k, v in DEFAULT_PHENOTYPE.items()))
+    shipped = SHIPPED_DIR / f"anny_{anny_key(pheno)}.npz"
+    assert shipped.is_file(), "the default body is not shipped"
+    z = dict(np.load(shipped))
+    assert str(z["anny_version"]) == importlib.metadata.version("anny"), "rebuild the shipped body for this anny"
+    fresh = _extract_anny(dict(pheno))
+    for k in BODY_ARRAYS:
+        if k == "anny_version":
+            continue
+        a, b = fresh[k], z[k]
+        assert a.shape == b.shape and a.dtype == b.dtype, k
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=k)
+
+
+def test_default_body_loads_without_building(monkeypatch, tmp_path):
+    """With an empty cache folder the default body comes from the package: anny is never asked to build."""
+    import garmentsim.body.body as bb
+
+    monkeypatch.setenv("DEEPIRON_CACHE", str(tmp_path))
+    bb._anny_body.cache_clear()
+    monkeypatch.setattr(bb, "_extract_anny", lambda pheno: pytest.fail("built the default body from anny"))
+    try:
+        b = Body.default()
+    finally:
+        bb._anny_body.cache_clear()
+    assert b.name == "anny" and len(b.skin_rest) > 10000 and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "missing_array"])
+def test_damaged_body_cache_is_rebuilt_with_one_line(monkeypatch, tmp_path, capsys, damage):
+    """A truncated or corrupted cache file is never loaded: it is rebuilt (here by a stand-in builder) and
+    replaced, and one line says so."""
+    import garmentsim.body.body as bb
+
+    shipped = next(bb.SHIPPED_DIR.glob("anny_*.npz"))
+    good = dict(np.load(shipped))
+    pheno = (("gender", 0.5),)  # not the shipped body: it goes through the cache
+    f = tmp_path / f"anny_{bb.anny_key(pheno)}.npz"
+    if damage == "truncate":
+        f.write_bytes(shipped.read_bytes()[:20000])
+    elif damage == "garbage":
+        f.write_bytes(b"PK\x03\x04" + bytes(range(256)) * 40)
+    else:
+        np.savez(f, **{k: v for k, v in good.items() if k != "bind"})
+    calls = []
+    monkeypatch.setenv("DEEPIRON_CACHE", str(tmp_path))
+    monkeypatch.setattr(bb, "_extract_anny", lambda p: calls.append(p) or {k: v for k, v in good.items()
+                                                                           if k != "anny_version"})
+    bb._anny_body.cache_clear()
+    try:
+        b = bb._anny_body(pheno, True)
+    finally:
+        bb._anny_body.cache_clear()
+    err = capsys.readouterr().err
+    assert calls == [dict(pheno)], "the damaged file was loaded instead of rebuilt"
+    assert err.count("cannot be read") == 1 and str(f) in err
+    assert len(b.skin_rest) == len(good["skin_rest"])
+    assert set(np.load(f).files) >= set(bb.BODY_ARRAYS)  # replaced by a whole file
+
+
+def _build_in_process(args):
+    """A process of the lock test: build_once with a stand-in builder that takes a while and counts its calls."""
+    import time as _t
+    from pathlib import Path as _P
+
+    from patterns.io_utils import build_once
+
+    path, log = args
+
+    def build():
+        with open(log, "a") as fh:
+            fh.write("built\n")
+        _t.sleep(1.0)
+        return np.arange(1000.0)
+
+    a = build_once(path, build, load=lambda p: np.load(p), save=lambda tmp, x: np.save(tmp, x))
+    return float(a.sum()), _P(path).is_file()
+
+
+def test_build_once_builds_once_across_processes(tmp_path):
+    """Four processes started together on an empty cache: all get the object, the builder runs once."""
+    import multiprocessing as mp
+
+    path, log = str(tmp_path / "thing.npy"), str(tmp_path / "log.txt")
+    with mp.get_context("spawn").Pool(4) as pool:
+        out = pool.map(_build_in_process, [(path, log)] * 4)
+    assert out == [(float(np.arange(1000.0).sum()), True)] * 4
+    assert open(log).read().count("built") == 1

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from patterns.progress import announce
+
 from ..errors import BodyError
 from .pose import FLEX_SIGN, JOINTS, LIMITS, Pose, as_pose, axis_angle_matrix, sample_angles, side_sign, slerp_rotations
 
@@ -473,6 +475,39 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("DEEPIRON_CACHE", Path.home() / ".cache" / "deepiron"))
 
 
+#: Folder of the shipped default body's arrays (``anny_<key>.npz``; ``tests/test_body.py`` rebuilds them from anny)
+SHIPPED_DIR = Path(__file__).resolve().parent / "data"
+#: How long a fresh anny build takes on a 2-core CPU
+ANNY_BUILD_SECONDS = "a few seconds, or about 4 min the first time anny runs on a machine and fills its own cache"
+#: The arrays of a body file
+BODY_ARRAYS = ("skin_rest", "faces", "names", "parents", "heads", "bind", "bone_index", "bone_weight", "parts",
+               "anny_version")
+
+
+def anny_key(pheno: tuple) -> str:
+    """The cache key of an anny body: its sorted phenotype items and the extraction's format version."""
+    return hashlib.sha1(repr((pheno, 2)).encode()).hexdigest()[:12]
+
+
+def _read_body_file(f: Path, version: str | None = None) -> dict | None:
+    """The arrays of a body file, or None when it cannot be used: unreadable (truncated, corrupted: said on one
+    line of stderr) or built by another anny release than ``version``."""
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        missing = set(BODY_ARRAYS) - set(data)
+        if missing:
+            raise ValueError(f"no {', '.join(sorted(missing))}")
+    except Exception as e:  # noqa: BLE001 (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError: damaged)
+        announce(f"body file {f} cannot be read ({type(e).__name__}: {e}); building it again")
+        return None
+    return data if _version_ok(data, version) else None
+
+
+def _version_ok(data: dict, version: str | None) -> bool:
+    return version is None or str(data.get("anny_version", "")) == version
+
+
 @functools.lru_cache(maxsize=4)
 def _anny_body(pheno: tuple, cache: bool) -> Body:
     import importlib.metadata
@@ -481,30 +516,19 @@ def _anny_body(pheno: tuple, cache: bool) -> Body:
         version = importlib.metadata.version("anny")
     except importlib.metadata.PackageNotFoundError:  # e.g. a GPU box fed with a cached body
         version = None
-    key = hashlib.sha1(repr((pheno, 2)).encode()).hexdigest()[:12]
-    f = _cache_dir() / f"anny_{key}.npz"
+    key = anny_key(pheno)
+    shipped = SHIPPED_DIR / f"anny_{key}.npz"
     data = None
-    if cache and f.is_file():
-        try:
-            with np.load(f, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError):
-            data = None
-        if data is not None and version is not None and str(data.get("anny_version", "")) != version:
-            data = None  # built by another anny release
-    if data is None:
-        if version is None:
-            raise BodyError("the anny package is not installed and no cached anny body was found in "
-                            f"{_cache_dir()} (pip install anny)")
-        data = _extract_anny(dict(pheno))
-        data["anny_version"] = np.array(version)
-        if cache:
-            from patterns.io_utils import atomic_write
+    if cache and shipped.is_file():  # the default body ships with the package: no anny build
+        data = _read_body_file(shipped, version)  # None for another anny release than the file's
+    if data is None and cache:
+        from patterns.io_utils import build_once
 
-            try:
-                atomic_write(f, lambda tmp: np.savez_compressed(tmp, **data))
-            except OSError:
-                pass
+        data = build_once(_cache_dir() / f"anny_{key}.npz", lambda: _build_anny(pheno, version),
+                          load=lambda f: _read_body_file(f, version),
+                          save=lambda tmp, d: np.savez_compressed(tmp, **d))
+    if data is None:
+        data = _build_anny(pheno, version)
     version = str(data["anny_version"])
     names = [str(x) for x in data["names"]]
     return Body(name="anny", skin_rest=data["skin_rest"], faces=data["faces"], joint_names=names,
@@ -512,6 +536,16 @@ def _anny_body(pheno: tuple, cache: bool) -> Body:
                 bone_index=data["bone_index"], bone_weight=data["bone_weight"], parts=data["parts"],
                 joints=_joint_specs(names, data["heads"], ANNY_JOINTS),
                 metadata={"source": "anny", "anny_version": version, "phenotype": dict(pheno), "up": "z"})
+
+
+def _build_anny(pheno: tuple, version: str | None) -> dict:
+    if version is None:
+        raise BodyError("the anny package is not installed and no cached anny body was found in "
+                        f"{_cache_dir()} (pip install anny)")
+    announce(f"building the anny body {dict(pheno)} (once per body and machine: {ANNY_BUILD_SECONDS})")
+    data = _extract_anny(dict(pheno))
+    data["anny_version"] = np.array(version)
+    return data
 
 
 def _extract_anny(pheno: dict) -> dict:
