@@ -26,6 +26,23 @@ def set_quiet(value: bool | None) -> None:
     _STATE["quiet"] = value
 
 
+class quieted:  # noqa: N801 (used as a context manager)
+    """``with quieted(flag):`` progress is off inside when ``flag`` (else unchanged), restored after."""
+
+    def __init__(self, flag: bool = True):
+        self.flag = flag
+
+    def __enter__(self):
+        self.saved = _STATE["quiet"]
+        if self.flag:
+            _STATE["quiet"] = True
+        return self
+
+    def __exit__(self, *exc):
+        _STATE["quiet"] = self.saved
+        return False
+
+
 def announce(msg: str) -> None:
     """One line on stderr saying what starts now (nothing when quiet). A live tqdm bar is kept intact."""
     if quiet():

@@ -265,3 +265,33 @@ def test_dataset_interrupted_shard_write_resumes(body, tmp_path, monkeypatch):
     for i in range(len(a)):
         corr, row = a[i]
         np.testing.assert_array_equal(corr.uv, by_id[row["id"]].uv)
+
+
+def test_kernel_compile_is_announced_once(tmp_path, monkeypatch, capsys):
+    """A kernel module whose binary is not in Warp's cache is announced before it compiles; once cached, it is not."""
+    import importlib
+    import sys
+
+    import warp as wp
+
+    from garmentsim import kernel_cache
+
+    (tmp_path / "tiny_kernels_mod.py").write_text(
+        "import warp as wp\n\n\n@wp.kernel\ndef add_one(a: wp.array(dtype=float)):\n    a[wp.tid()] += 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(wp.config, "kernel_cache_dir", str(tmp_path / "cache"))
+    monkeypatch.setattr(kernel_cache, "_LOADED", set())
+    mod = importlib.import_module("tiny_kernels_mod")
+    try:
+        assert kernel_cache.is_cached(mod, "cpu") is False
+        kernel_cache.ensure_loaded(mod, "cpu")
+        assert kernel_cache.is_cached(mod, "cpu") is True
+        assert capsys.readouterr().err.count("compiling the tiny_kernels_mod kernels") == 1
+        kernel_cache._LOADED.clear()
+        kernel_cache.ensure_loaded(mod, "cpu")  # cached now: loads silently
+        assert "compiling" not in capsys.readouterr().err
+        a = wp.zeros(3, dtype=float, device="cpu")
+        wp.launch(mod.add_one, dim=3, inputs=[a], device="cpu")
+        assert a.numpy().tolist() == [1.0, 1.0, 1.0]
+    finally:
+        sys.modules.pop("tiny_kernels_mod", None)

@@ -152,10 +152,11 @@ class Correspondence2D:
 
 def uv_picture(uv: torch.Tensor, panel: torch.Tensor) -> np.ndarray:
     """(N, S, S, 3) uint8: u as red, v as green, the panel's index as blue, black where ``panel < 0``."""
+    uv = torch.nan_to_num(uv, nan=0.0)  # background pixels may carry no UV (NaN)
     u = uv[..., 0].clamp(0, 1)
     v = uv[..., 1].clamp(0, 1)
     b = 0.25 + 0.75 * (panel.clamp(min=0) % 4).float() / 3
-    rgb = torch.stack([u, v, b], -1) * (panel >= 0)[..., None]
+    rgb = torch.where((panel >= 0)[..., None], torch.stack([u, v, b], -1), torch.zeros(()))
     return (rgb.cpu().numpy() * 255 + 0.5).astype(np.uint8)
 
 

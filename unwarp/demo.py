@@ -261,12 +261,26 @@ def write_sheet(results: list[dict], out: Path, *, force: bool = False) -> tuple
     return sheet, page
 
 
-def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None, texture=None, image=None,
-             mask=None, device: str = "cpu", force: bool = False) -> list[dict]:
-    """Run the demo (see the module docstring); returns each garment's summary."""
-    from tqdm.auto import tqdm
+def demo_steps(garments, *, user_image: bool = False) -> int:
+    """The demo's step count: per garment, drape and render the input (not for a user's image), one step per
+    shipped method, fill the pattern, one re-drape per new pose, the orbit."""
+    return sum((0 if user_image else 2) + len(shipped_methods(g)) + 1 + len(NEW_POSES) + 1 for g in garments)
 
+
+def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None, texture=None, image=None,
+             mask=None, device: str = "cpu", force: bool = False, quiet: bool = False) -> list[dict]:
+    """Run the demo (see the module docstring); returns each garment's summary. ``quiet`` keeps the output to the
+    final lines (no bar, no stage announcements)."""
+    from patterns.progress import quieted
+
+    with quieted(quiet):
+        return _run_demo(out, garments=garments, pose=pose, texture=texture, image=image, mask=mask, device=device,
+                         force=force)
+
+
+def _run_demo(out, *, garments, pose, texture, image, mask, device, force) -> list[dict]:
     from patterns.io_utils import check_output
+    from patterns.progress import bar as progress_bar
 
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not force:
@@ -283,16 +297,22 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
         img = img[..., :3]
     # per garment: drape and render the input (not for a user's image), one step per shipped method, fill the
     # pattern, one re-drape per new pose, the orbit
-    total = sum((2 if img is None else 0) + len(shipped_methods(g)) + 1 + len(NEW_POSES) + 1 for g in garments)
-    bar = tqdm(total=total, desc="deepiron demo", unit="step")
+    total = demo_steps(garments, user_image=img is not None)
+    bar = progress_bar(total, desc="deepiron demo", unit="step")
+    done = {"n": 0}
 
-    def step(msg):
+    def step(msg):  # a step starts, so the one before it is done: the bar counts finished steps
+        if done["n"]:
+            bar.update(1)
+        done["n"] += 1
         bar.set_postfix_str(msg)
-        bar.update(1)
 
     results = [run_garment(g, out, pose=pose, texture=texture, image=img, mask=msk, device=device, force=force,
                            progress=step) for g in garments]
+    bar.update(1)  # the last step
     bar.close()
+    if done["n"] != total:  # a bar that ends at 17 of 16 is a bug of demo_steps
+        raise AssertionError(f"the demo ran {done['n']} steps, its bar counted {total}")
     sheet, page = write_sheet(results, out, force=force)
     for r in results:
         scores = ("SSIM " + ", ".join(f"{k} {v:.3f}" for k, v in r["ssim"].items())) if r["ssim"] else \
@@ -314,6 +334,7 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--out", default="deepiron_demo", help="output folder (default ./deepiron_demo)")
     p.add_argument("--force", action="store_true", help="overwrite outputs of an earlier demo")
+    p.add_argument("--quiet", action="store_true", help="print only the final lines (scores and the page's path)")
     p.set_defaults(func=lambda a: run_demo(a.out, garments=(a.garment,) if a.garment else GARMENTS, pose=a.pose,
                                            texture=a.texture, image=a.image, mask=a.mask, device=a.device,
-                                           force=a.force))
+                                           force=a.force, quiet=a.quiet))

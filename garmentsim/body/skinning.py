@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..kernel_cache import ensure_loaded
+from . import kernels as _kernels
 from .kernels import skin_vertices, skin_vertices_batched
 
 
@@ -22,6 +24,7 @@ class Skinner:
     def __init__(self, body, device: str = "cpu"):
         self.body = body
         self.device = wp.get_device(device)
+        ensure_loaded(_kernels, self.device)  # says so first when the body kernels compile
         self._rest_np = body.skin_rest.astype(np.float32)
         self.rest = wp.array(self._rest_np, dtype=wp.vec3, device=self.device)
         self.bone_index = wp.array(body.bone_index.astype(np.int32), dtype=wp.int32, device=self.device)

@@ -8,6 +8,7 @@ import numpy as np
 import warp as wp
 
 from ..errors import SimulationError
+from ..kernel_cache import ensure_loaded
 from . import kernels as K
 from .builder import seam_representatives
 from .model import ClothModel, ClothState
@@ -374,6 +375,7 @@ class ClothSolver:
                              else [float(body_thickness)] * n_samples)
         self.body_thickness = self.body_offsets[0]
         dev = model.device
+        ensure_loaded(K, dev)  # says so first when the cloth kernels compile
         method = resolve_method(method, dev)
         if method not in METHODS:
             raise SimulationError(f"unknown solver method '{method}' (choose from auto, {', '.join(METHODS)})")

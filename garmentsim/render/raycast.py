@@ -8,6 +8,7 @@ import numpy as np
 import warp as wp
 
 from ..camera import Camera
+from ..kernel_cache import ensure_loaded
 from . import kernels as K
 
 
@@ -115,6 +116,7 @@ class Scene:
 
     def __init__(self, body_vertices, body_faces, garments, device="cpu"):
         self.device = wp.get_device(device)
+        ensure_loaded(K, self.device)  # says so first when the render kernels compile
         self._keep = []
         self.meshes = [self._mesh(body_vertices, body_faces)]
         self.garments = []
