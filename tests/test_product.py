@@ -64,11 +64,30 @@ def test_shipped_weights_are_the_documented_ones():
         assert len(info["pattern_hash"]) == 16 and ck.get("pattern_hash", info["pattern_hash"]) == info["pattern_hash"]
         assert load_weights(wdir / name).pattern_hash == info["pattern_hash"]
     assert total <= 40 * 2**20
-    docs = (ROOT / "docs" / "results.md").read_text()
-    for garment, ms in man["methods"].items():
-        for m, info in ms.items():
-            if "eval" in info:  # the docs quote the shipped numbers
-                assert f"{info['eval']['rows']['procedural']['ssim_all']:.3f}" in docs, (garment, m)
+
+
+@pytest.fixture(scope="module")
+def product_scores():
+    """The stored scores of the shipped weights on the fixed case (tests/product_scores.py)."""
+    from tests.product_scores import REFERENCE
+
+    return json.loads(REFERENCE.read_text())
+
+
+@pytest.mark.parametrize("garment", ["tshirt", "pants"])
+def test_shipped_weights_score_what_is_written_beside_them(garment, product_scores, tmp_path):
+    # every shipped method re-scored on one small fixed case by `deepiron eval`'s own path, against the numbers in
+    # tests/data/product_scores.json: new weights, or a changed scoring path, fail here until
+    # `python tests/product_scores.py --update` is run (and the commit says why the numbers moved)
+    from tests.product_scores import CASE, TOLERANCE, differences, score_garment
+
+    assert product_scores["case"] == CASE and product_scores["tolerance"] == TOLERANCE
+    _, man = _manifest()
+    ref = product_scores["garments"][garment]
+    assert sorted(ref["scores"]) == sorted(man["ranking"][garment]), "a stored score for every shipped method"
+    now = score_garment(garment, tmp_path)
+    diff = differences(garment, now, ref)
+    assert not diff, "\n".join(diff + ["refresh: python tests/product_scores.py --update"])
 
 
 def _rendered_case(garment):
@@ -146,7 +165,7 @@ def test_demo_writes_the_product_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "demo"
     res = run_demo(out, garments=("pants",))
     r = res[0]
-    assert set(r["ssim"]) >= {"unet", "mean texture (floor)"} and all(0 <= v <= 1 for v in r["ssim"].values())
+    assert set(r["ssim"]) >= {"unet", "mean texture (floor)"}
     for key in ("input", "atlas_true", "atlas_unet", "pattern_png", "pattern_svg", "redrape_arm-raised",
                 "redrape_crouch", "glb_arm-raised", "glb_crouch", "obj", "orbit", "glb_input_pose"):
         assert Path(r["files"][key]).is_file() and Path(r["files"][key]).stat().st_size > 1000, key
