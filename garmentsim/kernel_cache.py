@@ -4,8 +4,9 @@ Warp compiles a kernel module on its first launch on a device and keeps the bina
 (``wp.config.kernel_cache_dir``). :func:`ensure_loaded` loads a module ahead of its first launch and, when its binary
 for this device is not in the cache, announces the compile on one line first (:func:`patterns.progress.announce`).
 
-Cold compile times on the 2-core CPU (Warp 1.20.1, 2026-12-24; ``docs/benchmarks.md``): the body kernels 1.2 s, the
-cloth kernels 4.2 s, the render kernels 1.5 s.
+Cold compile times on the 2-core CPU (Warp 1.20.1, 2026-12-24; ``docs/benchmarks.md``), without backward passes
+(each module sets ``enable_backward`` off; with them: 1.2, 4.2 and 1.5 s): the body kernels 1.1 s, the cloth kernels
+1.7 s, the render kernels 0.7 s.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from patterns.progress import announce
 #: What each of our kernel modules is, for the announcement, and its cold CPU compile time here
 MODULES = {
     "garmentsim.body.kernels": ("body", "about 1 s"),
-    "garmentsim.cloth.kernels": ("cloth", "about 4 s"),
-    "garmentsim.render.kernels": ("render", "about 2 s"),
+    "garmentsim.cloth.kernels": ("cloth", "about 2 s"),
+    "garmentsim.render.kernels": ("render", "about 1 s"),
 }
 _LOADED: set[tuple[str, str]] = set()
 

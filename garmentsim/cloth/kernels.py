@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# nothing differentiates through these kernels: no backward passes (it halves the cold compile on the CPU)
+wp.set_module_options({"enable_backward": False})
+
 CTRL_GRAVITY = wp.constant(0)  #: gravity scale (0 while the seams close)
 CTRL_SEAM = wp.constant(1)  #: seam rest-length scale (1 -> 0 while the seams close)
 CTRL_WELD = wp.constant(2)  #: 1: seam groups move as one

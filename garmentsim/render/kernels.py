@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import warp as wp
 
+# nothing differentiates through these kernels: no backward passes (it halves the cold compile on the CPU)
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def hash_float(a: int, b: int, c: int) -> float:
