@@ -11,7 +11,7 @@ Example:
 from .atlas import Atlas
 from .errors import DeepironError, PatternError
 from .mesh import DEFAULT_RESOLUTION, PatternMesh, mesh_pattern
-from .spec import Curvature, Edge, Panel, Pattern, Stitch, StitchSide, builtin_names, load
+from .spec import Curvature, Edge, Panel, Pattern, Stitch, StitchSide, builtin_names, check_garment, load
 
 __all__ = [
     "Atlas",
@@ -26,6 +26,7 @@ __all__ = [
     "Stitch",
     "StitchSide",
     "builtin_names",
+    "check_garment",
     "load",
     "mesh_pattern",
 ]

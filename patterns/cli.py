@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from . import builtin_names, load, mesh_pattern
-from .mesh import write_obj
+from .mesh import DEFAULT_RESOLUTION, check_resolution, write_obj
 
 GARMENT_HELP = "built-in garment name (" + ", ".join(builtin_names()) + ") or a GarmentCode specification JSON"
 
@@ -25,7 +25,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
 
     m = ps.add_parser("mesh", help="mesh the panels and write an OBJ with atlas UVs")
     m.add_argument("garment", help=GARMENT_HELP)
-    m.add_argument("--resolution", type=float, default=0.015, help="target edge length [m] (default 0.015)")
+    m.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION,
+                   help=f"target edge length [m] (default {DEFAULT_RESOLUTION})")
     m.add_argument("--out", required=True, help="output OBJ (3D placement); its MTL and atlas PNG go beside it")
     m.add_argument("--flat", action="store_true", help="write the flat 2D layout instead of the 3D placement")
     m.add_argument("--force", action="store_true", help="overwrite an existing output")
@@ -42,13 +43,14 @@ def _show(args) -> None:
     from .plot import draw_pattern
 
     pattern = load(args.garment)
-    mesh = mesh_pattern(pattern, args.resolution) if args.resolution else None
+    mesh = mesh_pattern(pattern, args.resolution) if args.resolution is not None else None
     out = draw_pattern(pattern, args.out, mesh=mesh, force=args.force)
     print(f"wrote {out}")
 
 
 def _mesh(args) -> None:
     pattern = load(args.garment)
+    check_resolution(pattern, args.resolution, default=DEFAULT_RESOLUTION)
     pm = mesh_pattern(pattern, args.resolution)
     outs = write_obj(pm, args.out, flat=args.flat, force=args.force)
     print(f"wrote {', '.join(map(str, outs))}: {pm.n_vertices} vertices, {len(pm.faces)} triangles, "

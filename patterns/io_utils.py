@@ -1,4 +1,4 @@
-"""Safe file output: atomic writes (temp file + rename) and no silent overwrites."""
+"""Safe file output: atomic writes (temp file + rename), no silent overwrites, append-only JSON-lines indexes."""
 
 from __future__ import annotations
 
@@ -138,19 +138,72 @@ def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict]:
-    """The rows of an append-only JSON-lines index (``[]`` if there is none); a line torn by a kill is ignored
-    (the job that wrote it redoes its work)."""
+    """The rows of an append-only JSON-lines index (``[]`` if there is none).
+
+    Only the last line may be torn (a kill during an append leaves it without its newline): it is dropped, the job
+    that wrote it redoes its work, and one line on stderr says so (:func:`patterns.progress.announce`). Any other
+    line that is no JSON object means the file is damaged.
+
+    Raises:
+        DeepironError: naming the file and the line number of a bad line.
+    """
     import json
 
     path = Path(path)
     if not path.exists():
         return []
+    text = path.read_text()
+    lines = text.split("\n")
     out = []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if line:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as e:
+            msg = e.msg if isinstance(e, json.JSONDecodeError) else str(e)
+            if i == len(lines) - 1:  # no newline after it: an append that was cut short
+                from .progress import announce
+
+                announce(f"file {path}: its last line (line {i + 1}) was cut short by a killed write; ignored (a "
+                         "resumed job does its work again)")
+                break
+            raise DeepironError(f"file {path}, line {i + 1}: not a JSON row ({msg}); the file is damaged (only a "
+                                "torn last line is skipped)") from None
+        out.append(row)
     return out
+
+
+def append_jsonl(path: str | os.PathLike, rows: list[dict]) -> None:
+    """Append ``rows`` to a JSON-lines index under an exclusive lock (jobs of one folder, local or on a cluster,
+    share it), synced to disk. A torn last line left by a killed append (:func:`read_jsonl`) is cut off first, so
+    that the new rows start on a line of their own (a last row that is whole but lacks its newline gets one)."""
+    import fcntl
+    import json
+
+    with open(path, "a+b") as fh:  # read too: the last line is looked at
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            end = fh.seek(0, os.SEEK_END)
+            head = b""
+            if end and os.pread(fh.fileno(), 1, end - 1) != b"\n":
+                keep = end
+                while keep > 0:  # back to the last newline
+                    start = max(0, keep - 65536)
+                    k = os.pread(fh.fileno(), keep - start, start).rfind(b"\n")
+                    if k >= 0:
+                        keep = start + k + 1
+                        break
+                    keep = start
+                try:
+                    json.loads(os.pread(fh.fileno(), end - keep, keep))
+                    head = b"\n"
+                except ValueError:
+                    os.ftruncate(fh.fileno(), keep)
+            fh.write(head + "".join(json.dumps(r) + "\n" for r in rows).encode())
+            fh.flush()
+            os.fsync(fh.fileno())
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)

@@ -15,6 +15,9 @@ DEFAULT_RESOLUTION = 0.015  # m, target edge length
 #: Memory one mesh vertex costs along the pipeline (meshing, the cloth model and solver state, rendering) [bytes]:
 #: a generous bound, used only to refuse resolutions that cannot fit before any work starts.
 BYTES_PER_VERTEX = 4096
+#: The most vertices a mesh may have (about 1.3 mm on the T-shirt, 100 times the 1 cm benchmark mesh): finer meshes
+#: take hours to simulate before their first frame is done, so they are refused before any work starts.
+MAX_VERTICES = 1_000_000
 _MESH_DENSITY = 1.6  # vertices of a mesh_pattern mesh over those of an equilateral one (built-in patterns: 1.6)
 
 
@@ -204,6 +207,42 @@ def max_mesh_vertices() -> int:
     return int(mem // BYTES_PER_VERTEX)
 
 
+def check_resolution(pattern: Pattern, resolution, *, default: float | None = None) -> int:
+    """Refuse a mesh resolution before any work: not a positive number, or a mesh of more vertices
+    (:func:`estimate_vertex_count`) than :data:`MAX_VERTICES` or this machine's memory can carry
+    (:func:`max_mesh_vertices`). Cheap (the pattern's area only).
+
+    Args:
+        pattern: The pattern to mesh. resolution: Mesh edge length [m].
+        default: The default resolution of the command or function the resolution was given to, named in the
+            message (None: none is named).
+
+    Returns:
+        The estimated vertex count.
+
+    Raises:
+        PatternError: naming the resolution, the estimate, the limit and the finest resolution within it.
+    """
+    hint = f" (default {default:g} m)" if default is not None else ""
+    try:
+        r = float(resolution)
+    except (TypeError, ValueError):
+        raise PatternError(f"resolution must be a number of meters, got {resolution!r}{hint}") from None
+    if not (r > 0 and np.isfinite(r)):
+        raise PatternError(f"resolution must be positive, got {resolution}{hint}")
+    est, memory = estimate_vertex_count(pattern, r), max_mesh_vertices()
+    cap = min(MAX_VERTICES, memory)
+    if est > cap:
+        finest = np.sqrt(_MESH_DENSITY * pattern_area(pattern) / (np.sqrt(3) / 2 * cap))
+        digits = 1 - int(np.floor(np.log10(finest)))  # 2 significant digits, rounded up: within the limit
+        finest = np.ceil(finest * 10**digits) / 10**digits
+        limit = (f"this machine's memory can carry ({cap:,})" if memory < MAX_VERTICES else
+                 f"the {cap:,} a mesh may have")
+        raise PatternError(f"resolution {r:g} m: the {pattern.name} mesh would have about {est:,} vertices, more than "
+                           f"{limit}; use a resolution of at least {finest:g} m{hint}")
+    return est
+
+
 def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, min_angle: float = 30.0) -> PatternMesh:
     """Mesh every panel of ``pattern`` with target edge length ``resolution`` [m].
 
@@ -211,16 +250,9 @@ def mesh_pattern(pattern: Pattern, resolution: float = DEFAULT_RESOLUTION, *, mi
     shorter than half the spacing is not resolved (:func:`edge_segment_counts`: its ``edge_vertices`` entry is the one
     vertex its start and end share). Panels are triangulated with a quality constrained Delaunay triangulation (max
     area of an equilateral triangle of side ``resolution``, min angle ``min_angle``) that keeps the boundary samples
-    unchanged.
+    unchanged. A resolution whose mesh would be too large is refused first (:func:`check_resolution`).
     """
-    if not resolution > 0:
-        raise PatternError(f"resolution must be positive, got {resolution}")
-    est, cap = estimate_vertex_count(pattern, resolution), max_mesh_vertices()
-    if est > cap:
-        finest = np.sqrt(_MESH_DENSITY * pattern_area(pattern) / (np.sqrt(3) / 2 * cap))
-        raise PatternError(f"resolution {resolution:g} m: the {pattern.name} mesh would have about {est:,} vertices, "
-                           f"more than this machine's memory can carry ({cap:,}); use a resolution of at least "
-                           f"{finest:.2g} m (default {DEFAULT_RESOLUTION} m)")
+    check_resolution(pattern, resolution)
     counts = edge_segment_counts(pattern, resolution)
     max_area = np.sqrt(3) / 4 * resolution**2
     verts, faces, vpanel, fpanel, boundary = [], [], [], [], []

@@ -462,18 +462,35 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in LIBRARY.glob("*.json"))
 
 
+def check_garment(name: str | os.PathLike, *, files: bool = True) -> str:
+    """``name`` as a string if it names a built-in garment (or, with ``files``, an existing file); cheap (nothing is
+    read), for commands to check their ``--garment`` before any work.
+
+    Raises:
+        PatternError: an unknown garment, naming the built-in ones; a path-like name (a folder in it, or a ``.json``
+            suffix) that is no file is named as a missing file.
+    """
+    s = str(name)
+    if s in builtin_names() or (files and Path(s).is_file()):
+        return s
+    known = ", ".join(builtin_names())
+    if files and (os.sep in s or "/" in s or s.endswith(".json")):
+        raise PatternError(f"no such garment or file (built-in garments: {known})", file=s)
+    raise PatternError(f"unknown garment '{s}' (built-in garments: {known}" +
+                       ("; or a GarmentCode specification JSON)" if files else ")"))
+
+
 def load(name_or_path: str | os.PathLike | Pattern) -> Pattern:
     """Load a built-in garment (``"tshirt"``, ``"pants"``) or a GarmentCode specification file.
 
     Raises:
-        PatternError: the file is missing, is not JSON, or the pattern is invalid; the message names file/panel/edge.
+        PatternError: an unknown garment (:func:`check_garment`), or the file is missing, is not JSON, or the pattern
+            is invalid; the message names file/panel/edge.
     """
     if isinstance(name_or_path, Pattern):
         return name_or_path
-    s = str(name_or_path)
+    s = check_garment(name_or_path)
     path = LIBRARY / f"{s}.json" if s in builtin_names() else Path(s)
-    if not path.is_file():
-        raise PatternError(f"no such garment or file (built-in garments: {', '.join(builtin_names())})", file=s)
     try:
         spec = json.loads(path.read_text())
     except json.JSONDecodeError as e:

@@ -14,28 +14,88 @@ import numpy as np
 from . import geometry as G
 from .errors import UnwarpError
 
+MAX_SIDE = 4096  # px: the working size; larger images are downscaled to it first (area filter)
+LIMIT_SIDE = 16384  # px a side, and
+LIMIT_PIXELS = 100_000_000  # pixels in all: larger images are refused, not downscaled
+
+
+def check_image_size(width: int, height: int, what: str = "image") -> None:
+    """Refuse an image over :data:`LIMIT_SIDE` pixels a side or :data:`LIMIT_PIXELS` in all (``what`` names it)."""
+    if max(width, height) > LIMIT_SIDE or width * height > LIMIT_PIXELS:
+        raise UnwarpError(f"{what} is {width}x{height} pixels ({width * height / 1e6:.0f} Mpx): more than deepiron "
+                          f"takes ({LIMIT_SIDE} px a side, {LIMIT_PIXELS // 1_000_000} Mpx in all); downscale it first")
+
+
+def working_size(width: int, height: int) -> tuple[int, int]:
+    """``(width, height)`` of an image at the working size: at most :data:`MAX_SIDE` a side, the aspect kept."""
+    k = MAX_SIDE / max(width, height)
+    if k >= 1:
+        return width, height
+    return max(32, round(width * k)), max(32, round(height * k))
+
+
+def to_working_size(a: np.ndarray) -> np.ndarray:
+    """An (H, W) or (H, W, C) image (uint8, bool or float) downscaled to :func:`working_size` with an area filter
+    (uint8 by PIL, without a float copy of the full image), or returned as it is when it is no larger."""
+    h, w = a.shape[:2]
+    size = working_size(w, h)
+    if size == (w, h):
+        return a
+    if a.dtype == np.uint8:
+        from PIL import Image
+
+        chans = [a] if a.ndim == 2 else [a[..., c] for c in range(a.shape[2])]
+        out = [np.asarray(Image.fromarray(np.ascontiguousarray(c)).resize(size, Image.Resampling.BOX)) for c in chans]
+        return out[0] if a.ndim == 2 else np.stack(out, -1)
+    import torch
+    import torch.nn.functional as F
+
+    t = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+    t = t[None, None] if a.ndim == 2 else t.permute(2, 0, 1)[None]
+    t = F.interpolate(t, size=size[::-1], mode="area")[0]
+    out = (t[0] if a.ndim == 2 else t.permute(1, 2, 0)).numpy()
+    return out >= 0.5 if a.dtype == bool else out
+
+
+def fit_camera(camera, shape, working_shape):
+    """``camera`` of an image of ``shape`` for its downscaled copy of ``working_shape`` (the same view, fewer
+    pixels); a camera of another size, or None, is returned as it is (the predictors then refuse a mismatch)."""
+    if camera is None or tuple(shape[:2]) == tuple(working_shape[:2]):
+        return camera
+    if (camera.height, camera.width) != tuple(shape[:2]):
+        return camera
+    import dataclasses
+
+    return dataclasses.replace(camera, width=int(working_shape[1]), height=int(working_shape[0]))
+
 
 def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
     """Validate a user image and mask: ``(H, W, 3) float [0, 1], (H, W) bool``.
 
     Accepts (H, W, 3) RGB or (H, W, 4) RGBA (alpha = garment mask when no mask is given), uint8 or float in [0, 1].
+    Images over :data:`LIMIT_SIDE` a side or :data:`LIMIT_PIXELS` are refused; those over :data:`MAX_SIDE` are
+    downscaled to it first (:func:`to_working_size`; a camera of the full image: :func:`fit_camera`).
     """
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
     if min(img.shape[:2]) < 32:
         raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
+    check_image_size(img.shape[1], img.shape[0])
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.ndim == 3:
+            m = m[..., 0]
+        if m.shape != img.shape[:2]:
+            raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
+        m = to_working_size(m)
+    img = to_working_size(img)
     f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
     if mask is None:
         if img.shape[2] != 4:
             raise UnwarpError("no garment mask: give a mask, or an RGBA image whose alpha marks the garment")
         m = f[..., 3] >= 0.5
     else:
-        m = np.asarray(mask)
-        if m.ndim == 3:
-            m = m[..., 0]
-        if m.shape != img.shape[:2]:
-            raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
         m = m > (127 if m.dtype == np.uint8 else 0.5)
     if m.sum() < 16:
         raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
@@ -198,10 +258,10 @@ class ProjectionBaseline:
         return view
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
-        img, m = check_image(image, mask)
         if pose is None:
             raise UnwarpError("the projection baseline needs the pose of the image")
-        camera = camera or default_camera_for(self.garment, pose, img.shape)
+        img, m = check_image(image, mask)
+        camera = fit_camera(camera, np.shape(image), img.shape) or default_camera_for(self.garment, pose, img.shape)
         if (camera.height, camera.width) != img.shape[:2]:
             raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
                               f"{img.shape[1]}x{img.shape[0]}")

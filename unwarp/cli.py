@@ -1,11 +1,13 @@
 """The ``deepiron`` command line. Each package owns its subcommands; this module, at the top of the pipeline, gathers
-them. Any deepiron error is printed on one line and the command exits with status 2."""
+them. Any deepiron error is printed on one line and the command exits with status 2; a warning of deepiron's own
+code is printed on one line too (``deepiron: warning: ...``)."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+import warnings
 
 from patterns.errors import DeepironError
 
@@ -92,12 +94,32 @@ def _quiet_libraries() -> None:
         os.close(saved)
 
 
+def _one_line_warnings():
+    """A ``warnings.showwarning`` that prints a warning raised in deepiron's own packages as one line,
+    ``deepiron: warning: ...`` (no source path or line), and hands any other to Python's own."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    ours = tuple(str(root / name) + os.sep for name in ("patterns", "garmentsim", "unwarp"))
+    python_show = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if str(Path(filename).resolve()).startswith(ours):
+            print(f"deepiron: warning: {' '.join(str(message).split())}", file=sys.stderr)
+        else:
+            python_show(message, category, filename, lineno, file, line)
+
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warnings()
+            args.func(args)
     except DeepironError as e:
         print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

@@ -34,9 +34,9 @@ def show(garment: str = "tshirt", n: int = 32, res: int = 256, seed: int = 0, sp
 
     if n < 1:
         raise TextureError(f"texture count {n}: must be at least 1")
+    atlas = patterns.Atlas(patterns.load(garment))  # before out's folder is made
     out = check_output(out, force)
     photos = PhotoBank(textures) if textures is not None else None
-    atlas = patterns.Atlas(patterns.load(garment))
     families = FAMILIES + (PHOTO_FAMILIES if photos is not None else ())
     sampler = TextureSampler(atlas, res, families=families, photos=photos, photo_split=split,
                              p_panel_variation=p_panel_variation)

@@ -74,8 +74,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--camera", default=None,
                    help="camera JSON (hybrid, projection; default: the framing garmentsim.render.photo uses)")
     u.add_argument("--method", default=None,
-                   help="dense | dense-fill | hybrid | unwarper | unet | projection | mean (default: the garment's "
-                        "best shipped method)")
+                   help="dense | dense-fill | hybrid | unwarper | unet | projection | mean (default: the method of "
+                        "--weights, else the garment's best shipped method; hybrid and unwarper ship no weights)")
     u.add_argument("--pattern", default=None, metavar="DIR",
                    help="also write the sewing pattern filled with the atlas (panel PNGs, sheet PNG + SVG, JSON)")
     u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
@@ -166,11 +166,13 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
 
 
 def _eval(a) -> None:
+    import patterns
     from patterns.io_utils import check_output
 
     from .eval import Evaluator, figure, markdown_table, novel_pose_figure, save_results
     from .textures import PhotoBank
 
+    patterns.check_garment(a.garment)
     out = Path(a.out)
     for f in (out / f"{a.garment}_results.json", out / f"{a.garment}_results.md", out / f"{a.garment}_figure.png",
               out / f"{a.garment}_novel_pose.png"):
@@ -215,20 +217,57 @@ def _train(a) -> None:
     run_from_args(a)
 
 
-def _read_image(path, what: str) -> np.ndarray:
+def _open_image(path, what: str):
+    """The PIL image of ``path``, its size checked against :func:`unwarp.baselines.check_image_size` before any
+    pixel is decoded."""
     from PIL import Image, UnidentifiedImageError
+
+    from .baselines import check_image_size
 
     p = Path(path)
     if not p.is_file():
         raise UnwarpError(f"file {p}: no such {what}")
+    bomb = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # deepiron's own limit, below, with one line instead of PIL's warning or error
     try:
         im = Image.open(p)
-        im.load()
     except (UnidentifiedImageError, OSError) as e:
         raise UnwarpError(f"file {p}: unreadable {what} ({e})") from None
+    finally:
+        Image.MAX_IMAGE_PIXELS = bomb
+    check_image_size(*im.size, what=f"file {p}: the {what}")
+    return im
+
+
+def _pixels(im, size: tuple[int, int], what: str) -> np.ndarray:
+    """The pixels of an opened image at ``size`` (w, h), downscaled as they are decoded (area filter; a JPEG's
+    decoder skips to about that size first): RGB or RGBA for an image, grey for a mask."""
+    from PIL import Image
+
+    if im.size != tuple(size):
+        im.draft(im.mode, size)
+    try:
+        im.load()
+    except OSError as e:
+        raise UnwarpError(f"file {im.filename}: unreadable {what} ({e})") from None
     if what == "mask":
-        return np.asarray(im.convert("L"))
-    return np.asarray(im.convert("RGBA") if im.mode in ("RGBA", "LA", "P") else im.convert("RGB"))
+        bands = [im.convert("L")]
+    else:
+        im = im.convert("RGBA" if im.mode in ("RGBA", "LA", "P", "PA") else "RGB")
+        bands = list(im.split())  # each band on its own: PIL would premultiply the colours by the alpha
+    if bands[0].size != tuple(size):
+        bands = [b.resize(size, Image.Resampling.BOX) for b in bands]
+    out = np.stack([np.asarray(b) for b in bands], -1)
+    return out[..., 0] if what == "mask" else out
+
+
+def _read_image(path, what: str) -> np.ndarray:
+    """The pixels of an image or mask file (``deepiron demo --image``), its size checked and at most the working
+    size (:func:`unwarp.baselines.working_size`)."""
+    from .baselines import working_size
+
+    im = _open_image(path, what)
+    return _pixels(im, working_size(*im.size), what)
 
 
 def _write_reading(rd, folder: Path, force: bool) -> None:
@@ -255,28 +294,50 @@ def _unwarp(a) -> None:
 
     from patterns.io_utils import atomic_write, check_output
 
-    from .predict import load
+    from .baselines import working_size
+    from .predict import load, resolve_method
 
-    out = check_output(a.out, a.force)
-    if a.pattern:
-        from patterns.fill import write_filled_pattern  # noqa: F401 (fail on a missing dependency before the work)
-    img = _read_image(a.image, "image")
-    mask = _read_image(a.mask, "mask") if a.mask else None
+    # every argument is checked before a pixel is decoded or a network built
+    method = resolve_method(a.garment, a.method, a.weights)
+    if method == "projection" and not a.pose:
+        raise UnwarpError("method 'projection' needs the image's pose (--pose NAME or a pose JSON)")
+    if a.read and not method.startswith("dense"):
+        raise UnwarpError(f"--read: method '{method}' reads no correspondences (use --method dense)")
     pose = cam = None
     if a.pose:
         from garmentsim.body.pose import as_pose
 
         pose = as_pose(a.pose)
+    im = _open_image(a.image, "image")
+    mk = _open_image(a.mask, "mask") if a.mask else None
+    if mk is not None and mk.size != im.size:
+        raise UnwarpError(f"file {a.mask}: the mask is {mk.size[0]}x{mk.size[1]} pixels but the image {a.image} is "
+                          f"{im.size[0]}x{im.size[1]}")
+    size = working_size(*im.size)
     if a.camera:
+        from dataclasses import replace
+
         from garmentsim.camera import Camera
 
         try:
             cam = Camera.from_dict(json.loads(Path(a.camera).read_text()))
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise UnwarpError(f"file {a.camera}: not a camera JSON ({e})") from None
-    pred = load(a.garment, a.method, device=a.device, weights=a.weights)
-    if a.read and not hasattr(pred, "read"):
-        raise UnwarpError(f"--read: method '{pred.name}' reads no correspondences (use --method dense)")
+        if (cam.width, cam.height) != im.size:
+            raise UnwarpError(f"file {a.camera}: the camera is {cam.width}x{cam.height} pixels but the image "
+                              f"{a.image} is {im.size[0]}x{im.size[1]}")
+        cam = replace(cam, width=size[0], height=size[1])
+    out = check_output(a.out, a.force)
+    if a.pattern:
+        from patterns.fill import write_filled_pattern  # noqa: F401 (fail on a missing dependency before the work)
+    if size != im.size:
+        print(f"note: {a.image} is {im.size[0]}x{im.size[1]} pixels: unwarped at {size[0]}x{size[1]}",
+              file=sys.stderr)
+    img = _pixels(im, size, "image")
+    mask = _pixels(mk, size, "mask") if mk is not None else None
+    pred = load(a.garment, method, device=a.device, weights=a.weights)
+    # without a pose the hybrid falls back to its Texture Unwarper (its warning: one line, unwarp.cli): named so
+    used = "unwarper" if getattr(pred, "kind", None) == "HybridUnwarper" and pose is None else pred.name
     if hasattr(pred, "read"):
         rd = pred.read(img, mask=mask, pose=pose, camera=cam)
         atlas = rd.atlas
@@ -285,7 +346,7 @@ def _unwarp(a) -> None:
     else:
         atlas = pred.predict(img, mask=mask, pose=pose, camera=cam)
     atomic_write(out, lambda tmp: Image.fromarray(atlas).save(tmp))
-    print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({pred.name})")
+    print(f"{out}: {atlas.shape[1]}x{atlas.shape[0]} atlas of the {a.garment} ({used})")
     if a.pattern:
         from . import fill_pattern
 

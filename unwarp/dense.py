@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .baselines import to_uint8
+from .baselines import check_image_size, fit_camera, to_uint8, to_working_size
 from .completion import CompletionConfig, CompletionNet
 from .correspondence import Correspondence2D, CorrespondenceConfig, CorrespondenceNet, decode, panel_layout
 from .data import CROP_MARGIN, crop_to_garment, garment_box
@@ -30,20 +30,21 @@ from .errors import UnwarpError
 from .splat import push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
 
-MAX_SIDE = 4096  # px: larger images are downscaled to this first (area filter)
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 
 
 def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
     """A user image and optional mask -> ``(H, W, 3) float32 [0, 1], (H, W) bool or None``. RGBA: the alpha is the
-    mask when none is given. Images over :data:`MAX_SIDE` are downscaled first."""
+    mask when none is given. Images over :data:`unwarp.baselines.LIMIT_SIDE` a side or ``LIMIT_PIXELS`` are refused;
+    those over ``MAX_SIDE`` are downscaled to it first (:func:`unwarp.baselines.to_working_size`: the splat
+    reads the image at this resolution)."""
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
     if min(img.shape[:2]) < 32:
         raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
-    f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
+    check_image_size(img.shape[1], img.shape[0])
     m = None
     if mask is not None:
         m = np.asarray(mask)
@@ -51,23 +52,17 @@ def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
             m = m[..., 0]
         if m.shape != img.shape[:2]:
             raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
+        m = to_working_size(m)
         m = m > (127 if m.dtype == np.uint8 else 0.5)
         if m.sum() < 16:
             raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
-    elif img.shape[2] == 4:
+    img = to_working_size(img)
+    f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
+    if mask is None and img.shape[2] == 4:
         m = f[..., 3] >= 0.5
         if m.sum() < 16:
             m = None  # an opaque or empty alpha says nothing about the garment
-    f = np.clip(f[..., :3], 0, 1)
-    if max(f.shape[:2]) > MAX_SIDE:
-        k = MAX_SIDE / max(f.shape[:2])
-        size = (max(32, round(f.shape[0] * k)), max(32, round(f.shape[1] * k)))
-        t = torch.from_numpy(f).permute(2, 0, 1)[None]
-        f = F.interpolate(t, size=size, mode="area")[0].permute(1, 2, 0).numpy()
-        if m is not None:
-            mt = torch.from_numpy(m.astype(np.float32))[None, None]
-            m = F.interpolate(mt, size=size, mode="area")[0, 0].numpy() >= 0.5
-    return f, m
+    return np.clip(f[..., :3], 0, 1), m
 
 
 class PosePrior:
@@ -272,6 +267,7 @@ class DensePredictor:
     def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
         """Every intermediate of one prediction (see :class:`DenseReading`)."""
         f, m = check_rgb(image, mask)
+        camera = fit_camera(camera, np.shape(image), f.shape)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
         prior = None
         if pose is not None and self.prior is not None:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, claim_folder, read_jsonl
+from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
 
 from . import geometry as G
 from .baselines import MIN_COS, view_of_drape
@@ -56,6 +56,7 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
     from garmentsim import Body, Pose
     from garmentsim.camera import Camera
     from garmentsim.cloth.drape import DEFAULT_RESOLUTION, simulate_many
+    from patterns.mesh import check_resolution
 
 
     if "test" in (splits or ()):
@@ -67,7 +68,9 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
     dmeta = json.loads((data / "meta.json").read_text())
     pattern = patterns.load(dmeta["garment"])
     atlas = patterns.Atlas(pattern)
-    resolution = DEFAULT_RESOLUTION if resolution is None else float(resolution)
+    resolution = DEFAULT_RESOLUTION if resolution is None else resolution
+    check_resolution(pattern, resolution, default=DEFAULT_RESOLUTION)  # before the folder is made
+    resolution = float(resolution)
     meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), dataset=data.resolve().name, res=res,
                 resolution=resolution, seed=seed, lights="headlight", min_cos=MIN_COS,
                 pose_noise_deg=PROTOCOL["pose_noise_deg"], camera_noise_m=PROTOCOL["camera_noise_m"],
@@ -109,10 +112,7 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
             atomic_write(out / "views" / f"{p:07d}.npz", lambda tmp, a=arrays: np.savez_compressed(tmp, **a))
             line = dict(pose_id=p, views=[int(r["view"]) for r in views], known_pose=known[p].to_dict(),
                         known_cameras=[c.to_dict() for c in cams], report=drape.report.to_dict())
-            with open(out / "index.jsonl", "a") as fh:  # indexed only once its file is in place
-                fh.write(json.dumps(line) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
+            append_jsonl(out / "index.jsonl", [line])  # indexed only once its file is in place
             bar.update(1)
     bar.close()
     return out

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .baselines import check_image, to_uint8
+from .baselines import check_image, fit_camera, to_uint8
 from .dense import DensePredictor
 from .errors import UnwarpError
 from .textures import ATLAS_BACKGROUND
@@ -18,6 +18,9 @@ from .textures import ATLAS_BACKGROUND
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "unwarper", "unet", "hybrid",
            "projection", "mean")
+#: the method a checkpoint's kind runs as (:func:`resolve_method`)
+KIND_METHOD = {"DirectUNet": "unet", "TextureUnwarper": "unwarper", "HybridUnwarper": "hybrid",
+               "DenseUnwarper": "dense"}
 
 
 class LearnedPredictor:
@@ -82,7 +85,7 @@ class LearnedPredictor:
         img, m = check_image(image, mask)
         t = torch.from_numpy(img).permute(2, 0, 1)[None]
         if self.kind == "HybridUnwarper":
-            out = self._predict_hybrid(img, m, t, pose, camera)
+            out = self._predict_hybrid(img, m, t, pose, fit_camera(camera, np.shape(image), img.shape))
         else:
             out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
         r = out.shape[0]
@@ -153,17 +156,75 @@ def default_method(garment: str) -> str:
     return ranking[0]
 
 
-def shipped_weights(garment: str, method: str = "unwarper") -> Path:
-    """Path of the shipped weights of a garment and method (``unwarp/weights/<garment>_<method>.pt``; the Texture
-    Unwarper ships inside the hybrid's file when it has none of its own)."""
+def _weights_file(garment: str, method: str) -> Path:
+    """Where the shipped weights of ``method`` (a dense variant: the ``dense`` file) would be; the Texture Unwarper
+    ships inside the hybrid's file when it has none of its own."""
+    method = "dense" if method.startswith("dense") else method
     p = WEIGHTS_DIR / f"{garment}_{method}.pt"
     if method == "unwarper" and not p.is_file() and (WEIGHTS_DIR / f"{garment}_hybrid.pt").is_file():
         p = WEIGHTS_DIR / f"{garment}_hybrid.pt"
-    if not p.is_file():
-        have = sorted(f.stem for f in WEIGHTS_DIR.glob("*.pt")) if WEIGHTS_DIR.is_dir() else []
-        raise UnwarpError(f"file {p}: no shipped weights for garment '{garment}', method '{method}' "
-                          f"(shipped: {', '.join(have) or 'none'})")
     return p
+
+
+def shipped_methods(garment: str) -> list[str]:
+    """The methods of :data:`METHODS` that run on ``garment`` without a checkpoint of one's own: those whose weights
+    ship, and the two that need none (``projection``, ``mean``)."""
+    return [m for m in METHODS if m in ("projection", "mean") or _weights_file(garment, m).is_file()]
+
+
+def shipped_weights(garment: str, method: str = "unwarper") -> Path:
+    """Path of the shipped weights of a garment and method (``unwarp/weights/<garment>_<method>.pt``; the Texture
+    Unwarper ships inside the hybrid's file when it has none of its own).
+
+    Raises:
+        UnwarpError: none ship; the message lists the methods that do (:func:`shipped_methods`).
+    """
+    p = _weights_file(garment, method)
+    if not p.is_file():
+        import patterns
+
+        known = garment in patterns.builtin_names()
+        why = (f"the {garment} ships {', '.join(shipped_methods(garment))}" if known else
+               f"weights ship for the built-in garments only: {', '.join(patterns.builtin_names())}")
+        raise UnwarpError(f"no shipped weights for garment '{garment}', method '{method}' ({why}); a checkpoint of "
+                          "one's own can be given (--weights FILE)")
+    return p
+
+
+def resolve_method(garment: str, method: str | None = None, weights=None) -> str:
+    """The method :func:`load` runs for these arguments, checked before any network is built: a known garment and
+    method, its shipped weights (or ``weights``) at hand, and a ``weights`` file of that method and garment (read
+    once: its kind names the method when ``method`` is None).
+
+    Raises:
+        PatternError: an unknown garment. UnwarpError: an unknown method, one that does not ship (listing those
+            that do), or a checkpoint of another method or garment, naming the file.
+    """
+    import patterns
+
+    patterns.check_garment(garment)
+    if method is not None and method not in METHODS:
+        raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
+    if weights is None:
+        method = method or default_method(garment)
+        if method not in ("projection", "mean"):
+            shipped_weights(garment, method)
+        return method
+    if method in ("projection", "mean"):
+        raise UnwarpError(f"method '{method}' takes no weights (--weights {weights})")
+    from .train import load_checkpoint
+
+    ck = load_checkpoint(weights)
+    kind = ck["kind"]
+    ran = KIND_METHOD.get(kind)
+    if ran is None:
+        raise UnwarpError(f"file {weights}: a {kind} checkpoint, which no method runs")
+    fits = method is None or ran == method.split("-")[0] or (method == "unwarper" and ran == "hybrid")
+    if not fits:
+        raise UnwarpError(f"file {weights}: weights of method '{ran}', not '{method}' (give --method {ran})")
+    if ck.get("garment") != garment:
+        raise UnwarpError(f"file {weights}: weights of garment '{ck.get('garment')}', not '{garment}'")
+    return method or ran
 
 
 def load_weights(path, *, device: str = "cpu", name: str | None = None):
@@ -184,12 +245,13 @@ def load(garment: str = "tshirt", method: str | None = None, *, device: str = "c
         method: ``dense`` (read the pattern position of every pixel, copy, complete: :mod:`unwarp.dense`),
             ``dense-fill`` (the same without the completion network), ``unwarper`` (the Texture Unwarper), ``unet``
             (direct U-Net), ``hybrid``, ``projection`` or ``mean``.
-        weights: A checkpoint to use instead of the shipped weights.
-        method: None: the garment's best shipped method (:func:`default_method`).
+        weights: A checkpoint to use instead of the shipped weights (it must be one of ``method``).
+        method: None: the method of ``weights``, else the garment's best shipped method (:func:`default_method`).
+
+    Raises:
+        UnwarpError: see :func:`resolve_method` (checked before any network is built).
     """
-    method = method or default_method(garment)
-    if method not in METHODS:
-        raise UnwarpError(f"unknown method '{method}' (methods: {', '.join(METHODS)})")
+    method = resolve_method(garment, method, weights)
     if method.startswith("dense"):
         parts = method.split("-")[1:]
         comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"

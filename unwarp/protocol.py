@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from patterns.io_utils import atomic_write, claim_folder, read_jsonl
+from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
 
 from .errors import UnwarpError
 from .folders import check_pattern_hash
@@ -137,13 +137,20 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
     from garmentsim import Body, sample_pose, simulate
     from garmentsim.cloth.materials import get_material
     from garmentsim.render import Lights, Scene, render_correspondence
-    from garmentsim.render.dataset import pack_sample, pose_seed, sample_camera
+    from garmentsim.render.dataset import MAX_RES, MIN_RES, pack_sample, pose_seed, sample_camera
+    from patterns.mesh import check_resolution
 
     res = PROTOCOL["image_res"] if res is None else res
     ref_res = PROTOCOL["reference_resolution"] if reference_resolution is None else reference_resolution
+    # every setting is checked before the folder is made or a body built
+    if not isinstance(n_poses, int) or n_poses < 1:
+        raise UnwarpError(f"--poses must be at least 1, got {n_poses}")
+    if not (isinstance(res, int) and MIN_RES <= res <= MAX_RES):
+        raise UnwarpError(f"--res must be between {MIN_RES} and {MAX_RES} pixels, got {res}")
+    pattern = patterns.load(garment)
+    check_resolution(pattern, ref_res, default=PROTOCOL["reference_resolution"])
     out = Path(out)
     (out / "ref").mkdir(parents=True, exist_ok=True)
-    pattern = patterns.load(garment)
     meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), n_poses=n_poses, seed=seed, res=res,
                 reference_resolution=ref_res, protocol={k: v for k, v in PROTOCOL.items() if k != "image_res"})
     from garmentsim import __version__
@@ -172,8 +179,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
             tries.append(dict(attempt=attempt, failed=r.failed, stretch_max=r.stretch_max, stretch_p999=r.stretch_p999,
                               seam_gap_at_weld_mm=r.seam_gap_at_weld_mm))
         else:  # a pose whose reference drape fails every try is left out, and says why
-            with open(left_file, "a") as fh:
-                fh.write(json.dumps(dict(pose_id=pose_id, tries=tries)) + "\n")
+            append_jsonl(left_file, [dict(pose_id=pose_id, tries=tries)])
             if progress:
                 tqdm.write(f"{pattern.name}: test pose {pose_id} left out, its reference drape failed "
                            f"{', '.join(sorted({g for t in tries for g in t['failed']}))} in all {len(tries)} tries")
@@ -192,10 +198,7 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         row = dict(pose_id=pose_id, pose=pose.to_dict(), known_pose=known_pose.to_dict(), camera=cam.to_dict(),
                    known_camera=known_cam.to_dict(), lights=lights.to_dict(), material=material.to_dict(),
                    report=drape.report.to_dict(), attempt=attempt)
-        with open(cases_file, "a") as fh:
-            fh.write(json.dumps(row) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        append_jsonl(cases_file, [row])
     return out
 
 
@@ -205,7 +208,7 @@ def read_cases(path: str | os.PathLike, *, check: bool = True) -> list[dict]:
     f = path / "cases.jsonl"
     if check and not (path / "meta.json").is_file():
         raise UnwarpError(f"folder {path}: no meta.json (not a deepiron test set; make one with "
-                          "`deepiron eval build`)")
+                          "`deepiron testset build`)")
     rows = read_jsonl(f)
     return [r for r in rows if (path / "ref" / f"{r['pose_id']:07d}.npz").is_file()]
 

@@ -271,14 +271,14 @@ class Trainer:
 
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
         self.dist = dist or DistInfo()
-        self.out = Path(out)
-        self.out.mkdir(parents=True, exist_ok=True)
         self.progress = progress and self.dist.main
         self.atlas = patterns.Atlas(patterns.load(garment))
         self.pattern_hash = self.atlas.pattern.content_hash()  # the draft whose atlas the weights learn
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != self.atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
+        self.out = Path(out)  # made once the garment and the data are known good
+        self.out.mkdir(parents=True, exist_ok=True)
         self.hybrid_from = None if hybrid_from is None else Path(hybrid_from)
         # the hybrid's projections: through its own drapes of the known poses (gap banks), else a simulated gap
         self.gap = None

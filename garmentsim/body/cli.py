@@ -29,7 +29,10 @@ def body_from_args(args):
                 raise BodyError(f"--phenotype: '{item}' is not key=value") from None
         return Body.from_anny(pheno)
     if args.body.endswith((".npz", ".pkl")):
-        betas = [float(x) for x in args.betas.split(",") if x.strip()] or None
+        try:
+            betas = [float(x) for x in args.betas.split(",") if x.strip()] or None
+        except ValueError:
+            raise BodyError(f"--betas: '{args.betas}' is not a comma separated list of numbers") from None
         return Body.from_smpl(args.body, betas)
     return Body.from_mesh(args.body, up=args.up, units=args.units)
 
@@ -67,8 +70,8 @@ def _show(args) -> None:
     for v in views:
         if v not in VIEWS:
             raise BodyError(f"unknown view '{v}' (views: {', '.join(VIEWS)})")
+    pose = as_pose(args.pose)  # before the body is built
     body = body_from_args(args)
-    pose = as_pose(args.pose)
     verts = body.pose(pose)
     layer = dict(vertices=verts, faces=body.faces)
     if args.parts:

@@ -9,13 +9,15 @@ from ..errors import SimulationError
 
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
     from ..body.cli import add_body_arguments
+    from .drape import DEFAULT_RESOLUTION
 
     p = sub.add_parser("simulate", help="dress a garment on the body, pose it, settle (Warp cloth simulation)")
     p.add_argument("garment", help="tshirt, pants or a GarmentCode specification JSON")
     p.add_argument("--pose", default="walk", help="named pose or pose JSON (default walk; a-pose stays at rest)")
     p.add_argument("--out", required=True, help="output drape .npz")
     p.add_argument("--preview", default=None, help="also write a front/back/side PNG")
-    p.add_argument("--resolution", type=float, default=0.02, help="mesh edge length [m] (default 0.02)")
+    p.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION,
+                   help=f"mesh edge length [m] (default {DEFAULT_RESOLUTION})")
     p.add_argument("--material", default=None, help="cotton_jersey or denim (default by garment)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     p.add_argument("--seed", type=int, default=0)
@@ -80,21 +82,24 @@ def _simulate(args) -> None:
 
     from ..body.cli import body_from_args
     from ..viz import save_image
-    from .drape import SimConfig, simulate
+    from .drape import SimConfig, check_jobs, simulate
 
     if args.iterations is not None and args.iterations < 1:
         raise SimulationError(f"--iterations must be at least 1, got {args.iterations}")
+    # every argument is checked before the body is built and the garment meshed (minutes for a new body)
+    job = check_jobs([dict(garment=args.garment, pose=args.pose, material=args.material)], args.resolution)[0]
+    device = _device(args.device)
+    source = _body_file(args.grade_from) if args.grade_from else None
     out = check_output(args.out, args.force)
     prev = check_output(args.preview, args.force) if args.preview else None
     body = body_from_args(args)
-    garment = args.garment
-    if args.grade_from:
+    garment = job["garment"]
+    if source is not None:
         from .fit import grade_to_body
 
-        garment = grade_to_body(garment, body, args.grade_from)
-    drape = simulate(garment, body, args.pose, resolution=args.resolution,
-                     material=args.material, device=_device(args.device), seed=args.seed, progress=True,
-                     config=SimConfig(method=args.method, iterations=args.iterations))
+        garment = grade_to_body(garment, body, source)
+    drape = simulate(garment, body, args.pose, resolution=args.resolution, material=args.material, device=device,
+                     seed=args.seed, progress=True, config=SimConfig(method=args.method, iterations=args.iterations))
     drape.save(out, force=True)
     if prev:
         save_image(drape_image(drape), prev)
@@ -107,18 +112,27 @@ def _simulate(args) -> None:
 
 
 def _grade(args) -> None:
+    import patterns
     from patterns.io_utils import check_output
 
     from ..body.cli import body_from_args
     from .fit import grade_to_body
 
+    pattern, source = patterns.load(args.garment), _body_file(args.grade_from)  # both before the body is built
     out = check_output(args.out, args.force)
-    graded = grade_to_body(args.garment, body_from_args(args), args.grade_from)
+    graded = grade_to_body(pattern, body_from_args(args), source)
     graded.save(out, force=True)
     src, tgt = graded.properties["graded"]["source"], graded.properties["graded"]["target"]
     print(f"wrote {out}: {graded.name}, {len(graded.panels)} panels, graded from a {src['height'] * 100:.0f} cm body "
           f"(bust {src['bust_girth'] * 100:.0f} cm) onto a {tgt['height'] * 100:.0f} cm one "
           f"(bust {tgt['bust_girth'] * 100:.0f} cm)")
+
+
+def _body_file(path):
+    """The measurements of a GarmentCode body file (``--grade-from``, ``--from``), read before any body is built."""
+    from patterns.grade import Measurements
+
+    return Measurements.from_garmentcode(path)
 
 
 def _preview(args) -> None:

@@ -668,6 +668,27 @@ def _with_patterns(jobs: list[dict]) -> list[dict]:
     return out
 
 
+def check_jobs(jobs: list[dict], resolution: float) -> list[dict]:
+    """The jobs of :func:`simulate_many` with their patterns loaded (:func:`_with_patterns`) once each garment, and
+    every pose, material and the mesh resolution checked: cheap, so a bad one is refused before the body is built
+    or anything is meshed.
+
+    Raises:
+        PatternError: an unknown garment, a bad specification, or a resolution whose mesh would be too large
+            (:func:`patterns.mesh.check_resolution`, naming :data:`DEFAULT_RESOLUTION`).
+        BodyError: a bad pose. SimulationError: an unknown material.
+    """
+    from patterns.mesh import check_resolution
+
+    jobs = _with_patterns(jobs)
+    for pattern in {id(j["garment"]): j["garment"] for j in jobs}.values():
+        check_resolution(pattern, resolution, default=DEFAULT_RESOLUTION)
+    for job in jobs:
+        as_pose(job.get("pose", "walk"))
+        get_material(job.get("material"), job["garment"])
+    return jobs
+
+
 def _dress_many(jobs: list[dict], body: Body, resolution: float, dev, cfg: SimConfig, gates: dict, size: int,
                 progress: bool, cache: bool = True) -> list[Dressed]:
     """The dress of every job, from the cache or simulated: one dress-only sample per distinct dress, batched
@@ -709,9 +730,9 @@ def dress_garment(garment="tshirt", body: Body | None = None, *, resolution: flo
     :func:`simulate_many` with ``reuse_dress=True`` starts every pose of the same garment, seed and material from
     it. Arguments as in :func:`simulate`."""
     cfg = config or SimConfig()
+    job = check_jobs([dict(garment=garment, seed=seed, material=material)], resolution)[0]
     body = Body.default() if body is None else body
     gates = GATES if gates is None else gates
-    job = dict(garment=garment, seed=seed, material=material)
     return _dress_many([job], body, resolution, wp.get_device(device), cfg, gates, 1, progress)[0]
 
 
@@ -747,11 +768,11 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
         The drapes, in the order of ``jobs``.
     """
     cfg = config or SimConfig()
+    jobs = check_jobs(jobs, resolution)  # a bad garment, pose, material or resolution costs no body build
+    dev = wp.get_device(device)
     body = Body.default() if body is None else body
     gates = GATES if gates is None else gates
-    dev = wp.get_device(device)
     size = max(int(batch_size or len(jobs)), 1)
-    jobs = _with_patterns(jobs)
     out: list[Drape] = []
     dressed = [None] * len(jobs)
     dress_counts, pose_counts = phase_counts(cfg, dev, resolution)

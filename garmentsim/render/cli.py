@@ -35,6 +35,8 @@ def _atlas_of(drape):
 
 
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    from ..cloth.drape import DEFAULT_RESOLUTION
+
     r = sub.add_parser("render", help="ray-cast a drape: correspondence maps and a textured image")
     r.add_argument("drape", help="drape .npz")
     r.add_argument("--out", required=True, help="output PNG (uv | mask | shading | textured)")
@@ -64,7 +66,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--device", default="cpu")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--shard", default="0/1", help="i/N: this job's share of the poses")
-    g.add_argument("--resolution", type=float, default=0.02, help="garment mesh edge length [m]")
+    g.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION,
+                   help=f"garment mesh edge length [m] (default {DEFAULT_RESOLUTION})")
     g.add_argument("--start", type=int, default=0, help="first pose id (default 0)")
     g.add_argument("--splits", default=None, help="comma-separated splits to simulate (e.g. train,val); default all")
     g.add_argument("--batch", type=int, default=None,
@@ -138,28 +141,40 @@ def _export(args) -> None:
 
 
 def _generate(args) -> None:
+    import patterns
+    from patterns.mesh import check_resolution
+
     from ..cloth.cli import _device
-    from .dataset import generate
+    from ..cloth.drape import DEFAULT_RESOLUTION
+    from .dataset import check_settings, generate
 
     try:
         i, n = (int(x) for x in args.shard.split("/"))
     except ValueError:
         raise SimulationError(f"--shard must look like i/N, got '{args.shard}'") from None
+    # every setting is checked before a folder is made, a Ray cluster started or a body built
+    if args.poses < 1:
+        raise SimulationError(f"--poses must be at least 1, got {args.poses}")
+    splits = tuple(args.splits.split(",")) if args.splits else None
+    check_settings(poses=args.poses, views=args.views, res=args.res, start=args.start, shard=(i, n), splits=splits,
+                   dress=args.dress, batch_size=args.batch)
+    check_resolution(patterns.load(args.garment), args.resolution, default=DEFAULT_RESOLUTION)
+    if args.ray and args.jobs is not None and args.jobs < 1:
+        raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
+    device = _device(args.device)
     if args.ray:
         if (i, n) != (0, 1):
             raise SimulationError("--ray makes its own shards: leave --shard out")
         from .distributed import generate_ray
 
         print(generate_ray(args.garment, args.out, poses=args.poses, jobs=args.jobs, address=args.address,
-                           gpus_per_job=args.gpus_per_job, views=args.views, res=args.res,
-                           device=_device(args.device), seed=args.seed, resolution=args.resolution,
-                           splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
+                           gpus_per_job=args.gpus_per_job, views=args.views, res=args.res, device=device,
+                           seed=args.seed, resolution=args.resolution, splits=splits, start=args.start,
                            batch_size=args.batch, dress=args.dress))
         return
-    summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res,
-                       device=_device(args.device), seed=args.seed, shard=(i, n), resolution=args.resolution,
-                       progress=True, splits=tuple(args.splits.split(",")) if args.splits else None, start=args.start,
-                       batch_size=args.batch, dress=args.dress)
+    summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res, device=device,
+                       seed=args.seed, shard=(i, n), resolution=args.resolution, progress=True, splits=splits,
+                       start=args.start, batch_size=args.batch, dress=args.dress)
     print(summary)
 
 

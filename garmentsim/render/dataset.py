@@ -28,13 +28,16 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from patterns.io_utils import atomic_write, claim_folder, read_jsonl
+from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
+from patterns.mesh import check_resolution
 
 from ..camera import Camera, frame_legs, frame_torso
+from ..cloth.drape import DEFAULT_RESOLUTION
 from ..errors import SimulationError
 from .raycast import Correspondence, Lights, Scene, render_correspondence
 
 SPLITS = ("train", "val", "test")
+MIN_RES, MAX_RES = 32, 4096  # px: the image sizes a dataset may have (the unwarpers take no image below 32 px)
 #: how a dataset's poses are dressed: one dress on the body at rest for all poses, or one per pose
 DRESS_MODES = ("shared", "per_pose")
 
@@ -96,29 +99,54 @@ class GenerateSummary:
 
     def __str__(self):
         n = self.poses_done + self.failed
-        rate = 100.0 * self.poses_done / n if n else 100.0
+        rate = f"pass rate {100.0 * self.poses_done / n:.0f} %" if n else "no pose simulated"
         per = self.seconds / max(self.samples, 1)
         return (f"{self.samples} samples from {self.poses_done} poses ({self.poses_skipped} already done), "
-                f"{self.failed} poses failed the gates (pass rate {rate:.0f} %), {per:.2f} s per sample")
+                f"{self.failed} poses failed the gates ({rate}), {per:.2f} s per sample")
 
 
-def _append_jsonl(path: Path, rows: list[dict]) -> None:
-    """Append rows under an exclusive lock (jobs of one dataset, local or Ray workers, share the index)."""
-    import fcntl
+def check_settings(*, poses: int, views: int = 2, res: int = 256, start: int = 0, shard: tuple[int, int] = (0, 1),
+                   splits: tuple[str, ...] | None = None, dress: str | None = None, batch_size: int | None = None,
+                   spread: float = 0.5, shard_size: int = 32, supersample: int = 2, ao_rays: int = 4) -> None:
+    """Refuse bad settings of :func:`generate` (the same arguments) before anything is created or simulated.
 
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            fh.write("".join(json.dumps(r) + "\n" for r in rows))
-            fh.flush()
-            os.fsync(fh.fileno())
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    ``poses`` may be 0 here (:func:`generate` then only claims the folder); ``deepiron dataset generate`` asks for 1.
+
+    Raises:
+        SimulationError: naming the setting, its value and what it must be.
+    """
+    def at_least(name: str, value, low) -> None:
+        if not isinstance(value, (int, np.integer)) or value < low:
+            raise SimulationError(f"--{name} must be a whole number of at least {low}, got {value}")
+
+    at_least("poses", poses, 0)
+    at_least("views", views, 1)
+    at_least("start", start, 0)
+    if not (isinstance(res, (int, np.integer)) and MIN_RES <= res <= MAX_RES):
+        raise SimulationError(f"--res must be between {MIN_RES} and {MAX_RES} pixels, got {res}")
+    i_job, n_jobs = shard
+    if not (n_jobs >= 1 and 0 <= i_job < n_jobs):
+        raise SimulationError(f"--shard must be i/N with 0 <= i < N, got {i_job}/{n_jobs}")
+    if poses and start >= poses:
+        raise SimulationError(f"--start {start} is not below --poses {poses}: no pose ids {start}..{poses - 1} to make")
+    if splits is not None and not set(splits) <= set(SPLITS):
+        bad = sorted(set(splits) - set(SPLITS))
+        raise SimulationError(f"unknown split '{bad[0]}' in --splits (splits: {', '.join(SPLITS)})")
+    if dress is not None and dress not in DRESS_MODES:
+        raise SimulationError(f"--dress must be one of {', '.join(DRESS_MODES)}, got '{dress}'")
+    if batch_size is not None:
+        at_least("batch", batch_size, 1)
+    if not 0.0 <= spread <= 1.0:
+        raise SimulationError(f"spread must be in [0, 1], got {spread}")
+    if shard_size < 1 or supersample < 1 or ao_rays < 0:
+        raise SimulationError(f"shard_size and supersample must be at least 1 and ao_rays at least 0, got "
+                              f"{shard_size}, {supersample} and {ao_rays}")
 
 
 def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2, res: int = 256, device: str = "cpu",
-             seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = 0.02, spread: float = 0.5,
-             shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None, progress: bool = False,
+             seed: int = 0, shard: tuple[int, int] = (0, 1), resolution: float = DEFAULT_RESOLUTION,
+             spread: float = 0.5, shard_size: int = 32, supersample: int = 2, ao_rays: int = 4, body=None,
+             progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
              start: int = 0, gates: dict | None = None, batch_size: int | None = None,
              dress: str | None = None, pose_workers: int | None = None) -> GenerateSummary:
@@ -157,16 +185,16 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     from ..cloth.drape import SimConfig, simulate_many
 
     i_job, n_jobs = shard
-    if not (n_jobs >= 1 and 0 <= i_job < n_jobs):
-        raise SimulationError(f"--shard must be i/N with 0 <= i < N, got {i_job}/{n_jobs}")
-    out = Path(out)
-    (out / "shards").mkdir(parents=True, exist_ok=True)
+    check_settings(poses=poses, views=views, res=res, start=start, shard=shard, splits=splits, dress=dress,
+                   batch_size=batch_size, spread=spread, shard_size=shard_size, supersample=supersample,
+                   ao_rays=ao_rays)
     pattern = patterns.load(garment)
+    check_resolution(pattern, resolution, default=DEFAULT_RESOLUTION)
+    out = Path(out)  # only now, every setting checked, is anything created
+    (out / "shards").mkdir(parents=True, exist_ok=True)
     old_meta = out / "meta.json"
     made = json.loads(old_meta.read_text()).get("dress", "per_pose") if old_meta.exists() else None
     dress = (made or "shared") if dress is None else dress
-    if dress not in DRESS_MODES:
-        raise SimulationError(f"dress must be one of {', '.join(DRESS_MODES)}, got '{dress}'")
     if made is not None and dress != made:
         raise SimulationError(f"folder {out} holds a dataset made with --dress {made}, not {dress}; use another --out")
     meta = {"garment": pattern.name, "pattern_hash": pattern.content_hash(), "res": res, "views": views,
@@ -179,8 +207,6 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     index_file, fail_file = out / "index.jsonl", out / "failures.jsonl"
     indexed = read_jsonl(index_file)
     done = {r["pose_id"] for r in indexed} | {r["pose_id"] for r in read_jsonl(fail_file)}
-    if splits is not None and not set(splits) <= set(SPLITS):
-        raise SimulationError(f"unknown split in {list(splits)} ({', '.join(SPLITS)})")
     mine = [p for p in range(start, poses) if p % n_jobs == i_job and (splits is None or split_of(p, seed) in splits)]
     todo = [p for p in mine if p not in done]
     existing = sorted((out / "shards").glob(f"shard_{i_job:03d}of{n_jobs:03d}_*.npz"))
@@ -239,7 +265,7 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         def write_shard(name: str, packed, rows: list[dict]) -> None:
             data = packed.result()
             atomic_write(out / "shards" / name, lambda tmp: _write_bytes(tmp, data))
-            _append_jsonl(index_file, rows)
+            append_jsonl(index_file, rows)
 
         def flush():
             nonlocal next_shard, buf
@@ -262,8 +288,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
         def _keep(drape, pose_id: int, rng, pose) -> tuple[int, int]:
             """Index a failed pose, or render a passed one's views into the buffer; -> (samples added, failures)."""
             if not drape.report.passed:
-                _append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
-                                           "report": drape.report.to_dict(), "pose": pose.to_dict()}])
+                append_jsonl(fail_file, [{"pose_id": pose_id, "failed": drape.report.failed,
+                                          "report": drape.report.to_dict(), "pose": pose.to_dict()}])
                 return 0, 1
             scene = Scene.from_drapes([drape], device)
             for view in range(views):
