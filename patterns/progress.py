@@ -1,7 +1,7 @@
 """Truthful progress: every stage that may take more than ~2 s says so before it starts, on one line of stderr.
 
 ``announce("compiling the cloth kernels")`` prints ``deepiron: compiling the cloth kernels`` unless progress is
-quiet (``set_quiet(True)``, ``deepiron --quiet`` / ``deepiron demo --quiet``, or ``DEEPIRON_QUIET=1``). Counted work
+quiet (``set_quiet(True)``, ``deepiron demo --quiet``, or ``DEEPIRON_QUIET=1`` for any command). Counted work
 uses tqdm bars (:func:`bar`), which are quiet then too.
 """
 
