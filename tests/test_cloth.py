@@ -719,3 +719,28 @@ def test_a_foreign_pattern_is_fitted_with_its_turned_panels_turned(body):
     na = np.cross(a[f[:, 1]] - a[f[:, 0]], a[f[:, 2]] - a[f[:, 0]]).sum(0)
     nb = np.cross(b[f[:, 1]] - b[f[:, 0]], b[f[:, 2]] - b[f[:, 0]]).sum(0)
     assert na @ nb / np.linalg.norm(na) / np.linalg.norm(nb) < -0.99
+
+
+def test_packed_constraint_sweeps_give_the_same_drape(body, monkeypatch):
+    """The Gauss-Seidel sweep over packed constraint records is the five-array sweep, bit for bit (and the packed
+    kernel is the one that ran)."""
+    from garmentsim.cloth import solver as S
+
+    out, used = {}, []
+    real = S.wp.launch
+
+    def launch(kernel, *a, **k):
+        used.append(kernel.key)
+        return real(kernel, *a, **k)
+
+    monkeypatch.setattr(S.wp, "launch", launch)
+    for packed in (True, False):
+        monkeypatch.setattr(ClothSolver, "packed", packed)
+        used.clear()
+        d = simulate("tshirt", body, pose="walk", resolution=0.06,
+                     config=SimConfig(dress_max_s=1.0, pose_s=0.3, settle_max_s=0.2))
+        out[packed] = d.vertices
+        names = set(used)
+        assert ("solve_distance_constraints_packed" in names) == packed
+        assert ("solve_distance_constraints_colored" in names) == (not packed)
+    assert np.array_equal(out[True], out[False])

@@ -297,6 +297,92 @@ def solve_distance_constraints_colored(
         q[j] = q[j] - dj
 
 
+@wp.struct
+class PackedConstraint:
+    """A distance constraint's data in one record (the Gauss-Seidel sweep reads them together): particles ``i``,
+    ``j``, rest length [m], compliance [m/N] and kind (0, :data:`CON_SEAM`, :data:`CON_GATHER`)."""
+
+    i: wp.int32
+    j: wp.int32
+    rest: wp.float32
+    compliance: wp.float32
+    kind: wp.int32
+
+
+@wp.kernel
+def pack_constraints(con_i: wp.array(dtype=wp.int32), con_j: wp.array(dtype=wp.int32),
+                     rest: wp.array(dtype=wp.float32), compliance: wp.array(dtype=wp.float32),
+                     kind: wp.array(dtype=wp.int32), out: wp.array(dtype=PackedConstraint)):
+    """The model's constraint arrays (C,) as (C,) :class:`PackedConstraint` records."""
+    c = wp.tid()
+    rec = PackedConstraint()
+    rec.i = con_i[c]
+    rec.j = con_j[c]
+    rec.rest = rest[c]
+    rec.compliance = compliance[c]
+    rec.kind = kind[c]
+    out[c] = rec
+
+
+@wp.kernel
+def solve_distance_constraints_packed(
+    q: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    group: wp.array(dtype=wp.int32),
+    weld_offsets: wp.array(dtype=wp.int32),
+    weld_members: wp.array(dtype=wp.int32),
+    con: wp.array(dtype=PackedConstraint),
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
+    offset: int,
+    first: int,
+    dt: float,
+    lam: wp.array(dtype=wp.float32),
+):
+    """:func:`solve_distance_constraints_colored` on packed constraint records: the same arithmetic in the same
+    order (so the same positions, bit for bit), one record read per constraint instead of five arrays."""
+    c = wp.tid() + offset
+    rec = con[c]
+    i = rec.i
+    j = rec.j
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    lc = float(0.0)
+    if first == 0:
+        lc = lam[c]
+    d = q[i] - q[j]
+    length = wp.length(d)
+    if length < 1.0e-9 or wi + wj == 0.0:
+        lam[c] = lc
+        return
+    r = rec.rest
+    alpha = rec.compliance / (dt * dt)
+    if rec.kind == CON_SEAM:
+        r = r * ctrl[sample[i], CTRL_SEAM]
+    if rec.kind == CON_GATHER and length < r:
+        lam[c] = lc
+        return
+    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
+    lam[c] = lc + dl
+    n = d * (dl / length)
+    di = wi * n
+    dj = wj * n
+    gi = group[i]
+    gj = group[j]
+    if gi >= 0:
+        for k in range(weld_offsets[gi], weld_offsets[gi + 1]):
+            m = weld_members[k]
+            q[m] = q[m] + di
+    else:
+        q[i] = q[i] + di
+    if gj >= 0:
+        for k in range(weld_offsets[gj], weld_offsets[gj + 1]):
+            m = weld_members[k]
+            q[m] = q[m] - dj
+    else:
+        q[j] = q[j] - dj
+
+
 @wp.func
 def gather_deltas(q: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=wp.float32),
                   adj_offsets: wp.array(dtype=wp.int32), adj: wp.array(dtype=wp.int32),

@@ -462,6 +462,9 @@ class ClothSolver:
         self.cloth_mesh_ids = wp.array([m.id for m in self.cloth_meshes], dtype=wp.uint64, device=dev)
         self.use_graph = use_graph
         self._cloth_refit = None  # CUDA, several samples: every cloth BVH's refit in one graph (capture_refits)
+        self._packed = None
+        if self.method == "gauss-seidel":
+            self._packed_constraints()  # packed now, not inside a frame's graph capture
 
     # ------------------------------------------------------------------ controls
     def _rows(self, sample: int | None):
@@ -534,6 +537,21 @@ class ClothSolver:
     def hold_attachments(self, on: bool = True, *, sample: int | None = None) -> None:
         """Hold the attachment particles (neckline, waistband) at their initial height (z), or release them."""
         self._set(K.CTRL_HOLD, 1.0 if on else 0.0, sample)
+
+    #: Gauss-Seidel sweeps read each constraint as one packed record (:class:`kernels.PackedConstraint`); False:
+    #: the model's five arrays (the same positions, bit for bit)
+    packed = True
+
+    def _packed_constraints(self):
+        if not self.packed or self.model.con_i is None or self.model.con_i.shape[0] == 0:
+            return None
+        if self._packed is None:
+            m = self.model
+            self._packed = wp.empty(m.con_i.shape[0], dtype=K.PackedConstraint, device=self.device)
+            wp.launch(K.pack_constraints, dim=m.con_i.shape[0],
+                      inputs=[m.con_i, m.con_j, m.con_rest, m.con_compliance, m.con_kind], outputs=[self._packed],
+                      device=self.device)
+        return self._packed
 
     # ------------------------------------------------------------------ stepping
     def state(self) -> ClothState:
@@ -661,8 +679,14 @@ class ClothSolver:
                       outputs=[self.q_prev, self.x], device=dev)
             if self.method == "gauss-seidel":
                 offs = m.color_offsets
+                packed = self._packed_constraints()
                 for it in range(self.iterations):
                     for c in range(len(offs) - 1):
+                        if packed is not None:
+                            wp.launch(K.solve_distance_constraints_packed, dim=offs[c + 1] - offs[c],
+                                      inputs=[self.x, self._w, *weld, packed, smp, self.ctrl, offs[c],
+                                              1 if it == 0 else 0, h], outputs=[self.lam], device=dev)
+                            continue
                         wp.launch(K.solve_distance_constraints_colored, dim=offs[c + 1] - offs[c],
                                   inputs=[self.x, self._w, *weld, m.con_i, m.con_j, m.con_rest, m.con_compliance,
                                           m.con_kind, smp, self.ctrl, offs[c], 1 if it == 0 else 0, h],
