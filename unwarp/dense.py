@@ -104,11 +104,14 @@ class PosePrior:
             t0 = time.perf_counter()
             from garmentsim import Body, simulate
             from garmentsim.render import Scene, render_correspondence
+            from patterns.progress import announce
 
             from .correspondence import panel_of_uv
 
             if self._body is None:
                 self._body = Body.default()
+            announce(f"draping the {self.garment} in the given pose for the dense method's panel prior (2 cm, "
+                     "about 5 s on a CPU; the first drape also dresses the garment)")
             drape = simulate(self.garment, self._body, pose, device=self.device, reuse_dress=True)
             corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=1, ao_rays=0)
             _, _, lut = panel_layout(self.garment).tensors("cpu")
@@ -171,6 +174,38 @@ class DenseReading:
         return self.correspondence.uv_image()[0]
 
 
+class CudaGraphed:
+    """A network's forward replayed as a CUDA graph on CUDA inputs (one graph per input shape, captured on its first
+    call; inputs copied into static buffers): inference is launch-bound there (about 480 kernel launches an image
+    for 2 ms of GPU work, H100, 2026-12-24). On other devices the forward runs as it is. Call under ``no_grad``."""
+
+    def __init__(self, module: torch.nn.Module):
+        self.module = module
+        self.graphs: dict = {}
+
+    def __call__(self, *xs: torch.Tensor) -> torch.Tensor:
+        if xs[0].device.type != "cuda":
+            return self.module(*xs)
+        key = tuple((tuple(x.shape), x.dtype) for x in xs)
+        if key not in self.graphs:
+            static = [x.clone() for x in xs]
+            side = torch.cuda.Stream(device=xs[0].device)
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):  # warm-up outside the capture (cuDNN picks its kernels)
+                for _ in range(2):
+                    self.module(*static)
+            torch.cuda.current_stream().wait_stream(side)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                out = self.module(*static)
+            self.graphs[key] = (graph, static, out)
+        graph, static, out = self.graphs[key]
+        for buf, x in zip(static, xs, strict=True):
+            buf.copy_(x)
+        graph.replay()
+        return out.clone()
+
+
 class DensePredictor:
     """A ``dense`` file (:func:`unwarp.train_dense.export_dense`) as a predictor.
 
@@ -213,6 +248,7 @@ class DensePredictor:
             net.to(self.device).eval()
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
+        self._corr_fn, self._comp_fn = CudaGraphed(self.corr), CudaGraphed(self.comp)  # graphs on CUDA
         import patterns
 
         self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res))
@@ -229,7 +265,7 @@ class DensePredictor:
         h, w = img.shape[-2:]
         ones = torch.ones(1, h, w, device=img.device)
         framed, _ = crop_to_garment(img, ones, self.image_res, box=box)
-        logits = self.corr(framed.clamp(0, 1))
+        logits = self._corr_fn(framed.clamp(0, 1).contiguous())
         if prior is not None:
             p = self.layout.n_panels
             add = prior_logits(prior, box, self.image_res, p).to(logits.device)
@@ -292,7 +328,7 @@ class DensePredictor:
                               f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
         colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut)
         if self.completion in ("net", "learned"):
-            atlas = self.comp(colour, weight)
+            atlas = self._comp_fn(colour.contiguous(), weight.contiguous())
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
                 a = (weight / COPY_WEIGHT).clamp(0, 1)
                 atlas = torch.where(self.comp.atlas_mask, a * colour + (1 - a) * atlas, atlas)
