@@ -3,6 +3,7 @@
     python benchmarks/bench_cpu_drape.py graph --resolution 0.02      # each frame a Warp CPU graph vs plain launches
     python benchmarks/bench_cpu_drape.py counts --resolution 0.01     # pose and settle in 40 x 5 (default) vs 20 x 8
     python benchmarks/bench_cpu_drape.py kernels --resolution 0.01    # seconds per kernel (plain launches, timed)
+    python benchmarks/bench_cpu_drape.py packed --resolution 0.01     # packed constraint records vs five arrays
 
 Each prints one JSON line per variant: wall seconds of ``garmentsim.simulate`` (after a warm-up drape, so no kernel
 compiles), frames and wall time per phase, whether every gate passed, and the sum of |vertices| (the same sum means
@@ -44,7 +45,7 @@ def run(garment: str, pose: str, resolution: float, *, use_graph: bool = True, c
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=["graph", "counts", "kernels"])
+    p.add_argument("what", choices=["graph", "counts", "kernels", "packed"])
     p.add_argument("--garment", default="tshirt")
     p.add_argument("--pose", default="walk")
     p.add_argument("--resolution", type=float, default=0.01)
@@ -62,6 +63,14 @@ def main() -> None:
         for g in (True, False):
             print(json.dumps(dict(head, variant="graph" if g else "plain launches", **run(
                 a.garment, a.pose, a.resolution, use_graph=g))), flush=True)
+    elif a.what == "packed":
+        from garmentsim.cloth.solver import ClothSolver
+
+        for packed in (True, False, True, False):  # alternating, twice
+            ClothSolver.packed = packed
+            print(json.dumps(dict(head, variant="packed records" if packed else "five arrays",
+                                  **run(a.garment, a.pose, a.resolution))), flush=True)
+        ClothSolver.packed = True
     elif a.what == "counts":
         for label, cfg in [("pose 40x5 (default)", SimConfig()),
                            ("pose 20x8", SimConfig(pose_substeps=20, pose_iterations=8))]:

@@ -82,6 +82,9 @@ class Evaluator:
         if photos is not None:
             self.samplers["photo"] = TextureSampler(self.atlas, res, families=("photo_print", "photo_tile"),
                                                     photos=photos, photo_split="test")
+        from patterns.progress import announce
+
+        announce(f"reading the test set: {len(self.ts)} reference drapes and their visible texels")
         refs = [self.ts.reference(i) for i in range(len(self.ts))]
         self.bank = ViewBank.from_correspondences([r.corr for r in refs], self.garment,
                                                   [r.pose_id for r in refs])
@@ -198,6 +201,11 @@ class Evaluator:
                 preds.append(p)
                 cs.append(c)
             secs = time.perf_counter() - t0
+            from patterns.progress import announce
+
+            if progress:
+                announce(f"{self.garment} {row} {name}: {len(cs)} pairs predicted in {secs:.0f} s; scoring them and "
+                         "their novel-pose re-renders")
             m = self.score(np.stack(preds), cs)
             per[row] = {k: v.tolist() for k, v in m.items()}
             summary[row] = {k: float(np.nanmean(v)) for k, v in m.items()}
