@@ -3,7 +3,7 @@
 One composited 256^2 test image of a test set (or a synthetic one with ``--synthetic``), ``predict`` timed end to end
 (framing, correspondence network, full-resolution splat, completion), with and without a mask (without: two
 readings, the whole image then the garment's box). Medians of ``--runs`` after two warm-up calls. On CUDA also
-without the networks' CUDA graphs (the peer, same run) and the largest difference between the two atlases.
+with the networks' forwards as CUDA graphs (same run) and the largest difference between the two atlases.
 
     python benchmarks/bench_dense.py --testset data/test_tshirt --weights unwarp/weights/tshirt_dense.pt \\
         --unet unwarp/weights/tshirt_unet.pt --threads 2
@@ -65,12 +65,12 @@ def main() -> None:
            "image": list(img.shape), "torch": torch.__version__}
     out["dense_ms_with_mask"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)
     out["dense_ms_no_mask"] = median_ms(lambda: dense.predict(img), a.runs, sync)
-    if a.device.startswith("cuda"):  # the peer in the same run: the networks' forwards as plain launches
-        graphed = dense.predict(img, mask=mask)
-        dense._corr_fn, dense._comp_fn = dense.corr, dense.comp
-        out["dense_ms_with_mask_no_graphs"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)
-        out["dense_ms_no_mask_no_graphs"] = median_ms(lambda: dense.predict(img), a.runs, sync)
-        out["graphs_max_abs_diff_u8"] = int(np.abs(graphed.astype(int) - dense.predict(img, mask=mask)).max())
+    if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs, in the same run
+        g = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
+        out["dense_ms_with_mask_cuda_graphs"] = median_ms(lambda: g.predict(img, mask=mask), a.runs, sync)
+        out["dense_ms_no_mask_cuda_graphs"] = median_ms(lambda: g.predict(img), a.runs, sync)
+        out["cuda_graphs_max_abs_diff_u8"] = int(np.abs(g.predict(img, mask=mask).astype(int)
+                                                        - dense.predict(img, mask=mask)).max())
     x = torch.rand(1, 3, dense.image_res, dense.image_res, device=a.device)
     with torch.no_grad():
         out["corr_net_ms"] = median_ms(lambda: dense.corr(x), a.runs, sync)

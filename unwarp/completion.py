@@ -118,6 +118,8 @@ class CompletionNet(nn.Module):
         yy, xx = torch.meshgrid(t, t, indexing="ij")
         const = torch.cat([(ids >= 0).float()[None], onehot, xx[None], yy[None]])
         self.register_buffer("const", const, persistent=False)
+        # (R*R, P) texel -> panel one-hot, zero off the atlas: the panel means' pooling matrix
+        self.register_buffer("texel_panel", onehot.flatten(1).T.contiguous(), persistent=False)
         self.net = UNet(cfg.in_ch, 4, cfg.widths, cfg.blocks)
 
     @property
@@ -134,9 +136,7 @@ class CompletionNet(nn.Module):
             g = cw[:, :, src.clamp(min=0)] * (src >= 0)
             maps.append(g.view(n, 4, r, r))
         # each panel's mean seen colour, painted over the panel
-        pid = self.panel_ids.flatten()
-        p = self.cfg.n_panels
-        oh = F.one_hot(pid.clamp(min=0), p).float() * (pid >= 0)[:, None]  # (R*R, P)
+        oh = self.texel_panel  # (R*R, P)
         ws = (cw[:, 3] @ oh)  # (N, P)
         cs = torch.einsum("ncr,rp->ncp", cw[:, :3] * cw[:, 3:4], oh)
         glob = (cw[:, :3] * cw[:, 3:4]).sum(-1) / cw[:, 3].sum(-1, keepdim=True).clamp(min=1e-6)  # (N, 3)

@@ -217,10 +217,12 @@ class DensePredictor:
             network: the ablation row).
         use_pose: Use a given pose (and camera) as a prior on the panels (:class:`PosePrior`; False: the ablation
             row without it). cache_dir: Where the prior's panel maps are kept.
+        cuda_graphs: On CUDA, replay the two networks' forwards as CUDA graphs (:class:`CudaGraphed`;
+            ``benchmarks/bench_dense.py`` times both ways on a GPU).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
-                 use_pose: bool = True, cache_dir=None):
+                 use_pose: bool = True, cache_dir=None, cuda_graphs: bool = False):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -248,7 +250,9 @@ class DensePredictor:
             net.to(self.device).eval()
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
-        self._corr_fn, self._comp_fn = CudaGraphed(self.corr), CudaGraphed(self.comp)  # graphs on CUDA
+        # on CUDA, optionally, the networks' forwards as CUDA graphs (off by default: not yet run on a GPU)
+        self._corr_fn, self._comp_fn = ((CudaGraphed(self.corr), CudaGraphed(self.comp)) if cuda_graphs
+                                        else (self.corr, self.comp))
         import patterns
 
         self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res))
