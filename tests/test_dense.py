@@ -189,6 +189,10 @@ def test_dense_predicts_without_mask_or_pose_and_refuses_an_image_without_garmen
     skin[mask] = (np.array([200, 150, 115]) * (img[mask].mean(1, keepdims=True) / 255 + 0.3)).clip(0, 255)
     with pytest.raises(UnwarpError, match="no garment"):
         dense.predict(skin)
+    # given a mask, the garment is there even where the network sees none: its panels are read inside the mask
+    rd = dense.read(skin, mask=mask)
+    assert rd.atlas.shape == (dense.atlas_res, dense.atlas_res, 3) and "network read no garment" in rd.mask_from
+    assert rd.weight.sum() > 0
 
 
 def test_cli_unwarp_says_one_line_and_exits_2_on_an_image_without_garment(tmp_path):

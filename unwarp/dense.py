@@ -280,6 +280,16 @@ class DensePredictor:
         c.framed = framed  # kept for pictures
         return c
 
+    def _without_background(self, corr: Correspondence2D) -> Correspondence2D:
+        """``corr`` read as if no pixel were background (its background logit pushed down)."""
+        logits = corr.logits.clone()
+        logits[:, 0] = -30.0
+        d = decode(logits, self.lo, self.hi)
+        out = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], corr.box,
+                               corr.image_size, logits)
+        out.framed = corr.framed
+        return out
+
     def _frame_from_coverage(self, img: torch.Tensor, prior=None) -> Correspondence2D:
         h, w = img.shape[-2:]
         whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]], device=img.device)
@@ -323,6 +333,11 @@ class DensePredictor:
             mt = torch.from_numpy(m)[None].to(self.device)
             corr = self._read(img, garment_box(mt, self.margin), prior)
             mask_from = "mask"
+            if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
+                # the given mask says the garment is there, the network sees none (an unusual rendering): read every
+                # pixel's most likely panel, the background class left out; the splat keeps the mask's pixels only
+                corr = self._without_background(corr)
+                mask_from = "mask (the network read no garment; its panels used inside the mask)"
         else:
             mt = None
             corr = self._frame_from_coverage(img, prior)
