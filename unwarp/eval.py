@@ -232,7 +232,7 @@ COLUMNS = [("ssim_all", "SSIM all"), ("ssim_visible", "SSIM vis."), ("ssim_occlu
 def markdown_table(results: dict, garment: str) -> str:
     """``results[method][row][metric]`` -> one markdown table per row."""
     lines = []
-    rows = [r for r in ROWS if any(r in v for v in results.values())]
+    rows = [r for r in ALL_ROWS if any(r in v for v in results.values())]
     for row in rows:
         n = next(v[row]["n"] for v in results.values() if row in v)
         lines += [f"**{garment}, {row}** ({n} test pairs)", "",
