@@ -7,6 +7,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from filelock import FileLock, Timeout
+
 from .errors import DeepironError
 
 
@@ -71,8 +73,6 @@ def build_once(path: str | os.PathLike, build: Callable[[], object], *, load: Ca
         save: ``save(tmp_path, obj)`` writes the object (``tmp_path`` keeps ``path``'s suffix).
         timeout: Seconds to wait for another process' build.
     """
-    from filelock import FileLock, Timeout
-
     path = Path(path)
 
     def stamp():

@@ -5,6 +5,7 @@ Every predictor has ``predict(image, mask=None, pose=None, camera=None) -> (R, R
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -64,24 +65,21 @@ def fit_camera(camera, shape, working_shape):
         return camera
     if (camera.height, camera.width) != tuple(shape[:2]):
         return camera
-    import dataclasses
-
     return dataclasses.replace(camera, width=int(working_shape[1]), height=int(working_shape[0]))
 
 
-def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a user image and mask: ``(H, W, 3) float [0, 1], (H, W) bool``.
-
-    Accepts (H, W, 3) RGB or (H, W, 4) RGBA (alpha = garment mask when no mask is given), uint8 or float in [0, 1].
-    Images over :data:`LIMIT_SIDE` a side or :data:`LIMIT_PIXELS` are refused; those over :data:`MAX_SIDE` are
-    downscaled to it first (:func:`to_working_size`; a camera of the full image: :func:`fit_camera`).
-    """
+def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """A user image and optional mask -> ``(H, W, 3) float32 [0, 1], (H, W) bool or None``. RGBA: the alpha is the
+    mask when none is given. Images over :data:`LIMIT_SIDE` a side or ``LIMIT_PIXELS`` are refused;
+    those over ``MAX_SIDE`` are downscaled to it first (:func:`to_working_size`: the dense
+    method's splat reads the image at this resolution)."""
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
     if min(img.shape[:2]) < 32:
         raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
     check_image_size(img.shape[1], img.shape[0])
+    m = None
     if mask is not None:
         m = np.asarray(mask)
         if m.ndim == 3:
@@ -89,17 +87,32 @@ def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
         if m.shape != img.shape[:2]:
             raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
         m = to_working_size(m)
+        m = m > (127 if m.dtype == np.uint8 else 0.5)
+        if m.sum() < 16:
+            raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
     img = to_working_size(img)
     f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
-    if mask is None:
-        if img.shape[2] != 4:
-            raise UnwarpError("no garment mask: give a mask, or an RGBA image whose alpha marks the garment")
+    if mask is None and img.shape[2] == 4:
         m = f[..., 3] >= 0.5
-    else:
-        m = m > (127 if m.dtype == np.uint8 else 0.5)
-    if m.sum() < 16:
-        raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
+        if m.sum() < 16:
+            m = None  # an opaque or empty alpha says nothing about the garment
     return np.clip(f[..., :3], 0, 1), m
+
+
+
+def check_image(image, mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a user image and mask: ``(H, W, 3) float [0, 1], (H, W) bool``; as :func:`check_rgb`, but a mask (or
+    an RGBA image whose alpha marks the garment) is required.
+
+    Images over :data:`LIMIT_SIDE` a side or :data:`LIMIT_PIXELS` are refused; those over :data:`MAX_SIDE` are
+    downscaled to it first (:func:`to_working_size`; a camera of the full image: :func:`fit_camera`).
+    """
+    f, m = check_rgb(image, mask)
+    if m is None:  # no mask given: an RGB image, or an RGBA one whose alpha marks (almost) nothing
+        if np.asarray(image).shape[2] != 4:
+            raise UnwarpError("no garment mask: give a mask, or an RGBA image whose alpha marks the garment")
+        raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
+    return f, m
 
 
 MIN_COS = 0.3  # texels seen at more than ~72 degrees from their normal are not copied (grazing views smear)

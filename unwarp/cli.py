@@ -8,6 +8,7 @@ import argparse
 import os
 import sys
 import warnings
+from pathlib import Path
 
 from patterns.errors import DeepironError
 
@@ -97,8 +98,6 @@ def _quiet_libraries() -> None:
 def _one_line_warnings():
     """A ``warnings.showwarning`` that prints a warning raised in deepiron's own packages as one line,
     ``deepiron: warning: ...`` (no source path or line), and hands any other to Python's own."""
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1]
     ours = tuple(str(root / name) + os.sep for name in ("patterns", "garmentsim", "unwarp"))
     python_show = warnings.showwarning

@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from patterns.progress import bar as progress_bar
+from patterns.progress import quieted
+
 GARMENTS = ("tshirt", "pants")
 NEW_POSES = ("arm-raised", "crouch")
 RESOLUTION = 0.03  # m: the demo's drapes (coarse, so the CPU run stays within minutes)
@@ -271,8 +274,6 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
              mask=None, device: str = "cpu", force: bool = False, quiet: bool = False) -> list[dict]:
     """Run the demo (see the module docstring); returns each garment's summary. ``quiet`` keeps the output to the
     final lines (no bar, no stage announcements)."""
-    from patterns.progress import quieted
-
     with quieted(quiet):
         return _run_demo(out, garments=garments, pose=pose, texture=texture, image=image, mask=mask, device=device,
                          force=force)
@@ -280,7 +281,6 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
 
 def _run_demo(out, *, garments, pose, texture, image, mask, device, force) -> list[dict]:
     from patterns.io_utils import check_output
-    from patterns.progress import bar as progress_bar
 
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not force:

@@ -15,6 +15,9 @@ panel each pixel shows (:class:`PosePrior`); everything else is read from the im
 
 from __future__ import annotations
 
+import hashlib
+import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +25,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .baselines import check_image_size, fit_camera, to_uint8, to_working_size
+from patterns.progress import announce
+
+from .baselines import check_rgb, fit_camera, to_uint8
 from .completion import CompletionConfig, CompletionNet
 from .correspondence import Correspondence2D, CorrespondenceConfig, CorrespondenceNet, decode, panel_layout
 from .data import CROP_MARGIN, crop_to_garment, garment_box
@@ -32,37 +37,6 @@ from .textures import ATLAS_BACKGROUND
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
-
-
-def check_rgb(image, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
-    """A user image and optional mask -> ``(H, W, 3) float32 [0, 1], (H, W) bool or None``. RGBA: the alpha is the
-    mask when none is given. Images over :data:`unwarp.baselines.LIMIT_SIDE` a side or ``LIMIT_PIXELS`` are refused;
-    those over ``MAX_SIDE`` are downscaled to it first (:func:`unwarp.baselines.to_working_size`: the splat
-    reads the image at this resolution)."""
-    img = np.asarray(image)
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise UnwarpError(f"image must be (H, W, 3) RGB or (H, W, 4) RGBA, got shape {img.shape}")
-    if min(img.shape[:2]) < 32:
-        raise UnwarpError(f"image is {img.shape[1]}x{img.shape[0]} pixels; at least 32x32 is needed")
-    check_image_size(img.shape[1], img.shape[0])
-    m = None
-    if mask is not None:
-        m = np.asarray(mask)
-        if m.ndim == 3:
-            m = m[..., 0]
-        if m.shape != img.shape[:2]:
-            raise UnwarpError(f"mask is {m.shape[::-1]} but the image is {img.shape[1::-1]}")
-        m = to_working_size(m)
-        m = m > (127 if m.dtype == np.uint8 else 0.5)
-        if m.sum() < 16:
-            raise UnwarpError("garment mask is empty (fewer than 16 garment pixels)")
-    img = to_working_size(img)
-    f = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
-    if mask is None and img.shape[2] == 4:
-        m = f[..., 3] >= 0.5
-        if m.sum() < 16:
-            m = None  # an opaque or empty alpha says nothing about the garment
-    return np.clip(f[..., :3], 0, 1), m
 
 
 class PosePrior:
@@ -86,10 +60,6 @@ class PosePrior:
 
     def panel_map(self, pose, camera, shape) -> np.ndarray:
         """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
-        import hashlib
-        import json
-        import time
-
         from garmentsim.body.pose import as_pose
 
         pose = as_pose(pose)
@@ -104,7 +74,6 @@ class PosePrior:
             t0 = time.perf_counter()
             from garmentsim import Body, simulate
             from garmentsim.render import Scene, render_correspondence
-            from patterns.progress import announce
 
             from .correspondence import panel_of_uv
 

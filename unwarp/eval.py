@@ -24,6 +24,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from patterns.progress import announce
+
 from . import geometry as G
 from .data import ViewBank, augment, composite, random_backgrounds
 from .errors import UnwarpError
@@ -82,8 +84,6 @@ class Evaluator:
         if photos is not None:
             self.samplers["photo"] = TextureSampler(self.atlas, res, families=("photo_print", "photo_tile"),
                                                     photos=photos, photo_split="test")
-        from patterns.progress import announce
-
         announce(f"reading the test set: {len(self.ts)} reference drapes and their visible texels")
         refs = [self.ts.reference(i) for i in range(len(self.ts))]
         self.bank = ViewBank.from_correspondences([r.corr for r in refs], self.garment,
@@ -201,8 +201,6 @@ class Evaluator:
                 preds.append(p)
                 cs.append(c)
             secs = time.perf_counter() - t0
-            from patterns.progress import announce
-
             if progress:
                 announce(f"{self.garment} {row} {name}: {len(cs)} pairs predicted in {secs:.0f} s; scoring them and "
                          "their novel-pose re-renders")

@@ -114,6 +114,53 @@ def select_weld_state(
 
 
 @wp.func
+def distance_step(
+    q: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=wp.float32),
+    i: int,
+    j: int,
+    rest: float,
+    compliance: float,
+    kind: int,
+    sample: wp.array(dtype=wp.int32),
+    ctrl: wp.array2d(dtype=wp.float32),
+    lc: float,
+    dt: float,
+):
+    """XPBD step of one distance constraint between particles ``i`` and ``j`` (rest length [m], compliance [m/N],
+    kind, multiplier ``lc`` so far): returns ``dlambda * n`` [m kg] and the new multiplier (see
+    :func:`constraint_delta`)."""
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    d = q[i] - q[j]
+    length = wp.length(d)
+    if length < 1.0e-9 or wi + wj == 0.0:
+        return wp.vec3(0.0, 0.0, 0.0), lc
+    r = rest
+    alpha = compliance / (dt * dt)
+    if kind == CON_SEAM:
+        r = r * ctrl[sample[i], CTRL_SEAM]
+    if kind == CON_GATHER and length < r:  # gathered: the fabric folds along the seam instead of resisting
+        return wp.vec3(0.0, 0.0, 0.0), lc
+    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
+    return d * (dl / length), lc + dl
+
+
+@wp.func
+def move_particle(q: wp.array(dtype=wp.vec3), group: wp.array(dtype=wp.int32),
+                  weld_offsets: wp.array(dtype=wp.int32), weld_members: wp.array(dtype=wp.int32), i: int,
+                  delta: wp.vec3):
+    """Move particle ``i`` by ``delta`` [m], or, when it is welded, every member of its seam group."""
+    g = group[i]
+    if g >= 0:
+        for k in range(weld_offsets[g], weld_offsets[g + 1]):
+            m = weld_members[k]
+            q[m] = q[m] + delta
+    else:
+        q[i] = q[i] + delta
+
+
+@wp.func
 def constraint_delta(
     q: wp.array(dtype=wp.vec3),
     inv_mass: wp.array(dtype=wp.float32),
@@ -134,26 +181,10 @@ def constraint_delta(
     [m kg] and the new multiplier [N s^2]; writes nothing. ``inv_mass`` is the sweeps' inverse mass
     (:func:`select_weld_state`: a welded particle's is its group's). A constraint inside one welded group (its seam)
     moves the group by ``+w n`` and ``-w n``: nothing."""
-    i = con_i[c]
-    j = con_j[c]
-    wi = inv_mass[i]
-    wj = inv_mass[j]
     lc = float(0.0)
     if first == 0:
         lc = lam[c]
-    d = q[i] - q[j]
-    length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0:
-        return wp.vec3(0.0, 0.0, 0.0), lc
-    r = rest[c]
-    alpha = compliance[c] / (dt * dt)
-    k = kind[c]
-    if k == CON_SEAM:
-        r = r * ctrl[sample[i], CTRL_SEAM]
-    if k == CON_GATHER and length < r:  # gathered: the fabric folds along the seam instead of resisting
-        return wp.vec3(0.0, 0.0, 0.0), lc
-    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
-    return d * (dl / length), lc + dl
+    return distance_step(q, inv_mass, con_i[c], con_j[c], rest[c], compliance[c], kind[c], sample, ctrl, lc, dt)
 
 
 @wp.kernel
@@ -279,22 +310,8 @@ def solve_distance_constraints_colored(
     lam[c] = lnew
     i = con_i[c]
     j = con_j[c]
-    di = inv_mass[i] * n
-    dj = inv_mass[j] * n
-    gi = group[i]
-    gj = group[j]
-    if gi >= 0:
-        for k in range(weld_offsets[gi], weld_offsets[gi + 1]):
-            m = weld_members[k]
-            q[m] = q[m] + di
-    else:
-        q[i] = q[i] + di
-    if gj >= 0:
-        for k in range(weld_offsets[gj], weld_offsets[gj + 1]):
-            m = weld_members[k]
-            q[m] = q[m] - dj
-    else:
-        q[j] = q[j] - dj
+    move_particle(q, group, weld_offsets, weld_members, i, inv_mass[i] * n)
+    move_particle(q, group, weld_offsets, weld_members, j, -(inv_mass[j] * n))
 
 
 @wp.struct
@@ -343,44 +360,13 @@ def solve_distance_constraints_packed(
     order (so the same positions, bit for bit), one record read per constraint instead of five arrays."""
     c = wp.tid() + offset
     rec = con[c]
-    i = rec.i
-    j = rec.j
-    wi = inv_mass[i]
-    wj = inv_mass[j]
     lc = float(0.0)
     if first == 0:
         lc = lam[c]
-    d = q[i] - q[j]
-    length = wp.length(d)
-    if length < 1.0e-9 or wi + wj == 0.0:
-        lam[c] = lc
-        return
-    r = rec.rest
-    alpha = rec.compliance / (dt * dt)
-    if rec.kind == CON_SEAM:
-        r = r * ctrl[sample[i], CTRL_SEAM]
-    if rec.kind == CON_GATHER and length < r:
-        lam[c] = lc
-        return
-    dl = (-(length - r) - alpha * lc) / (wi + wj + alpha)
-    lam[c] = lc + dl
-    n = d * (dl / length)
-    di = wi * n
-    dj = wj * n
-    gi = group[i]
-    gj = group[j]
-    if gi >= 0:
-        for k in range(weld_offsets[gi], weld_offsets[gi + 1]):
-            m = weld_members[k]
-            q[m] = q[m] + di
-    else:
-        q[i] = q[i] + di
-    if gj >= 0:
-        for k in range(weld_offsets[gj], weld_offsets[gj + 1]):
-            m = weld_members[k]
-            q[m] = q[m] - dj
-    else:
-        q[j] = q[j] - dj
+    n, lnew = distance_step(q, inv_mass, rec.i, rec.j, rec.rest, rec.compliance, rec.kind, sample, ctrl, lc, dt)
+    lam[c] = lnew
+    move_particle(q, group, weld_offsets, weld_members, rec.i, inv_mass[rec.i] * n)
+    move_particle(q, group, weld_offsets, weld_members, rec.j, -(inv_mass[rec.j] * n))
 
 
 @wp.func
