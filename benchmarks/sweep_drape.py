@@ -30,6 +30,8 @@ def main():
     ap.add_argument("--substeps", type=int, default=None, help="solver substeps a frame (default: SimConfig's)")
     ap.add_argument("--iterations", type=int, default=None, help="constraint sweeps a substep (default: the solver's)")
     ap.add_argument("--friction", type=float, default=None, help="body friction (default: the material's)")
+    ap.add_argument("--refine-from", type=float, default=None,
+                    help="coarse-to-fine: dress and pose on a mesh of this edge length [m], settle the requested one")
     ap.add_argument("--seeds", default=None, help="comma-separated seeds to run instead of start..n")
     ap.add_argument("--out", required=True)
     ap.add_argument("--pictures", default=None, help="folder for pictures of the failing samples")
@@ -65,12 +67,13 @@ def main():
         t = time.perf_counter()
         d = simulate(args.garment, body, pose, resolution=args.resolution, device=args.device, seed=seed,
                      material=material,
-                     config=SimConfig(method=args.method, **{k: v for k, v in (("substeps", args.substeps),
-                                                                                ("iterations", args.iterations))
-                                                             if v is not None}))
+                     config=SimConfig(method=args.method, refine_from=args.refine_from,
+                                 **{k: v for k, v in (("substeps", args.substeps), ("iterations", args.iterations))
+                                    if v is not None}))
         rec = {"seed": seed, "garment": args.garment, "pattern_hash": d.meta["pattern_hash"],
                "resolution": args.resolution, "device": args.device,
-               "method": args.method, "solver": d.meta["solver"], "friction": d.meta["material"]["friction"],
+               "method": args.method, "solver": d.meta["solver"],
+               "refined_from": d.meta.get("refined_from"), "friction": d.meta["material"]["friction"],
                "wall_s": time.perf_counter() - t, "vertices": len(d.vertices), "pose": pose.to_dict(),
                "report": d.report.to_dict()}
         with open(out, "a") as fh:

@@ -170,6 +170,8 @@ def test_a_bad_pose_is_refused_before_the_body_is_built(tmp_path, capsys, no_bod
     _one_error(capsys, ["simulate", "tshirt", "--pose", bad, "--out", tmp_path / "d.npz"], "elbow.L", "3 finite")
     _one_error(capsys, ["body", "show", "--pose", "moonwalk", "--out", tmp_path / "b.png"], "moonwalk")
     _one_error(capsys, ["simulate", "tshirt", "--material", "silk", "--out", tmp_path / "d.npz"], "silk")
+    _one_error(capsys, ["simulate", "tshirt", "--refine-from", "-0.02", "--out", tmp_path / "d.npz"],
+               "--refine-from", "-0.02")
     _one_error(capsys, ["simulate", "tshirt", "--grade-from", tmp_path / "none.yaml", "--out", tmp_path / "d.npz"],
                "none.yaml")
     assert not list(tmp_path.glob("*.npz")) and not (tmp_path / "b.png").exists()

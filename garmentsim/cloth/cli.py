@@ -26,6 +26,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, default=None,
                    help="constraint sweeps per substep in every phase (default by method and mesh; given, the pose "
                    "phase's smaller steps on meshes finer than 2 cm are off)")
+    p.add_argument("--refine-from", type=float, default=None, metavar="M",
+                   help="coarse-to-fine: dress and pose on a mesh of this edge length [m] (e.g. 0.02), then settle "
+                        "the --resolution mesh from it in the pose (a 1 cm drape in about a quarter of the time)")
     p.add_argument("--grade-from", default=None, metavar="BODY_YAML",
                    help="grade the garment from the body it was drafted for onto this body first: a GarmentCode body "
                         "file (GarmentCode's own garments: its assets/bodies/mean_all.yaml)")
@@ -86,6 +89,8 @@ def _simulate(args) -> None:
 
     if args.iterations is not None and args.iterations < 1:
         raise SimulationError(f"--iterations must be at least 1, got {args.iterations}")
+    if args.refine_from is not None and not (0.0 < args.refine_from < float("inf")):
+        raise SimulationError(f"--refine-from must be a positive edge length in meters, got {args.refine_from}")
     # every argument is checked before the body is built and the garment meshed (minutes for a new body)
     job = check_jobs([dict(garment=args.garment, pose=args.pose, material=args.material)], args.resolution)[0]
     device = _device(args.device)
@@ -99,15 +104,18 @@ def _simulate(args) -> None:
 
         garment = grade_to_body(garment, body, source)
     drape = simulate(garment, body, args.pose, resolution=args.resolution, material=args.material, device=device,
-                     seed=args.seed, progress=True, config=SimConfig(method=args.method, iterations=args.iterations))
+                     seed=args.seed, progress=True, config=SimConfig(method=args.method, iterations=args.iterations,
+                                                     refine_from=args.refine_from))
     drape.save(out, force=True)
     if prev:
         save_image(drape_image(drape), prev)
     r = drape.report
     frames = ", ".join(f"{k} {v}" for k, v in r.frames.items())
     secs = sum(v for k, v in r.wall_time_s.items())
+    coarse = drape.meta.get("refined_from")
+    via = f"; settled from a {100 * coarse['resolution']:g} cm drape" if coarse else ""
     print(f"wrote {out}{' and ' + str(prev) if prev else ''}: {len(drape.vertices)} vertices, frames {frames}, "
-          f"{secs:.1f} s on {drape.meta['device']} ({drape.meta.get('solver', '')})")
+          f"{secs:.1f} s on {drape.meta['device']} ({drape.meta.get('solver', '')}{via})")
     print(r.summary())
 
 

@@ -6,7 +6,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +53,11 @@ class SimConfig:
         settle_damping: Velocity damping rate while dressing and settling [1/s] (these phases look for the
             static state, not the motion; the pose phase uses the material's damping).
         self_collision: Cloth-cloth repulsion.
+        refine_from: Coarse-to-fine [m]: dress, pose and settle the garment on a mesh of this edge length, carry
+            that drape onto the requested mesh (each vertex interpolated at its place on the pattern,
+            :mod:`~garmentsim.cloth.refine`), weld its seams there, and settle the requested mesh in the target
+            pose. ``None`` (default), or not coarser than the requested resolution: the requested mesh runs every
+            phase itself. A 1 cm drape from 2 cm costs about an eighth of the sweeps of the 1 cm protocol.
     """
 
     fps: float = 60.0
@@ -73,6 +78,7 @@ class SimConfig:
     weld_after_s: float = 0.2
     dress_friction: float = 0.0
     settle_damping: float = 8.0
+    refine_from: float | None = None
 
 
 @dataclass(eq=False)
@@ -354,11 +360,12 @@ class _Sample:
     PHASES = ("dress", "pose", "settle")
 
     def __init__(self, index: int, job: dict, body: Body, resolution: float, dev, cfg: SimConfig, *,
-                 dressed: Dressed | None = None, dress_key: tuple | None = None):
+                 dressed: Dressed | None = None, dress_key: tuple | None = None, coarse: Drape | None = None):
         import patterns
 
         self.index, self.body, self.cfg = index, body, cfg
         self.dressed, self.dress_key = dressed, dress_key  # start from this dress / record the dress under this key
+        self.coarse = coarse  # start from this coarser drape of the same job, settling in its pose (refine_from)
         self.pose = as_pose(job.get("pose", "walk")).clamped()
         self.seed = int(job.get("seed", 0))
         self.pattern = patterns.load(job.get("garment", "tshirt"))
@@ -399,6 +406,9 @@ class _Sample:
         mat = self.model.material
         self.phase, self.k, self.calm, self.t0 = phase, 0, 0, time.perf_counter()
         name = self.PHASES[phase]
+        if name == "dress" and self.coarse is not None:
+            self._start_from_coarse(self.coarse)
+            return
         if name == "dress" and self.dressed is not None:
             self._restore(self.dressed)
             return
@@ -429,6 +439,43 @@ class _Sample:
         self.report.static["dress"] = d.static
         solver.rebuild_cloth_bvh(sample=s)
         self.start(1 if self.n_pose else 2)
+
+    def _start_from_coarse(self, c: Drape) -> None:
+        """Start from a coarser drape of this job (:attr:`SimConfig.refine_from`): this mesh carried to where the
+        coarse one hangs, at rest, on the body in the coarse drape's pose; the seams' gaps measured there and the
+        closed ones welded (an open one is refused the weld, as in the dress); then the settle phase. The dress and
+        pose records are the coarse drape's."""
+        from .refine import lift_mesh
+
+        solver, s, t0 = self.batch.solver, self.index, time.perf_counter()
+        if c.pattern_mesh is None:
+            raise SimulationError("the coarse drape has no pattern mesh to carry onto the fine one")
+        q = lift_mesh(c.pattern_mesh, c.vertices, self.pm).astype(np.float32)
+        self.batch.state.particle_q[self.a:self.b].assign(q)
+        self.batch.state.particle_qd[self.a:self.b].assign(np.zeros_like(q))
+        collider = self.batch.collider
+        collider.move_to(np.asarray(c.body_vertices, np.float32), sample=s)
+        collider.hold_still(s)
+        solver.set_gravity(1.0, sample=s)
+        solver.hold_attachments(False, sample=s)
+        solver.set_friction(self.model.material.friction, sample=s)
+        if len(self.seam):
+            solver.set_seam_scale(0.0, sample=s)
+            self.weld_gaps = seam_gaps(q, self.seam)
+            solver.weld_seams(True, refuse=open_seam_particles(self.model, self.seam, self.weld_gaps,
+                                                               self.batch.gap_limit), sample=s)
+        mm = getattr(c.report, "dress_drop_mm", None)  # the slid gate: how far the coarse dress sank
+        self.drops = {k: v / 1000.0 for k, v in mm.items()} if mm else None
+        r = c.report
+        for name in ("dress", "pose", "settle"):
+            if name in r.frames:
+                key = name if name != "settle" else "coarse settle"
+                self.report.frames[key] = r.frames[name]
+                self.report.wall_time_s[key] = r.wall_time_s.get(name, 0.0)
+                self.report.static[key] = r.static.get(name, False)
+        self.report.wall_time_s["lift"] = time.perf_counter() - t0
+        solver.rebuild_cloth_bvh(sample=s)
+        self.start(2)
 
     def before_frame(self) -> None:
         cfg, solver, s, k = self.cfg, self.batch.solver, self.index, self.k
@@ -769,11 +816,33 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     """
     cfg = config or SimConfig()
     jobs = check_jobs(jobs, resolution)  # a bad garment, pose, material or resolution costs no body build
+    coarse_res = None if cfg.refine_from is None else float(cfg.refine_from)
+    if coarse_res is not None and not (math.isfinite(coarse_res) and coarse_res > 0):
+        raise SimulationError(f"refine_from must be a positive edge length in meters (got {cfg.refine_from})")
     dev = wp.get_device(device)
     body = Body.default() if body is None else body
     gates = GATES if gates is None else gates
     size = max(int(batch_size or len(jobs)), 1)
     out: list[Drape] = []
+    if coarse_res is not None and coarse_res > resolution * (1 + 1e-6):
+        coarse = simulate_many(jobs, body, resolution=coarse_res, device=device,
+                               config=replace(cfg, refine_from=None), gates=gates, batch_size=batch_size,
+                               progress=progress, reuse_dress=reuse_dress)
+        counts = phase_counts(cfg, dev, resolution)[1]  # the fine mesh settles with its protocol's pose counts
+        for first in range(0, len(jobs), size):
+            samples = [_Sample(k, job, body, resolution, dev, cfg, coarse=coarse[first + k])
+                       for k, job in enumerate(jobs[first:first + size])]
+            batch = _Batch(samples, resolution, dev, cfg, gates, progress, counts)
+            batch.run(cfg)
+            wp.synchronize_device(dev)
+            for x, c in zip(samples, coarse[first:first + size], strict=True):
+                d = x.drape(gates, dev)
+                d.meta["refined_from"] = dict(resolution=coarse_res, solver=c.meta["solver"],
+                                              passed=bool(c.report.passed), failed=list(c.report.failed))
+                d.meta["dress_reused"] = bool(c.meta.get("dress_reused", False))
+                out.append(d)
+            batch.release()
+        return out
     dressed = [None] * len(jobs)
     dress_counts, pose_counts = phase_counts(cfg, dev, resolution)
     if reuse_dress or dress_counts != pose_counts:  # a dress of its own, then the poses start from it
