@@ -224,3 +224,59 @@ def test_a_stage_finished_early_keeps_its_plan_on_record(views256, tmp_path):
     assert f["steps"]["corr"] == 1 and f["planned_steps"]["corr"] == 3
     with pytest.raises(UnwarpError, match="already finished"):
         finish_early(tmp_path / "r", "corr")
+
+
+def test_colour_gain_brings_the_splat_mean_to_the_reference():
+    from unwarp.dense import colour_gain
+
+    colour = torch.full((1, 3, 8, 8), 0.4)
+    weight = torch.zeros(1, 1, 8, 8)
+    weight[..., :4, :] = 1.0
+    ref = torch.full((1, 3, 8, 8), 0.3)
+    ref[..., 4:, :] = 0.9  # where nothing was seen: no say
+    ref[:, 1] = 0.1  # the green channel far darker: the factor is clamped at its bound
+    g = colour_gain(colour, weight, ref)
+    np.testing.assert_allclose(g.numpy(), [[0.75, 0.5, 0.75]], atol=1e-6)
+    assert torch.equal(colour_gain(colour, torch.zeros_like(weight), ref), torch.ones(1, 3))  # nothing seen
+
+
+class _GreyRef:
+    """A colour reference that paints every texel mid grey."""
+
+    garment = "tshirt"
+
+    def __init__(self, level):
+        self.level = level
+
+    def predict_batch(self, images, masks):
+        return torch.full((len(images), 3, 128, 128), self.level)
+
+
+def test_dense_with_a_colour_reference_copies_at_its_brightness(views256):
+    from unwarp.predict import dense_method
+
+    dense = _shipped("dense")
+    img, mask, *_ = _test_image(views256, "stripes")
+    plain = dense.read(img, mask=mask)
+    seen = plain.weight > 0
+    base = float((plain.splat.astype(float) / 255)[seen].mean())
+    for level in (0.7 * base, 0.55 * base):  # within the factor's bounds (a brightening clips at white)
+        dense.colour_ref = _GreyRef(level)
+        try:
+            rd = dense.read(img, mask=mask)
+        finally:
+            dense.colour_ref = None
+        splat_mean = (rd.splat.astype(float) / 255)[seen].mean(0)  # per channel, over the seen texels
+        assert np.abs(splat_mean - level).max() < 0.05, (level, splat_mean)
+        # the stripes the image shows stay: the copied texels are the plain ones rescaled
+        a, b = (x.splat.astype(float)[seen].ravel() for x in (plain, rd))
+        assert np.corrcoef(a, b)[0, 1] > 0.9
+    ref = dense_method(_shipped_path("dense"), "dense-ref")
+    assert ref.colour_ref is not None and ref.colour_ref.garment == "tshirt"
+    assert ref.predict(img, mask=mask).shape == (ref.atlas_res, ref.atlas_res, 3)
+
+
+def _shipped_path(method):
+    from unwarp.predict import WEIGHTS_DIR
+
+    return WEIGHTS_DIR / f"tshirt_{method}.pt"

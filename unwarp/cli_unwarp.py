@@ -106,21 +106,9 @@ def _gapbank(a) -> None:
     print(f"{out}: {len(read_index(out))} poses")
 
 
-def dense_options(name: str) -> dict:
-    """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-learned`` (the
-    completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), e.g. ``dense-fill-nopose``."""
-    parts = name.split("-")[1:]
-    bad = [x for x in parts if x not in ("fill", "learned", "nopose")]
-    if bad:
-        raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose)")
-    comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
-    return dict(completion=comp, use_pose="nopose" not in parts)
-
-
 def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cpu"):
     from .baselines import MeanTexture, ProjectionBaseline
-    from .dense import DensePredictor
-    from .predict import LearnedPredictor, shipped_weights
+    from .predict import LearnedPredictor, dense_method, shipped_weights
     from .train import load_checkpoint
 
     out = []
@@ -133,7 +121,7 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             if load_checkpoint(path).get("kind") == "DenseUnwarper":
                 if opt:
                     raise UnwarpError(f"method '{item}': a dense file takes no ':cm'")
-                p = DensePredictor(path, device=device, name=name, cache_dir=cache_dir, **dense_options(name))
+                p = dense_method(path, name, device=device, cache_dir=cache_dir)
             else:
                 p = LearnedPredictor(path, device=device, name=name, color_match=opt == "cm")
             if p.garment != garment:
@@ -146,15 +134,16 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
         elif name == "oracle":
             out.append("oracle")
         elif name.split("-")[0] == "dense":
-            out.append(DensePredictor(shipped_weights(garment, "dense"), device=device, name=name,
-                                      cache_dir=cache_dir, **dense_options(name)))
+            out.append(dense_method(shipped_weights(garment, "dense"), name, device=device,
+                                    cache_dir=cache_dir))
         elif name in ("unwarper", "unet", "hybrid"):
             out.append(LearnedPredictor(shipped_weights(garment, name), device=device, name=name,
                                         unwarper_only=name == "unwarper"))
         else:
             raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, unwarper, unet, hybrid, "
                               "NAME=FILE.pt; dense and a dense file's NAME take options -fill (no completion "
-                              "network), -learned (no explicit copy) and -nopose (no pose prior))")
+                              "network), -learned (no explicit copy), -nopose (no pose prior) and -ref (the "
+                              "U-Net's colours))")
     import patterns
 
     installed = patterns.load(garment).content_hash()

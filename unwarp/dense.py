@@ -143,6 +143,34 @@ class DenseReading:
         return self.correspondence.uv_image()[0]
 
 
+COLOUR_REF_ROUNDS = 3  # splats of a colour reference's correction (the first undershoots where colours clip)
+
+
+def colour_gain(colour: torch.Tensor, weight: torch.Tensor, ref: torch.Tensor, lo: float = 0.5,
+                hi: float = 2.0) -> torch.Tensor:
+    """(N, 3) per-channel factor that brings a splat's weighted mean colour to a reference atlas's there.
+
+    Args:
+        colour: (N, 3, R, R) splatted colours in [0, 1]. weight: (N, 1, R, R) their weights (0: not seen).
+        ref: (N, 3, R, R) the reference atlas in [0, 1]. lo, hi: Bounds of the factor.
+    """
+    w = weight.float()
+    num = (w * ref.float()).sum((2, 3))
+    den = (w * colour.float()).sum((2, 3))
+    return torch.where(den > 1e-6, num / den.clamp(min=1e-6), torch.ones_like(num)).clamp(lo, hi)
+
+
+def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
+    """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
+    from .splat import pixel_correspondences
+
+    d = pixel_correspondences(corr, lo, hi)
+    x0, y0, x1, y1 = d["region"]
+    out = torch.zeros(len(corr), *size, dtype=torch.bool, device=d["panel"].device)
+    out[:, y0:y1, x0:x1] = d["panel"] >= 0
+    return out
+
+
 class CudaGraphed:
     """A network's forward replayed as a CUDA graph on CUDA inputs (one graph per input shape, captured on its first
     call; inputs copied into static buffers): inference is launch-bound there (about 480 kernel launches an image
@@ -188,10 +216,15 @@ class DensePredictor:
             row without it). cache_dir: Where the prior's panel maps are kept.
         cuda_graphs: On CUDA, replay the two networks' forwards as CUDA graphs (:class:`CudaGraphed`;
             ``benchmarks/bench_dense.py`` times both ways on a GPU).
+        colour_ref: Optional predictor with ``predict_batch`` (the garment's U-Net, :class:`unwarp.predict.
+            LearnedPredictor`) whose atlas sets the copied colours' brightness and tint: the de-shaded splat is
+            scaled per channel so that its mean over the texels the image shows is the reference atlas's mean
+            there (:func:`colour_gain`), then splatted again. It corrects a misread light (a lit grey fabric and
+            a dim white one look alike; the U-Net, trained end to end on the colours, gets the mean right).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
-                 use_pose: bool = True, cache_dir=None, cuda_graphs: bool = False):
+                 use_pose: bool = True, cache_dir=None, cuda_graphs: bool = False, colour_ref=None):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -230,6 +263,10 @@ class DensePredictor:
         self.use_pose = use_pose
         self.prior = PosePrior(self.garment, cache_dir=cache_dir) if use_pose else None
         self.name = name or ("dense" if completion == "net" else "dense-fill")
+        self.colour_ref = colour_ref
+        if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
+            raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
+                              f"{self.garment}")
 
     # ------------------------------------------------------------------ reading
     def _read(self, img: torch.Tensor, box: torch.Tensor, prior: np.ndarray | None = None) -> Correspondence2D:
@@ -315,6 +352,16 @@ class DensePredictor:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads "
                               f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
         colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut)
+        if self.colour_ref is not None and float(weight.sum()) > 0:
+            ref_mask = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:])
+            ref = self.colour_ref.predict_batch(img, ref_mask.float())
+            ref = F.interpolate(ref.float().to(colour.device), size=colour.shape[-2:], mode="bilinear",
+                                align_corners=False)
+            gain = torch.ones(colour.shape[0], 3, device=colour.device)
+            for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
+                gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)
+                colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
+                                       gain=gain)
         if self.completion in ("net", "learned"):
             atlas = self._comp_fn(colour.contiguous(), weight.contiguous())
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network

@@ -16,8 +16,8 @@ from .errors import UnwarpError
 from .textures import ATLAS_BACKGROUND
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "unwarper", "unet", "hybrid",
-           "projection", "mean")
+METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "dense-ref", "unwarper", "unet",
+           "hybrid", "projection", "mean")
 #: the method a checkpoint's kind runs as (:func:`resolve_method`)
 KIND_METHOD = {"DirectUNet": "unet", "TextureUnwarper": "unwarper", "HybridUnwarper": "hybrid",
                "DenseUnwarper": "dense"}
@@ -237,6 +237,31 @@ def load_weights(path, *, device: str = "cpu", name: str | None = None):
     return LearnedPredictor(path, device=device, name=name)
 
 
+def dense_options(name: str) -> dict:
+    """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-learned`` (the
+    completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), ``-ref`` (the copied colours'
+    brightness and tint set by the garment's shipped U-Net: ``colour_ref``), e.g. ``dense-fill-nopose``; the
+    ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
+    parts = name.split("-")[1:]
+    bad = [x for x in parts if x not in ("fill", "learned", "nopose", "ref")]
+    if bad:
+        raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose, "
+                          "-ref)")
+    comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
+    return dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
+
+
+def dense_method(path, name: str, *, device: str = "cpu", cache_dir=None):
+    """The dense predictor of a file and a method name with its options (:func:`dense_options`; ``-ref`` loads the
+    garment's shipped U-Net as the colour reference)."""
+    opts = dense_options(name)
+    ref = opts.pop("colour_ref")
+    p = DensePredictor(path, device=device, name=name, cache_dir=cache_dir, **opts)
+    if ref:
+        p.colour_ref = LearnedPredictor(shipped_weights(p.garment, "unet"), device=device, name="unet")
+    return p
+
+
 def load(garment: str = "tshirt", method: str | None = None, *, device: str = "cpu", weights=None):
     """A predictor: ``unwarp.load("tshirt").predict(image, mask=mask)`` -> (R, R, 3) uint8 atlas.
 
@@ -253,10 +278,7 @@ def load(garment: str = "tshirt", method: str | None = None, *, device: str = "c
     """
     method = resolve_method(garment, method, weights)
     if method.startswith("dense"):
-        parts = method.split("-")[1:]
-        comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
-        return DensePredictor(weights or shipped_weights(garment, "dense"), device=device, name=method,
-                              completion=comp, use_pose="nopose" not in parts)
+        return dense_method(weights or shipped_weights(garment, "dense"), method, device=device)
     if method == "projection":
         from .baselines import ProjectionBaseline
 

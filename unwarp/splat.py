@@ -58,7 +58,8 @@ def pixel_correspondences(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Te
 
 def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, res: int, *,
           mask: torch.Tensor | None = None, lut: torch.Tensor | None = None, min_shading: float = 0.05,
-          power: float = 2.0, fill_holes: bool = True, nearest: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+          power: float = 2.0, fill_holes: bool = True, nearest: bool = True,
+          gain: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Image colours, de-shaded, accumulated into the atlas at the read UVs.
 
     Args:
@@ -71,6 +72,9 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
         min_shading: Shading floor of the de-shading. power: Weight = confidence ** power (read-wrong pixels count
             far less). fill_holes: Texels between splatted texels (one-texel holes of a sparse splat) are filled
             from their 3 x 3 neighbours, at a third of their weight.
+        gain: Optional (N, 3) per-channel factor on the de-shaded colours (before they are clipped to [0, 1]): a
+            correction of the read light's brightness and tint (:class:`unwarp.dense.DensePredictor`'s
+            ``colour_ref``).
 
     Returns:
         ``(colour (N, 3, R, R) in [0, 1], weight (N, 1, R, R))``: the weight is the accumulated confidence-weighted
@@ -85,7 +89,10 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
         ok = ok & (mask[:, y0:y1, x0:x1] > 0.5)
     if lut is not None:
         ok = ok & (panel_of_uv(d["uv"], lut) == d["panel"])
-    col = (img / d["shading"].movedim(-1, 1).clamp(min=min_shading)).clamp(0, 1)
+    col = img / d["shading"].movedim(-1, 1).clamp(min=min_shading)
+    if gain is not None:
+        col = col * gain.to(col)[:, :, None, None]
+    col = col.clamp(0, 1)
     wt = d["confidence"].clamp(1e-4, 1) ** power * ok
     uv = d["uv"]
     fx = uv[..., 0] * res - 0.5
