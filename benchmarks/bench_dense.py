@@ -2,8 +2,9 @@
 
 One composited 256^2 test image of a test set (or a synthetic one with ``--synthetic``), ``predict`` timed end to end
 (framing, correspondence network, full-resolution splat, completion), with and without a mask (without: two
-readings, the whole image then the garment's box). Medians of ``--runs`` after two warm-up calls. On CUDA also
-with the networks' forwards as CUDA graphs (same run) and the largest difference between the two atlases.
+readings, the whole image then the garment's box). Medians of ``--runs`` after two warm-up calls. Also, in the same
+run, the networks as trained (their BatchNorms not folded into the convolutions) and, on CUDA, with the networks'
+forwards as CUDA graphs, each with the largest difference between the two atlases.
 
     python benchmarks/bench_dense.py --testset data/test_tshirt --weights unwarp/weights/tshirt_dense.pt \\
         --unet unwarp/weights/tshirt_unet.pt --threads 2
@@ -65,6 +66,13 @@ def main() -> None:
            "image": list(img.shape), "torch": torch.__version__}
     out["dense_ms_with_mask"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)
     out["dense_ms_no_mask"] = median_ms(lambda: dense.predict(img), a.runs, sync)
+    # the networks as trained (each BatchNorm its own pass and launch), in the same run
+    plain = DensePredictor(a.weights, device=a.device, use_pose=False, fold_norms=False)
+    out["dense_ms_with_mask_unfolded"] = median_ms(lambda: plain.predict(img, mask=mask), a.runs, sync)
+    out["dense_ms_no_mask_unfolded"] = median_ms(lambda: plain.predict(img), a.runs, sync)
+    out["fold_speedup_with_mask"] = out["dense_ms_with_mask_unfolded"] / out["dense_ms_with_mask"]
+    out["fold_max_abs_diff_u8"] = int(np.abs(plain.predict(img, mask=mask).astype(int)
+                                             - dense.predict(img, mask=mask)).max())
     if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs, in the same run
         g = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
         out["dense_ms_with_mask_cuda_graphs"] = median_ms(lambda: g.predict(img, mask=mask), a.runs, sync)

@@ -280,3 +280,27 @@ def _shipped_path(method):
     from unwarp.predict import WEIGHTS_DIR
 
     return WEIGHTS_DIR / f"tshirt_{method}.pt"
+
+
+def test_folded_batchnorms_give_the_same_outputs():
+    from unwarp.correspondence import UNet, fold_batchnorms
+
+    torch.manual_seed(0)
+    net = UNet(3, 5, (8, 16, 24), blocks=1)
+    for m in net.modules():  # norms with statistics of their own, as after training
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    net.eval()
+    folded = fold_batchnorms(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # the original keeps its norms
+    x = torch.rand(2, 3, 32, 32)
+    with torch.no_grad():
+        a, b = net(x), folded(x)
+    assert torch.allclose(a, b, atol=1e-4), (a - b).abs().max()
+    net.train()
+    with torch.no_grad():  # in training mode the norms use the batch's statistics: not what was folded
+        assert not torch.allclose(net(x), b, atol=1e-3)

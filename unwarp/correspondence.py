@@ -219,6 +219,24 @@ def _conv(ci: int, co: int, stride: int = 1) -> nn.Sequential:
                          nn.ReLU(inplace=True))
 
 
+def fold_batchnorms(module: nn.Module) -> nn.Module:
+    """An inference copy of ``module`` whose every BatchNorm2d right after a Conv2d (in one ``nn.Sequential``) is
+    folded into that convolution (:func:`torch.nn.utils.fusion.fuse_conv_bn_eval`; the norm becomes an identity):
+    the same outputs up to float rounding, one pass over the feature map fewer per convolution on the CPU and one
+    kernel launch fewer on a GPU. The module itself is left as it is (training keeps its norms)."""
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    out = copy.deepcopy(module).eval()
+    for seq in [m for m in out.modules() if isinstance(m, nn.Sequential)]:
+        for i in range(len(seq) - 1):
+            if isinstance(seq[i], nn.Conv2d) and isinstance(seq[i + 1], nn.BatchNorm2d):
+                seq[i] = fuse_conv_bn_eval(seq[i], seq[i + 1])
+                seq[i + 1] = nn.Identity()
+    return out
+
+
 class _Res(nn.Module):
     def __init__(self, c: int):
         super().__init__()

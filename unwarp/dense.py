@@ -29,7 +29,14 @@ from patterns.progress import announce
 
 from .baselines import check_rgb, fit_camera, to_uint8
 from .completion import CompletionConfig, CompletionNet
-from .correspondence import Correspondence2D, CorrespondenceConfig, CorrespondenceNet, decode, panel_layout
+from .correspondence import (
+    Correspondence2D,
+    CorrespondenceConfig,
+    CorrespondenceNet,
+    decode,
+    fold_batchnorms,
+    panel_layout,
+)
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
 from .splat import push_pull_fill, splat
@@ -221,10 +228,13 @@ class DensePredictor:
             scaled per channel so that its mean over the texels the image shows is the reference atlas's mean
             there (:func:`colour_gain`), then splatted again. It corrects a misread light (a lit grey fabric and
             a dim white one look alike; the U-Net, trained end to end on the colours, gets the mean right).
+        fold_norms: Fold each convolution's BatchNorm into it for inference (:func:`unwarp.correspondence.
+            fold_batchnorms`; the same atlas up to float rounding, fewer passes and launches).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
-                 use_pose: bool = True, cache_dir=None, cuda_graphs: bool = False, colour_ref=None):
+                 use_pose: bool = True, cache_dir=None, cuda_graphs: bool = False, colour_ref=None,
+                 fold_norms: bool = True):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -250,6 +260,8 @@ class DensePredictor:
                 raise UnwarpError(f"file {path}: weights do not match their config (missing {missing[:2]}, "
                                   f"unexpected {unexpected[:2]})")
             net.to(self.device).eval()
+        if fold_norms:  # inference only: each convolution's BatchNorm folded into it
+            self.corr, self.comp = fold_batchnorms(self.corr), fold_batchnorms(self.comp)
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
         # on CUDA, optionally, the networks' forwards as CUDA graphs (off by default: not yet run on a GPU)
