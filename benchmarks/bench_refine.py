@@ -35,6 +35,9 @@ def _row(d, sec, ref=None):
                stretch_p95=round(r.stretch_p95, 4), stretch_p999=round(r.stretch_p999, 4),
                stretch_max=round(r.stretch_max, 4), penetration_max_mm=round(r.penetration_max_mm, 2),
                seam_gap_max_mm=round(r.seam_gap_max_mm, 2))
+    fell = (d.meta.get("refined_from") or {}).get("fell_back")
+    if fell:  # the coarse-to-fine drape failed these gates: the fine protocol made this one (refine_fallback)
+        out.update(fell_back=fell, refined_s=round(d.meta["refined_from"]["refined_s"], 2))
     if ref is not None:
         dist = 1000.0 * np.linalg.norm(d.vertices - ref.vertices, axis=1)
         out.update(dist_median_mm=round(float(np.median(dist)), 1),

@@ -80,3 +80,20 @@ def test_refined_drape_settles_the_fine_mesh_in_the_pose():
 def test_refine_from_must_be_a_positive_length(bad):
     with pytest.raises(SimulationError, match="refine_from"):
         simulate("tshirt", None, None, resolution=0.05, config=SimConfig(refine_from=bad))
+
+
+def test_a_refined_drape_that_fails_a_gate_is_made_by_the_fine_protocol():
+    from garmentsim.cloth.report import GATES
+
+    body = Body.default()
+    gates = dict(GATES, strain=("stretch_p95", -1.0))  # a gate no drape passes
+    cfg = SimConfig(**{**FAST.__dict__, "refine_from": 0.05})
+    d = simulate("tshirt", body, None, resolution=0.04, config=cfg, gates=gates)
+    assert "strain" in d.meta["refined_from"]["fell_back"] and d.meta["refined_from"]["refined_s"] > 0
+    assert "coarse settle" not in d.report.frames  # the fine protocol's own drape
+    fine = simulate("tshirt", body, None, resolution=0.04, config=FAST, gates=gates)
+    assert np.array_equal(d.vertices, fine.vertices)
+    kept = simulate("tshirt", body, None, resolution=0.04, gates=gates,
+                    config=SimConfig(**{**cfg.__dict__, "refine_fallback": False}))
+    assert "coarse settle" in kept.report.frames and "fell_back" not in kept.meta["refined_from"]
+    assert "strain" in kept.report.failed

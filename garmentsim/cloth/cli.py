@@ -28,7 +28,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                    "phase's smaller steps on meshes finer than 2 cm are off)")
     p.add_argument("--refine-from", type=float, default=None, metavar="M",
                    help="coarse-to-fine: dress and pose on a mesh of this edge length [m] (e.g. 0.02), then settle "
-                        "the --resolution mesh from it in the pose (a 1 cm drape in about a quarter of the time)")
+                        "the --resolution mesh from it in the pose (a 1 cm drape in about a quarter of the time; "
+                        "where that drape fails a gate, the fine protocol makes it)")
     p.add_argument("--grade-from", default=None, metavar="BODY_YAML",
                    help="grade the garment from the body it was drafted for onto this body first: a GarmentCode body "
                         "file (GarmentCode's own garments: its assets/bodies/mean_all.yaml)")
@@ -114,6 +115,9 @@ def _simulate(args) -> None:
     secs = sum(v for k, v in r.wall_time_s.items())
     coarse = drape.meta.get("refined_from")
     via = f"; settled from a {100 * coarse['resolution']:g} cm drape" if coarse else ""
+    if coarse and coarse.get("fell_back"):
+        via = (f"; the drape settled from {100 * coarse['resolution']:g} cm failed {', '.join(coarse['fell_back'])}, "
+               "so the fine protocol made it")
     print(f"wrote {out}{' and ' + str(prev) if prev else ''}: {len(drape.vertices)} vertices, frames {frames}, "
           f"{secs:.1f} s on {drape.meta['device']} ({drape.meta.get('solver', '')}{via})")
     print(r.summary())

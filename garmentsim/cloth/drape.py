@@ -58,6 +58,9 @@ class SimConfig:
             :mod:`~garmentsim.cloth.refine`), weld its seams there, and settle the requested mesh in the target
             pose. ``None`` (default), or not coarser than the requested resolution: the requested mesh runs every
             phase itself. A 1 cm drape from 2 cm costs about an eighth of the sweeps of the 1 cm protocol.
+        refine_fallback: With ``refine_from``: a drape settled from the coarse one that fails a gate is made again
+            by the requested mesh's own protocol (``drape.meta["refined_from"]["fell_back"]`` names the gates the
+            coarse-to-fine drape failed); False: the coarse-to-fine drape is returned as it is.
     """
 
     fps: float = 60.0
@@ -79,6 +82,7 @@ class SimConfig:
     dress_friction: float = 0.0
     settle_damping: float = 8.0
     refine_from: float | None = None
+    refine_fallback: bool = True
 
 
 @dataclass(eq=False)
@@ -842,6 +846,15 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
                 d.meta["dress_reused"] = bool(c.meta.get("dress_reused", False))
                 out.append(d)
             batch.release()
+        again = [k for k, d in enumerate(out) if d.report.failed] if cfg.refine_fallback else []
+        if again:  # where the drape settled from the coarse one fails a gate: the fine protocol itself
+            fine = simulate_many([jobs[k] for k in again], body, resolution=resolution, device=device,
+                                 config=replace(cfg, refine_from=None), gates=gates, batch_size=batch_size,
+                                 progress=progress, reuse_dress=reuse_dress)
+            for k, d in zip(again, fine, strict=True):
+                d.meta["refined_from"] = dict(out[k].meta["refined_from"], fell_back=list(out[k].report.failed),
+                                              refined_s=float(sum(out[k].report.wall_time_s.values())))
+                out[k] = d
         return out
     dressed = [None] * len(jobs)
     dress_counts, pose_counts = phase_counts(cfg, dev, resolution)
