@@ -61,13 +61,13 @@ def main() -> None:
         ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=("procedural",))
         case = next(ev.cases("procedural"))
         img, mask = case.input.image, case.input.mask
-    dense = DensePredictor(a.weights, device=a.device, use_pose=False)
+    dense = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=False)
     out = {"device": a.device if a.device != "cpu" else f"cpu ({a.threads} threads, {platform.processor() or 'x86'})",
            "image": list(img.shape), "torch": torch.__version__}
     out["dense_ms_with_mask"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)
     out["dense_ms_no_mask"] = median_ms(lambda: dense.predict(img), a.runs, sync)
     # the networks as trained (each BatchNorm its own pass and launch), in the same run
-    plain = DensePredictor(a.weights, device=a.device, use_pose=False, fold_norms=False)
+    plain = DensePredictor(a.weights, device=a.device, use_pose=False, fold_norms=False, cuda_graphs=False)
     out["dense_ms_with_mask_unfolded"] = median_ms(lambda: plain.predict(img, mask=mask), a.runs, sync)
     out["dense_ms_no_mask_unfolded"] = median_ms(lambda: plain.predict(img), a.runs, sync)
     out["fold_speedup_with_mask"] = out["dense_ms_with_mask_unfolded"] / out["dense_ms_with_mask"]
