@@ -2,9 +2,10 @@
 
 One composited 256^2 test image of a test set (or a synthetic one with ``--synthetic``), ``predict`` timed end to end
 (framing, correspondence network, full-resolution splat, completion), with and without a mask (without: two
-readings, the whole image then the garment's box). Medians of ``--runs`` after two warm-up calls. Also, in the same
-run, the networks as trained (their BatchNorms not folded into the convolutions) and, on CUDA, with the networks'
-forwards as CUDA graphs, each with the largest difference between the two atlases.
+readings, the whole image then the garment's box). Every variant is timed in the same rounds (:func:`interleaved_ms`:
+medians of ``--runs`` rounds after two warm-up rounds): the networks as trained (their BatchNorms not folded into the
+convolutions), on the CPU with channels-first tensors, on CUDA with the networks' forwards as CUDA graphs, each with
+the largest difference of its atlas from the default's and the default's speed-up over it.
 
     python benchmarks/bench_dense.py --testset data/test_tshirt --weights unwarp/weights/tshirt_dense.pt \\
         --unet unwarp/weights/tshirt_unet.pt --threads 2
@@ -21,17 +22,22 @@ import numpy as np
 import torch
 
 
-def median_ms(fn, runs: int, sync) -> float:
+def interleaved_ms(fns: dict, runs: int, sync) -> dict:
+    """Median milliseconds of each named call, timed round by round (each round calls every variant once, in an
+    order that alternates), so a machine whose speed drifts slows every variant alike; two warm-up rounds first."""
+    names = list(fns)
     for _ in range(2):
-        fn()
+        for n in names:
+            fns[n]()
     sync()
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        sync()
-        ts.append(time.perf_counter() - t)
-    return 1000 * float(np.median(ts))
+    ts = {n: [] for n in names}
+    for r in range(runs):
+        for n in (names if r % 2 == 0 else names[::-1]):
+            t = time.perf_counter()
+            fns[n]()
+            sync()
+            ts[n].append(time.perf_counter() - t)
+    return {n: 1000 * float(np.median(v)) for n, v in ts.items()}
 
 
 def main() -> None:
@@ -64,30 +70,37 @@ def main() -> None:
     dense = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=False)
     out = {"device": a.device if a.device != "cpu" else f"cpu ({a.threads} threads, {platform.processor() or 'x86'})",
            "image": list(img.shape), "torch": torch.__version__}
-    out["dense_ms_with_mask"] = median_ms(lambda: dense.predict(img, mask=mask), a.runs, sync)
-    out["dense_ms_no_mask"] = median_ms(lambda: dense.predict(img), a.runs, sync)
-    # the networks as trained (each BatchNorm its own pass and launch), in the same run
-    plain = DensePredictor(a.weights, device=a.device, use_pose=False, fold_norms=False, cuda_graphs=False)
-    out["dense_ms_with_mask_unfolded"] = median_ms(lambda: plain.predict(img, mask=mask), a.runs, sync)
-    out["dense_ms_no_mask_unfolded"] = median_ms(lambda: plain.predict(img), a.runs, sync)
-    out["fold_speedup_with_mask"] = out["dense_ms_with_mask_unfolded"] / out["dense_ms_with_mask"]
-    out["fold_max_abs_diff_u8"] = int(np.abs(plain.predict(img, mask=mask).astype(int)
-                                             - dense.predict(img, mask=mask)).max())
-    if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs, in the same run
-        g = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
-        out["dense_ms_with_mask_cuda_graphs"] = median_ms(lambda: g.predict(img, mask=mask), a.runs, sync)
-        out["dense_ms_no_mask_cuda_graphs"] = median_ms(lambda: g.predict(img), a.runs, sync)
-        out["cuda_graphs_max_abs_diff_u8"] = int(np.abs(g.predict(img, mask=mask).astype(int)
-                                                        - dense.predict(img, mask=mask)).max())
-    x = torch.rand(1, 3, dense.image_res, dense.image_res, device=a.device)
+    variants = {"": dense}  # the default path (on CUDA without graphs: they are a variant)
+    # the networks as trained (each BatchNorm its own pass and launch)
+    variants["_unfolded"] = DensePredictor(a.weights, device=a.device, use_pose=False, fold_norms=False,
+                                           cuda_graphs=False)
+    if a.device == "cpu":  # channels-first tensors (the CPU default is channels-last)
+        variants["_channels_first"] = DensePredictor(a.weights, device=a.device, use_pose=False, channels_last=False)
+    if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs
+        variants["_cuda_graphs"] = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
+    fns = {}
+    for tag, p in variants.items():
+        fns[f"dense_ms_with_mask{tag}"] = lambda p=p: p.predict(img, mask=mask)
+        fns[f"dense_ms_no_mask{tag}"] = lambda p=p: p.predict(img)
+    unet = LearnedPredictor(a.unet, device=a.device) if a.unet else None
+    if unet is not None:
+        fns["unet_ms"] = lambda: unet.predict(img, mask=mask)
+    x = torch.rand(1, 3, dense.image_res, dense.image_res, device=a.device).contiguous(
+        memory_format=dense.memory_format)
+    c = torch.rand(1, 3, dense.atlas_res, dense.atlas_res, device=a.device).contiguous(
+        memory_format=dense.memory_format)
+    w = torch.rand(1, 1, dense.atlas_res, dense.atlas_res, device=a.device).contiguous(
+        memory_format=dense.memory_format)
     with torch.no_grad():
-        out["corr_net_ms"] = median_ms(lambda: dense.corr(x), a.runs, sync)
-        c = torch.rand(1, 3, dense.atlas_res, dense.atlas_res, device=a.device)
-        w = torch.rand(1, 1, dense.atlas_res, dense.atlas_res, device=a.device)
-        out["completion_net_ms"] = median_ms(lambda: dense.comp(c, w), a.runs, sync)
-    if a.unet:
-        unet = LearnedPredictor(a.unet, device=a.device)
-        out["unet_ms"] = median_ms(lambda: unet.predict(img, mask=mask), a.runs, sync)
+        fns["corr_net_ms"] = lambda: dense.corr(x)
+        fns["completion_net_ms"] = lambda: dense.comp(c, w)
+        out.update(interleaved_ms(fns, a.runs, sync))
+    ref = dense.predict(img, mask=mask).astype(int)
+    for tag, p in variants.items():
+        if tag:
+            out[f"max_abs_diff_u8{tag}"] = int(np.abs(p.predict(img, mask=mask).astype(int) - ref).max())
+            out[f"speedup_over{tag}"] = out[f"dense_ms_with_mask{tag}"] / out["dense_ms_with_mask"]
+    if unet is not None:
         out["dense_over_unet"] = out["dense_ms_with_mask"] / out["unet_ms"]
     print(json.dumps(out, indent=1))
 

@@ -304,3 +304,18 @@ def test_folded_batchnorms_give_the_same_outputs():
     net.train()
     with torch.no_grad():  # in training mode the norms use the batch's statistics: not what was folded
         assert not torch.allclose(net(x), b, atol=1e-3)
+
+
+def test_channels_last_and_folded_norms_read_the_same_atlas(views256):
+    from unwarp.dense import DensePredictor
+    from unwarp.predict import WEIGHTS_DIR
+
+    path = WEIGHTS_DIR / "tshirt_dense.pt"
+    if not path.is_file():
+        pytest.skip("no shipped tshirt_dense.pt")
+    img, mask, *_ = _test_image(views256, "stripes")
+    fast = DensePredictor(path, use_pose=False)  # the CPU defaults: norms folded, channels-last
+    assert fast.memory_format == torch.channels_last
+    plain = DensePredictor(path, use_pose=False, fold_norms=False, channels_last=False)
+    a, b = fast.predict(img, mask=mask).astype(int), plain.predict(img, mask=mask).astype(int)
+    assert np.abs(a - b).max() <= 2

@@ -231,11 +231,13 @@ class DensePredictor:
             a dim white one look alike; the U-Net, trained end to end on the colours, gets the mean right).
         fold_norms: Fold each convolution's BatchNorm into it for inference (:func:`unwarp.correspondence.
             fold_batchnorms`; the same atlas up to float rounding, fewer passes and launches).
+        channels_last: Run the networks on channels-last tensors (None: on the CPU, where the convolutions run
+            about 1.2-1.5x faster so; the same outputs up to float rounding).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
-                 fold_norms: bool = True):
+                 fold_norms: bool = True, channels_last: bool | None = None):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -263,6 +265,10 @@ class DensePredictor:
             net.to(self.device).eval()
         if fold_norms:  # inference only: each convolution's BatchNorm folded into it
             self.corr, self.comp = fold_batchnorms(self.corr), fold_batchnorms(self.comp)
+        self.memory_format = (torch.channels_last if (self.device.type == "cpu" if channels_last is None
+                                                       else channels_last) else torch.contiguous_format)
+        self.corr.to(memory_format=self.memory_format)
+        self.comp.to(memory_format=self.memory_format)
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
         # on CUDA the networks' forwards as CUDA graphs (inference there is launch-bound)
@@ -288,7 +294,7 @@ class DensePredictor:
         h, w = img.shape[-2:]
         ones = torch.ones(1, h, w, device=img.device)
         framed, _ = crop_to_garment(img, ones, self.image_res, box=box)
-        logits = self._corr_fn(framed.clamp(0, 1).contiguous())
+        logits = self._corr_fn(framed.clamp(0, 1).contiguous(memory_format=self.memory_format))
         if prior is not None:
             p = self.layout.n_panels
             add = prior_logits(prior, box, self.image_res, p).to(logits.device)
@@ -376,7 +382,8 @@ class DensePredictor:
                 colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
                                        gain=gain)
         if self.completion in ("net", "learned"):
-            atlas = self._comp_fn(colour.contiguous(), weight.contiguous())
+            fmt = self.memory_format
+            atlas = self._comp_fn(colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt))
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
                 a = (weight / COPY_WEIGHT).clamp(0, 1)
                 atlas = torch.where(self.comp.atlas_mask, a * colour + (1 - a) * atlas, atlas)
