@@ -125,7 +125,8 @@ def claim_folder(meta_file: str | os.PathLike, meta: dict, *, version: str, what
     norm = json.loads(json.dumps(meta))
     if meta_file.exists():
         old = json.loads(meta_file.read_text())
-        diff = {k: (old.get(k), v) for k, v in norm.items() if old.get(k) != v}
+        keys = (set(norm) | set(old)) - {"code_version"}  # a setting the folder has and this job lacks differs too
+        diff = {k: (old.get(k), norm.get(k)) for k in sorted(keys) if old.get(k) != norm.get(k)}
         if diff:
             raise (error or DeepironError)(f"folder {meta_file.parent} holds a {what} with other settings {diff}; "
                                            "use another --out")

@@ -620,6 +620,9 @@ def test_a_job_folder_resumes_only_with_its_settings_and_version(tmp_path):
     old.parent.mkdir()
     old.write_text(json.dumps({"res": 64, "poses": [1, 2]}))
     claim_folder(old, {"res": 64, "poses": (1, 2)}, version="0.2.0", what="dataset")
+    old.write_text(json.dumps({"res": 64, "poses": [1, 2], "refine_from": 0.02}))  # a setting this job lacks
+    with pytest.raises(DeepironError, match=r"other settings \{'refine_from': \(0.02, None\)\}"):
+        claim_folder(old, {"res": 64, "poses": (1, 2)}, version="0.2.0", what="dataset")
 
 
 def test_the_package_version_is_the_one_pyproject_gives():

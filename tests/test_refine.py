@@ -97,3 +97,23 @@ def test_a_refined_drape_that_fails_a_gate_is_made_by_the_fine_protocol():
                     config=SimConfig(**{**cfg.__dict__, "refine_fallback": False}))
     assert "coarse settle" in kept.report.frames and "fell_back" not in kept.meta["refined_from"]
     assert "strain" in kept.report.failed
+
+
+def test_a_dataset_of_refined_drapes_keeps_the_setting(tmp_path):
+    import json
+
+    from garmentsim.errors import SimulationError
+    from garmentsim.render.dataset import generate
+    from tests.conftest import coarse_gates
+
+    kw = dict(poses=1, views=1, res=32, resolution=0.03, body=Body.default(), ao_rays=0, gates=coarse_gates())
+    generate("tshirt", tmp_path / "ds", sim_config=SimConfig(**{**FAST.__dict__, "refine_from": 0.04}), **kw)
+    assert json.loads((tmp_path / "ds" / "meta.json").read_text())["refine_from"] == 0.04
+    rows = [json.loads(x) for x in (tmp_path / "ds" / "index.jsonl").read_text().splitlines()]
+    fails = (tmp_path / "ds" / "failures.jsonl")
+    recs = rows + ([json.loads(x) for x in fails.read_text().splitlines()] if fails.exists() else [])
+    assert recs and all(r["refined_from"]["resolution"] == 0.04 for r in rows)
+    # settled from the coarse drape, or (where that failed a gate) made by the fine protocol, and said which
+    assert all(("coarse settle" in r["report"]["frames"]) != ("fell_back" in r["refined_from"]) for r in rows)
+    with pytest.raises(SimulationError, match="other settings"):  # resumed without it: refused, never mixed
+        generate("tshirt", tmp_path / "ds", sim_config=FAST, **dict(kw, poses=2))

@@ -75,6 +75,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--dress", choices=("shared", "per_pose"), default=None,
                    help="one dress at rest for every pose (shared, the default for a new dataset) or one per pose; a "
                         "resumed dataset keeps its own")
+    g.add_argument("--refine-from", type=float, default=None, metavar="M",
+                   help="coarse-to-fine drapes: dress and pose on a mesh of this edge length [m], settle the "
+                        "--resolution mesh from it (deepiron simulate --refine-from); kept in the folder's meta.json")
     g.add_argument("--ray", action="store_true", help="one Ray task per pose shard (pip install '.[cluster]')")
     g.add_argument("--address", default=None, help="Ray cluster address with --ray ('auto': a running cluster)")
     g.add_argument("--jobs", type=int, default=None, help="shards with --ray (default: the cluster's CPUs)")
@@ -161,6 +164,11 @@ def _generate(args) -> None:
     check_resolution(patterns.load(args.garment), args.resolution, default=DEFAULT_RESOLUTION)
     if args.ray and args.jobs is not None and args.jobs < 1:
         raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.refine_from is not None and not (0.0 < args.refine_from < float("inf")):
+        raise SimulationError(f"--refine-from must be a positive edge length in meters, got {args.refine_from}")
+    from ..cloth.drape import SimConfig
+
+    sim = SimConfig(refine_from=args.refine_from) if args.refine_from is not None else None
     device = _device(args.device)
     if args.ray:
         if (i, n) != (0, 1):
@@ -170,11 +178,11 @@ def _generate(args) -> None:
         print(generate_ray(args.garment, args.out, poses=args.poses, jobs=args.jobs, address=args.address,
                            gpus_per_job=args.gpus_per_job, views=args.views, res=args.res, device=device,
                            seed=args.seed, resolution=args.resolution, splits=splits, start=args.start,
-                           batch_size=args.batch, dress=args.dress))
+                           batch_size=args.batch, dress=args.dress, sim_config=sim))
         return
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res, device=device,
                        seed=args.seed, shard=(i, n), resolution=args.resolution, progress=True, splits=splits,
-                       start=args.start, batch_size=args.batch, dress=args.dress)
+                       start=args.start, batch_size=args.batch, dress=args.dress, sim_config=sim)
     print(summary)
 
 

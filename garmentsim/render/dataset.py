@@ -201,6 +201,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
     if dress != "per_pose":  # a dataset made before the setting existed has no key, and is per pose
         meta["dress"] = dress
+    if sim_config is not None and sim_config.refine_from is not None:  # coarse-to-fine drapes (absent: the fine
+        meta["refine_from"] = float(sim_config.refine_from)            # protocol, as before the setting existed)
     from .. import __version__
 
     claim_folder(out / "meta.json", meta, version=__version__, what="dataset", error=SimulationError)
@@ -222,8 +224,10 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
     elif dress == "shared" and todo:  # a dress that already fails a dressing gate would fail every pose: the next seed
         from ..cloth.drape import dress_garment
 
+        coarse = getattr(sim_config, "refine_from", None)
+        dress_res = float(coarse) if coarse is not None and coarse > resolution else resolution  # what poses start from
         for dress_seed in range(seed, seed + 3):
-            bad = dress_garment(pattern, body, resolution=resolution, device=device, seed=dress_seed,
+            bad = dress_garment(pattern, body, resolution=dress_res, device=device, seed=dress_seed,
                                 config=sim_config, gates=gates).failed(gates)
             if not bad:
                 break
@@ -303,6 +307,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                        "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
                        "code_version": drape.meta["code_version"], "seed": seed, "drape_seed": drape.meta["seed"],
                        "dress_reused": bool(drape.meta.get("dress_reused", False))}
+                if drape.meta.get("refined_from") is not None:  # coarse-to-fine: its coarse drape, and a fallback
+                    row["refined_from"] = drape.meta["refined_from"]
                 buf.append((pack_sample(corr), row))
             # a pose's views always share a shard, so a pose is either fully indexed or not at all
             if len(buf) >= shard_size:
