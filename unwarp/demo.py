@@ -3,8 +3,8 @@
 For each garment (the T-shirt and the pants by default): dress the default body and drape the garment in a sampled
 test-split pose; texture it with a held-out fabric (plaid, never trained on) or a held-out photo print; render the
 input image; unwarp it with every shipped method; score each prediction against the true atlas (SSIM over the
-fabric); fill the sewing pattern with the prediction; re-drape the garment in two new poses and render it with the
-predicted and with the true texture; export GLB and OBJ. Everything lands in ``--out`` with one ``index.html`` and
+fabric); fill the sewing pattern with the default method's prediction; re-drape the garment in two new poses and
+render it with every method's prediction and with the true texture; export GLB and OBJ (the default's texture). Everything lands in ``--out`` with one ``index.html`` and
 one ``sheet.png`` that show it all. ``--image`` unwarps a user's own image instead (no truth, so no score).
 """
 
@@ -167,7 +167,9 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         again = garmentsim.simulate(garment, pose=new, resolution=RESOLUTION, device=_warp_device(device),
                                     reuse_dress=True)
         row = []
-        for label, tex in [(f"predicted ({best})", preds[best])] + ([("true", true)] if true is not None else []):
+        # every shipped method's atlas on the re-posed garment (the default's first), beside the true texture
+        for label, tex in [(f"predicted ({m})", a) for m, a in preds.items()] + (
+                [("true", true)] if true is not None else []):
             im, _ = garmentsim.render.photo(again, texture=tex, res=IMAGE_RES, azimuth=25, device=_warp_device(device))
             row.append(_tile(im, f"{new}: {label}"))
         renders += row
