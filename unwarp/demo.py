@@ -4,8 +4,9 @@ For each garment (the T-shirt and the pants by default): dress the default body 
 test-split pose; texture it with a held-out fabric (plaid, never trained on) or a held-out photo print; render the
 input image; unwarp it with every shipped method; score each prediction against the true atlas (SSIM over the
 fabric); fill the sewing pattern with the default method's prediction; re-drape the garment in two new poses and
-render it with every method's prediction and with the true texture; export GLB and OBJ (the default's texture). Everything lands in ``--out`` with one ``index.html`` and
-one ``sheet.png`` that show it all. ``--image`` unwarps a user's own image instead (no truth, so no score).
+render it with every method's prediction and with the true texture; export GLB and OBJ (the default's texture).
+Everything lands in ``--out`` with one ``index.html`` and one ``sheet.png`` that show it all. ``--image`` unwarps a
+user's own image instead (no truth, so no score).
 """
 
 from __future__ import annotations
