@@ -12,6 +12,7 @@ shading, confidence and the framing box; the splat, the completion, the demo and
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 CONFIDENT_CM = 1.5  # a pixel read within this many cm of fabric of its true position counts as read right
 LUT_RES = 1024  # texels of the panel look-up image (UV -> panel)
@@ -224,10 +226,6 @@ def fold_batchnorms(module: nn.Module) -> nn.Module:
     folded into that convolution (:func:`torch.nn.utils.fusion.fuse_conv_bn_eval`; the norm becomes an identity):
     the same outputs up to float rounding, one pass over the feature map fewer per convolution on the CPU and one
     kernel launch fewer on a GPU. The module itself is left as it is (training keeps its norms)."""
-    import copy
-
-    from torch.nn.utils.fusion import fuse_conv_bn_eval
-
     out = copy.deepcopy(module).eval()
     for seq in [m for m in out.modules() if isinstance(m, nn.Sequential)]:
         for i in range(len(seq) - 1):

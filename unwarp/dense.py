@@ -39,7 +39,7 @@ from .correspondence import (
 )
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
-from .splat import push_pull_fill, splat
+from .splat import pixel_correspondences, push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
@@ -169,8 +169,6 @@ def colour_gain(colour: torch.Tensor, weight: torch.Tensor, ref: torch.Tensor, l
 
 def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
     """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
-    from .splat import pixel_correspondences
-
     d = pixel_correspondences(corr, lo, hi)
     x0, y0, x1, y1 = d["region"]
     out = torch.zeros(len(corr), *size, dtype=torch.bool, device=d["panel"].device)
@@ -231,8 +229,8 @@ class DensePredictor:
             a dim white one look alike; the U-Net, trained end to end on the colours, gets the mean right).
         fold_norms: Fold each convolution's BatchNorm into it for inference (:func:`unwarp.correspondence.
             fold_batchnorms`; the same atlas up to float rounding, fewer passes and launches).
-        channels_last: Run the networks on channels-last tensors (None: on the CPU, where the convolutions run
-            about 1.2-1.5x faster so; the same outputs up to float rounding).
+        channels_last: Run the networks on channels-last tensors (None: on the CPU, where a prediction runs
+            1.18-1.20x faster so, ``docs/benchmarks.md``; the same atlas up to float rounding).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
@@ -378,7 +376,7 @@ class DensePredictor:
                                 align_corners=False)
             gain = torch.ones(colour.shape[0], 3, device=colour.device)
             for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
-                gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)
+                gain = gain * colour_gain(colour, weight, ref)
                 colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
                                        gain=gain)
         if self.completion in ("net", "learned"):

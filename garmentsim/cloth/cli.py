@@ -86,12 +86,11 @@ def _simulate(args) -> None:
 
     from ..body.cli import body_from_args
     from ..viz import save_image
-    from .drape import SimConfig, check_jobs, simulate
+    from .drape import SimConfig, check_jobs, check_refine_from, simulate
 
     if args.iterations is not None and args.iterations < 1:
         raise SimulationError(f"--iterations must be at least 1, got {args.iterations}")
-    if args.refine_from is not None and not (0.0 < args.refine_from < float("inf")):
-        raise SimulationError(f"--refine-from must be a positive edge length in meters, got {args.refine_from}")
+    check_refine_from(args.refine_from, "--refine-from")
     # every argument is checked before the body is built and the garment meshed (minutes for a new body)
     job = check_jobs([dict(garment=args.garment, pose=args.pose, material=args.material)], args.resolution)[0]
     device = _device(args.device)

@@ -18,6 +18,7 @@ from ..errors import SimulationError
 from .builder import GarmentBuilder
 from .materials import Material, get_material
 from .model import concatenate_models
+from .refine import lift_mesh
 from .report import GATES, DrapeReport, body_face_parts, measure_drape, seam_gaps
 from .solver import BodyCollider, ClothSolver, default_iterations, resolve_method
 
@@ -57,7 +58,8 @@ class SimConfig:
             that drape onto the requested mesh (each vertex interpolated at its place on the pattern,
             :mod:`~garmentsim.cloth.refine`), weld its seams there, and settle the requested mesh in the target
             pose. ``None`` (default), or not coarser than the requested resolution: the requested mesh runs every
-            phase itself. A 1 cm drape from 2 cm costs about an eighth of the sweeps of the 1 cm protocol.
+            phase itself. From 2 cm, the 1 cm T-shirt in ``walk`` takes 8.8 s on a 2-core CPU against 33.2 s
+            (``benchmarks/bench_refine.py``); another valid drape, a few mm from the fine protocol's.
         refine_fallback: With ``refine_from``: a drape settled from the coarse one that fails a gate is made again
             by the requested mesh's own protocol (``drape.meta["refined_from"]["fell_back"]`` names the gates the
             coarse-to-fine drape failed); False: the coarse-to-fine drape is returned as it is.
@@ -449,8 +451,6 @@ class _Sample:
         coarse one hangs, at rest, on the body in the coarse drape's pose; the seams' gaps measured there and the
         closed ones welded (an open one is refused the weld, as in the dress); then the settle phase. The dress and
         pose records are the coarse drape's."""
-        from .refine import lift_mesh
-
         solver, s, t0 = self.batch.solver, self.index, time.perf_counter()
         if c.pattern_mesh is None:
             raise SimulationError("the coarse drape has no pattern mesh to carry onto the fine one")
@@ -468,7 +468,7 @@ class _Sample:
             self.weld_gaps = seam_gaps(q, self.seam)
             solver.weld_seams(True, refuse=open_seam_particles(self.model, self.seam, self.weld_gaps,
                                                                self.batch.gap_limit), sample=s)
-        mm = getattr(c.report, "dress_drop_mm", None)  # the slid gate: how far the coarse dress sank
+        mm = c.report.dress_drop_mm  # the slid gate: how far the coarse dress sank
         self.drops = {k: v / 1000.0 for k, v in mm.items()} if mm else None
         r = c.report
         for name in ("dress", "pose", "settle"):
@@ -719,6 +719,17 @@ def _with_patterns(jobs: list[dict]) -> list[dict]:
     return out
 
 
+def check_refine_from(value, name: str = "refine_from") -> float | None:
+    """``value`` (:attr:`SimConfig.refine_from`) as a float, None kept; raises SimulationError naming ``name``
+    (e.g. the CLI's ``--refine-from``) unless it is a positive, finite edge length [m]."""
+    if value is None:
+        return None
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise SimulationError(f"{name} must be a positive edge length in meters, got {value}")
+    return v
+
+
 def check_jobs(jobs: list[dict], resolution: float) -> list[dict]:
     """The jobs of :func:`simulate_many` with their patterns loaded (:func:`_with_patterns`) once each garment, and
     every pose, material and the mesh resolution checked: cheap, so a bad one is refused before the body is built
@@ -820,9 +831,7 @@ def simulate_many(jobs: list[dict], body: Body | None = None, *, resolution: flo
     """
     cfg = config or SimConfig()
     jobs = check_jobs(jobs, resolution)  # a bad garment, pose, material or resolution costs no body build
-    coarse_res = None if cfg.refine_from is None else float(cfg.refine_from)
-    if coarse_res is not None and not (math.isfinite(coarse_res) and coarse_res > 0):
-        raise SimulationError(f"refine_from must be a positive edge length in meters (got {cfg.refine_from})")
+    coarse_res = check_refine_from(cfg.refine_from)
     dev = wp.get_device(device)
     body = Body.default() if body is None else body
     gates = GATES if gates is None else gates

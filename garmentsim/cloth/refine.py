@@ -44,17 +44,12 @@ def pattern_barycentric(coarse_rest_2d: np.ndarray, coarse_faces: np.ndarray, co
         tri = np.flatnonzero(cfp == pid)
         if not len(tri):
             raise SimulationError(f"panel {int(pid)} has no triangle in the coarse mesh")
-        _, idx, closest = igl.point_mesh_squared_distance(np.c_[f2[sel], np.zeros(len(sel))], v3, cf[tri])
+        pts = np.c_[f2[sel], np.zeros(len(sel))]
+        _, idx, closest = igl.point_mesh_squared_distance(pts, v3, cf[tri])
         t = tri[np.asarray(idx, np.int64)]
-        a, b, c = (c2[cf[t, k]] for k in range(3))
-        p = np.asarray(closest)[:, :2]  # inside: the point itself; outside: its nearest point on the triangle
-        e0, e1, e2 = b - a, c - a, p - a
-        d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
-        d20, d21 = (e2 * e0).sum(1), (e2 * e1).sum(1)
-        den = d00 * d11 - d01 * d01
-        wb = (d11 * d20 - d01 * d21) / den
-        wc = (d00 * d21 - d01 * d20) / den
-        w = np.clip(np.c_[1.0 - wb - wc, wb, wc], 0.0, None)
+        # inside: the point itself; outside: its nearest point on the triangle
+        w = igl.barycentric_coordinates(np.asarray(closest, np.float64), *(v3[cf[t, k]] for k in range(3)))
+        w = np.clip(w, 0.0, None)
         face[sel], weights[sel] = t, w / w.sum(1, keepdims=True)
     return face, weights
 

@@ -148,7 +148,7 @@ def _generate(args) -> None:
     from patterns.mesh import check_resolution
 
     from ..cloth.cli import _device
-    from ..cloth.drape import DEFAULT_RESOLUTION
+    from ..cloth.drape import DEFAULT_RESOLUTION, SimConfig, check_refine_from
     from .dataset import check_settings, generate
 
     try:
@@ -164,10 +164,7 @@ def _generate(args) -> None:
     check_resolution(patterns.load(args.garment), args.resolution, default=DEFAULT_RESOLUTION)
     if args.ray and args.jobs is not None and args.jobs < 1:
         raise SimulationError(f"--jobs must be at least 1, got {args.jobs}")
-    if args.refine_from is not None and not (0.0 < args.refine_from < float("inf")):
-        raise SimulationError(f"--refine-from must be a positive edge length in meters, got {args.refine_from}")
-    from ..cloth.drape import SimConfig
-
+    check_refine_from(args.refine_from, "--refine-from")
     sim = SimConfig(refine_from=args.refine_from) if args.refine_from is not None else None
     device = _device(args.device)
     if args.ray:
