@@ -376,7 +376,7 @@ class DensePredictor:
                                 align_corners=False)
             gain = torch.ones(colour.shape[0], 3, device=colour.device)
             for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
-                gain = gain * colour_gain(colour, weight, ref)
+                gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)  # the total within bounds too
                 colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
                                        gain=gain)
         if self.completion in ("net", "learned"):
