@@ -104,6 +104,15 @@ def test_dense_training_resumes_to_the_same_weights_and_exports(views256, tmp_pa
 
     with pytest.raises(DeepironError, match="exists"):
         export_dense(tmp_path / "a", tmp_path / "d.pt")
+    # a run that ended in its completion stage ships its corr with an earlier file's completion network
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "corr.pt").write_bytes(b.ckpt_path("corr").read_bytes())
+    mixed = torch.load(export_dense(tmp_path / "c", tmp_path / "m.pt", completion_from=f), weights_only=False)
+    assert set(mixed["model"]) == set(ck["model"])
+    assert all(torch.equal(mixed["model"][k], ck["model"][k]) for k in ck["model"])  # a's and b's are the same
+    assert mixed["steps"] == ck["steps"] and mixed["init"]["completion"]["file"] == str(f)
+    with pytest.raises(UnwarpError, match="not an exported dense file"):
+        export_dense(tmp_path / "c", tmp_path / "n.pt", completion_from=b.ckpt_path("corr"))
 
 
 def _test_image(views256, texture_family="plaid", res=128):
@@ -319,3 +328,27 @@ def test_channels_last_and_folded_norms_read_the_same_atlas(views256):
     plain = DensePredictor(path, use_pose=False, fold_norms=False, channels_last=False)
     a, b = fast.predict(img, mask=mask).astype(int), plain.predict(img, mask=mask).astype(int)
     assert np.abs(a - b).max() <= 2
+
+
+def test_detail_copy_keeps_the_photos_fine_detail_on_the_networks_broad_colours():
+    from unwarp.dense import detail_copy
+
+    r = 64
+    x = torch.arange(r, dtype=torch.float32)
+    stripes = 0.2 * ((x // 2) % 2 - 0.5)  # a 4-texel stripe period
+    shade = 0.3 * torch.linspace(-1, 1, r)  # a broad wrinkle's shading left in the splat
+    truth = (0.5 + stripes)[None, None, None, :].expand(1, 3, r, r)
+    colour = (truth + shade[None, None, :, None]).clamp(0, 1)
+    net = torch.full((1, 3, r, r), 0.5)  # the network: the right broad colour, no stripes
+    weight = torch.ones(1, 1, r, r)
+    plain = detail_copy(colour, weight, net, 0.0)
+    assert torch.equal(plain, colour)  # sigma 0: the plain copy
+    out = detail_copy(colour, weight, net, 1.5)
+    inner = (slice(None), slice(None), slice(8, -8), slice(8, -8))
+    err_plain = (plain - truth)[inner].abs().mean()
+    err = (out - truth)[inner].abs().mean()
+    assert err < 0.5 * err_plain, (float(err), float(err_plain))  # the broad shading is gone
+    assert (out - net)[inner].std() > 0.5 * stripes.std()  # the stripes stay
+    assert torch.allclose(detail_copy(colour, weight, colour, 1.5), colour, atol=1e-5)  # agreeing: copied as is
+    unseen = torch.zeros(1, 1, r, r)
+    assert torch.equal(detail_copy(colour, unseen, net, 1.5), net)  # nothing seen: the network

@@ -43,6 +43,7 @@ from .splat import pixel_correspondences, push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
+DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 
 
@@ -167,6 +168,41 @@ def colour_gain(colour: torch.Tensor, weight: torch.Tensor, ref: torch.Tensor, l
     return torch.where(den > 1e-6, num / den.clamp(min=1e-6), torch.ones_like(num)).clamp(lo, hi)
 
 
+def detail_copy(colour: torch.Tensor, weight: torch.Tensor, atlas: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The seen texels with the photo's fine detail on the completion network's broad colours.
+
+    The copy weight ``a = clamp(weight / COPY_WEIGHT, 0, 1)`` blends ``colour - low(colour) + low(atlas)`` over the
+    network's atlas, where ``low`` is a Gaussian of ``sigma`` texels normalised by ``a`` (both low-passes average the
+    same seen texels, so where the network agrees with the splat the splat is copied unchanged). What the photo shows
+    finer than ``sigma`` (stripes, print edges, a weave) comes straight from it; the broad brightness, where left-over
+    wrinkle shading and a misread light sit, comes from the network trained on the true colours. ``sigma <= 0``: the
+    plain copy ``a * colour + (1 - a) * atlas``.
+
+    Args:
+        colour: (N, 3, R, R) de-shaded splat. weight: (N, 1, R, R) its weight. atlas: (N, 3, R, R) completion.
+        sigma: Gaussian standard deviation [texels].
+
+    Returns:
+        (N, 3, R, R) atlas in [0, 1].
+    """
+    a = (weight / COPY_WEIGHT).clamp(0, 1)
+    if sigma <= 0:
+        return a * colour + (1 - a) * atlas
+    r = max(1, int(3 * sigma + 0.5))
+    x = torch.arange(-r, r + 1, device=colour.device, dtype=colour.dtype)
+    g = torch.exp(-0.5 * (x / sigma) ** 2)
+    g = g / g.sum()
+
+    def low(t: torch.Tensor) -> torch.Tensor:  # separable Gaussian, zero outside the atlas
+        c = t.shape[1]
+        t = F.conv2d(t, g.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, r), groups=c)
+        return F.conv2d(t, g.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(r, 0), groups=c)
+
+    norm = low(a).clamp(min=1e-6)
+    detail = colour - low(a * colour) / norm + low(a * atlas) / norm
+    return (a * detail + (1 - a) * atlas).clamp(0, 1)
+
+
 def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
     """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
     d = pixel_correspondences(corr, lo, hi)
@@ -229,13 +265,16 @@ class DensePredictor:
             a dim white one look alike; the U-Net, trained end to end on the colours, gets the mean right).
         fold_norms: Fold each convolution's BatchNorm into it for inference (:func:`unwarp.correspondence.
             fold_batchnorms`; the same atlas up to float rounding, fewer passes and launches).
+        detail_sigma: The copy of the seen texels keeps the photo's detail finer than this [atlas texels] on the
+            completion network's broad colours (:func:`detail_copy`); 0: the plain copy.
         channels_last: Run the networks on channels-last tensors (None: on the CPU, where a prediction runs
             1.18-1.20x faster so, ``docs/benchmarks.md``; the same atlas up to float rounding).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
-                 fold_norms: bool = True, channels_last: bool | None = None):
+                 fold_norms: bool = True, channels_last: bool | None = None,
+                 detail_sigma: float = DETAIL_SIGMA):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -281,6 +320,7 @@ class DensePredictor:
         self.prior = PosePrior(self.garment, cache_dir=cache_dir) if use_pose else None
         self.name = name or ("dense" if completion == "net" else "dense-fill")
         self.colour_ref = colour_ref
+        self.detail_sigma = float(detail_sigma)
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
@@ -383,8 +423,8 @@ class DensePredictor:
             fmt = self.memory_format
             atlas = self._comp_fn(colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt))
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
-                a = (weight / COPY_WEIGHT).clamp(0, 1)
-                atlas = torch.where(self.comp.atlas_mask, a * colour + (1 - a) * atlas, atlas)
+                atlas = torch.where(self.comp.atlas_mask, detail_copy(colour, weight, atlas, self.detail_sigma),
+                                    atlas)
         else:
             atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
         if float(weight.sum()) <= 0:

@@ -243,12 +243,20 @@ def dense_options(name: str) -> dict:
     brightness and tint set by the garment's shipped U-Net: ``colour_ref``), e.g. ``dense-fill-nopose``; the
     ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
     parts = name.split("-")[1:]
+    sigma = [x for x in parts if x.startswith("detail")]
+    parts = [x for x in parts if not x.startswith("detail")]
     bad = [x for x in parts if x not in ("fill", "learned", "nopose", "ref")]
     if bad:
         raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose, "
                           "-ref)")
     comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
-    return dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
+    out = dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
+    for x in sigma:
+        try:
+            out["detail_sigma"] = float(x[len("detail"):] or 0)
+        except ValueError:
+            raise UnwarpError(f"method '{name}': '-{x}' is not -detailSIGMA (e.g. -detail3)") from None
+    return out
 
 
 def dense_method(path, name: str, *, device: str = "cpu", cache_dir=None):

@@ -384,14 +384,39 @@ def finish_early(run_dir, stage: str) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ shipping
-def export_dense(run_dir, out_path, *, force: bool = False) -> Path:
+def completion_of(dense_file) -> dict:
+    """The completion stage of an exported dense file, as a finished stage checkpoint (its fp16 weights, config,
+    metrics, steps and provenance): what :func:`export_dense` pairs with a newer ``corr`` stage."""
+    d = load_checkpoint(dense_file)
+    if d["kind"] != "DenseUnwarper":
+        raise UnwarpError(f"file {dense_file}: a {d['kind']} file, not an exported dense file")
+    steps = d["steps"]["completion"]
+    return dict(kind=KIND["completion"], stage="completion", step=steps, total_steps=steps,
+                planned_steps=d.get("planned_steps", {}).get("completion", steps), model_config=d["completion_config"],
+                metrics=d["metrics"]["completion"], init=dict(file=str(dense_file), of=d.get("init", {}).get(
+                    "completion")), code_version=d["code_version"], device=d["device"],
+                pattern_hash=d["pattern_hash"],
+                model={k[len("completion."):]: v for k, v in d["model"].items() if k.startswith("completion.")})
+
+
+def export_dense(run_dir, out_path, *, force: bool = False, completion_from=None) -> Path:
     """The finished ``corr`` and ``completion`` checkpoints of a run folder as one fp16 inference file
-    (kind ``DenseUnwarper``): both models' weights (``corr.*``, ``completion.*``), configs and metrics."""
+    (kind ``DenseUnwarper``): both models' weights (``corr.*``, ``completion.*``), configs and metrics.
+
+    ``completion_from`` (an exported dense file) supplies the completion stage instead of the run's own, for a
+    run whose call ended inside its completion stage: the newer correspondence network is shipped with the
+    completion network trained on the older one's splats (recorded in ``init.completion``)."""
     from patterns.io_utils import check_output
 
     run_dir = Path(run_dir)
     cks = {}
     for s in STAGES:
+        if s == "completion" and completion_from is not None:
+            ck = completion_of(completion_from)
+            if ck.pop("pattern_hash") != cks["corr"]["pattern_hash"]:
+                raise UnwarpError(f"file {completion_from}: made for another pattern than {run_dir / 'corr.pt'}")
+            cks[s] = ck
+            continue
         ck = load_checkpoint(run_dir / f"{s}.pt")
         if ck["step"] < ck["total_steps"]:
             raise UnwarpError(f"file {run_dir / f'{s}.pt'}: stage '{s}' is not finished ({ck['step']} of "
@@ -450,6 +475,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--export", default=None, metavar="RUN", help="export a finished run folder (with --to)")
     p.add_argument("--to", default=None, metavar="FILE.pt")
+    p.add_argument("--completion-from", default=None, metavar="DENSE.pt",
+                   help="with --export: the completion network of this exported dense file (the run's corr stage)")
     p.add_argument("--force", action="store_true")
     p.add_argument("--finish-early", default=None, metavar="STAGE",
                    help="declare STAGE of --out finished at its last checkpoint (its planned steps kept on record)")
@@ -466,7 +493,7 @@ def main(argv=None) -> int:
         if a.export:
             if not a.to:
                 raise UnwarpError("--export needs --to FILE.pt")
-            print(export_dense(a.export, a.to, force=a.force))
+            print(export_dense(a.export, a.to, force=a.force, completion_from=a.completion_from))
             return 0
         if not a.data or not a.out:
             raise UnwarpError("training needs --data and --out")
