@@ -4,8 +4,9 @@ One composited 256^2 test image of a test set (or a synthetic one with ``--synth
 (framing, correspondence network, full-resolution splat, completion), with and without a mask (without: two
 readings, the whole image then the garment's box). Every variant is timed in the same rounds (:func:`interleaved_ms`:
 medians of ``--runs`` rounds after two warm-up rounds): the networks as trained (their BatchNorms not folded into the
-convolutions), on the CPU with channels-first tensors, on CUDA with the networks' forwards as CUDA graphs, each with
-the largest difference of its atlas from the default's and the default's speed-up over it.
+convolutions), the plain copy of the seen texels (no detail split), on the CPU with channels-first tensors, on CUDA
+with the networks' forwards as CUDA graphs, each with the largest difference of its atlas from the default's and the
+default's speed-up over it.
 
     python benchmarks/bench_dense.py --testset data/test_tshirt --weights unwarp/weights/tshirt_dense.pt \\
         --unet unwarp/weights/tshirt_unet.pt --threads 2
@@ -76,6 +77,9 @@ def main() -> None:
                                            cuda_graphs=False)
     if a.device == "cpu":  # channels-first tensors (the CPU default is channels-last)
         variants["_channels_first"] = DensePredictor(a.weights, device=a.device, use_pose=False, channels_last=False)
+    # the plain copy of the seen texels (no detail split: DensePredictor(detail_sigma=0))
+    variants["_plain_copy"] = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=False,
+                                             detail_sigma=0.0)
     if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs
         variants["_cuda_graphs"] = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
     fns = {}

@@ -352,3 +352,15 @@ def test_detail_copy_keeps_the_photos_fine_detail_on_the_networks_broad_colours(
     assert torch.allclose(detail_copy(colour, weight, colour, 1.5), colour, atol=1e-5)  # agreeing: copied as is
     unseen = torch.zeros(1, 1, r, r)
     assert torch.equal(detail_copy(colour, unseen, net, 1.5), net)  # nothing seen: the network
+
+
+def test_dense_method_names_carry_their_options():
+    from unwarp.predict import dense_options
+
+    assert dense_options("dense") == dict(completion="net", use_pose=True, colour_ref=False)
+    assert dense_options("dense-fill-nopose") == dict(completion="fill", use_pose=False, colour_ref=False)
+    assert dense_options("dense-detail0")["detail_sigma"] == 0.0
+    assert dense_options("r2-learned-detail2.5")["detail_sigma"] == 2.5
+    for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur"):
+        with pytest.raises(UnwarpError, match="dense option|detailSIGMA"):
+            dense_options(bad)

@@ -240,7 +240,8 @@ def load_weights(path, *, device: str = "cpu", name: str | None = None):
 def dense_options(name: str) -> dict:
     """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-learned`` (the
     completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), ``-ref`` (the copied colours'
-    brightness and tint set by the garment's shipped U-Net: ``colour_ref``), e.g. ``dense-fill-nopose``; the
+    brightness and tint set by the garment's shipped U-Net: ``colour_ref``), ``-detailS`` (the copy's detail scale
+    in texels, ``detail_sigma``; ``-detail0``: the plain copy), e.g. ``dense-fill-nopose``; the
     ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
     parts = name.split("-")[1:]
     sigma = [x for x in parts if x.startswith("detail")]
@@ -248,12 +249,14 @@ def dense_options(name: str) -> dict:
     bad = [x for x in parts if x not in ("fill", "learned", "nopose", "ref")]
     if bad:
         raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose, "
-                          "-ref)")
+                          "-ref, -detailS)")
     comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
     out = dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
     for x in sigma:
         try:
-            out["detail_sigma"] = float(x[len("detail"):] or 0)
+            out["detail_sigma"] = float(x[len("detail"):])
+            if not out["detail_sigma"] >= 0:
+                raise ValueError
         except ValueError:
             raise UnwarpError(f"method '{name}': '-{x}' is not -detailSIGMA (e.g. -detail3)") from None
     return out
