@@ -131,6 +131,20 @@ def _test_image(views256, texture_family="plaid", res=128):
     return u8, (cov[0] >= 0.5).numpy(), tex, views, atlas
 
 
+def _body_alone(views256):
+    """The composited test view of :func:`_test_image` without its garment: the body as the renderer draws it behind
+    the garment (its own coverage and shading), on the same background; (H, W, 3) uint8."""
+    from unwarp.data import ViewBank, random_backgrounds
+
+    views = ViewBank.from_datasets(views256, ("train", "val"))
+    gen = torch.Generator().manual_seed(5)
+    bg = random_backgrounds(1, views.res, views.res, gen, "cpu")[0]
+    bo = views.body_only[0].float()[None] / 255
+    bsh = views.body_shading[0].float().permute(2, 0, 1)
+    img = (bo * torch.tensor([0.8, 0.6, 0.45])[:, None, None] * bsh + (1 - bo) * bg).clamp(0, 1)
+    return (img.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+
+
 def _shipped(method):
     from unwarp.predict import WEIGHTS_DIR
 
@@ -171,7 +185,7 @@ def test_shipped_dense_reads_the_plaid_the_unet_paints_over(views256):
 
 
 @pytest.mark.xfail(strict=True, reason="a known miss of the shipped weights (docs/results.md): on this image the "
-                                       "dense atlas is plaid but blurred and too light, 0.50 against the U-Net's "
+                                       "dense atlas is plaid but blurred and too light, 0.55 against the U-Net's "
                                        "0.48; the issue's target is +0.10")
 def test_shipped_dense_beats_the_unet_by_a_tenth_on_seen_plaid(views256):
     scores = _visible_scores(views256)
@@ -194,12 +208,12 @@ def test_dense_predicts_without_mask_or_pose_and_refuses_an_image_without_garmen
     assert (read & mask).sum() / (read | mask).sum() > 0.8
     with pytest.raises(UnwarpError, match="no garment"):
         dense.predict(np.full((256, 256, 3), 128, np.uint8))
-    skin = img.copy()
-    skin[mask] = (np.array([200, 150, 115]) * (img[mask].mean(1, keepdims=True) / 255 + 0.3)).clip(0, 255)
+    # the body alone: the same view with the garment taken off (the body the renderer draws behind it, lit)
+    bare = _body_alone(views256)
     with pytest.raises(UnwarpError, match="no garment"):
-        dense.predict(skin)
+        dense.predict(bare)
     # given a mask, the garment is there even where the network sees none: its panels are read inside the mask
-    rd = dense.read(skin, mask=mask)
+    rd = dense.read(bare, mask=mask)
     assert rd.atlas.shape == (dense.atlas_res, dense.atlas_res, 3) and "network read no garment" in rd.mask_from
     assert rd.weight.sum() > 0
 
