@@ -6,7 +6,13 @@
 #       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr). A second call
 #       with the same arguments on the same warm machine resumes the runs (their plan.json keeps the step counts)
 # A call cut short keeps what it exported: the finished dense file of each garment, else the correspondence
-# network's latest fp16 weights (a partial file, not shippable), and the logs.
+# network's latest fp16 weights (a partial file, not shippable), and the logs. The finished files are also kept in
+# runs/export/ on the machine (ignored by git, so it survives while the machine stays warm): a next call on it can
+# warm-start from them with `rm -rf runs/*_dense; bash benchmarks/gpu_dense.sh train ... runs/export`. (A folder
+# that git neither tracks nor ignores is replaced by this checkout's on every call: never keep files there.)
+# Side by side, each garment plans its steps from step times measured while the other may still be starting, so
+# it can plan too many: the 2026-12-24 second call planned corr 3,058 steps for 6.2 minutes and reached its
+# 10-minute limit inside the completion stage. Leave a margin (MAX_MIN well under the call's limit).
 set -uo pipefail
 export PYTHONPATH=$HOME/site:$PWD:${PYTHONPATH:-} DEEPIRON_CACHE=$PWD/.gpu-cache PYTHONUNBUFFERED=1
 export DEEPIRON_COMMIT=${DEEPIRON_COMMIT:-unknown}
@@ -50,6 +56,8 @@ if (run / "completion.pt").is_file() and (lambda c: c["step"] >= c["total_steps"
     if not (out / f"{g}_dense.pt").is_file():
         from unwarp.train_dense import export_dense
         export_dense(run, out / f"{g}_dense.pt", force=True)
+        Path("runs/export").mkdir(parents=True, exist_ok=True)  # kept on the warm machine: a next call's INIT_DIR
+        export_dense(run, Path("runs/export") / f"{g}_dense.pt", force=True)
         print(g, "exported", flush=True)
 for s in ("corr", "completion"):
     p = run / f"{s}.pt"

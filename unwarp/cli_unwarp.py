@@ -75,7 +75,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                    help="camera JSON (hybrid, projection; default: the framing garmentsim.render.photo uses)")
     u.add_argument("--method", default=None,
                    help="dense | dense-fill | hybrid | unwarper | unet | projection | mean (default: the method of "
-                        "--weights, else the garment's best shipped method; hybrid and unwarper ship no weights)")
+                        "--weights, else the garment's first shipped method: dense; hybrid and unwarper ship no "
+                        "weights)")
     u.add_argument("--pattern", default=None, metavar="DIR",
                    help="also write the sewing pattern filled with the atlas (panel PNGs, sheet PNG + SVG, JSON)")
     u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
