@@ -22,13 +22,16 @@ import patterns
 from unwarp.correspondence import layout_of_atlas
 from unwarp.data import PairSynthesizer, ViewBank
 from unwarp.metrics import image_metrics
-from unwarp.predict import DensePredictor
+from unwarp.predict import DensePredictor, LearnedPredictor
 from unwarp.textures import TextureSampler
 
 
-def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int) -> dict:
-    """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs."""
-    pred = DensePredictor(weights)
+def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int,
+          colour_ref: str | None = None) -> dict:
+    """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs
+    (``colour_ref``: a U-Net file that sets the copied colours' brightness, the ``dense-ref`` ablation)."""
+    ref = None if colour_ref is None else LearnedPredictor(colour_ref)
+    pred = DensePredictor(weights, colour_ref=ref)
     synth = PairSynthesizer(views, TextureSampler(atlas, pred.atlas_res), image_res=pred.image_res, pool=0)
     m = torch.from_numpy(atlas.mask(res))[None]
     scores = {s: {"all": [], "copied": []} for s in sigmas}
@@ -65,6 +68,8 @@ def main() -> None:
     ap.add_argument("--weights", nargs="+", required=True, help="dense files, scored on the same pairs")
     ap.add_argument("--sigmas", default="0,1,2,4,8")
     ap.add_argument("--n", type=int, default=64)
+    ap.add_argument("--colour-ref", default=None, metavar="UNET.pt",
+                    help="the copied colours' brightness from this U-Net (the dense-ref ablation)")
     ap.add_argument("--res", type=int, default=128, help="atlas resolution of the scores (as deepiron eval)")
     ap.add_argument("--out", default=None, help="JSON of the scores")
     a = ap.parse_args()
@@ -75,13 +80,14 @@ def main() -> None:
     sigmas = [float(s) for s in a.sigmas.split(",")]
     out = {}
     for w in a.weights:
-        out[w] = sweep(w, views, atlas, lut, sigmas, a.n, a.res)
+        out[w] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref)
         for s, d in out[w].items():
             print(f"{w}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  ({a.n} pairs, "
                   f"{len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
-            json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, scores=out), fh, indent=1)
+            json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,
+                           scores=out), fh, indent=1)
 
 
 if __name__ == "__main__":
