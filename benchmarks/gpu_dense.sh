@@ -56,8 +56,9 @@ if (run / "completion.pt").is_file() and (lambda c: c["step"] >= c["total_steps"
     if not (out / f"{g}_dense.pt").is_file():
         from unwarp.train_dense import export_dense
         export_dense(run, out / f"{g}_dense.pt", force=True)
+        import shutil
         Path("runs/export").mkdir(parents=True, exist_ok=True)  # kept on the warm machine: a next call's INIT_DIR
-        export_dense(run, Path("runs/export") / f"{g}_dense.pt", force=True)
+        shutil.copyfile(out / f"{g}_dense.pt", Path("runs/export") / f"{g}_dense.pt")
         print(g, "exported", flush=True)
 for s in ("corr", "completion"):
     p = run / f"{s}.pt"
