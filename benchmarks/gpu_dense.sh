@@ -3,7 +3,9 @@
 # Needs the staged wheels in $HOME/site (../shared/gpu/stage.sh) and the cached anny body in .gpu-cache/ (carry it).
 #   bash benchmarks/gpu_dense.sh data POSES          # deepiron dataset generate, 256^2 views, 2 cm, both garments
 #   bash benchmarks/gpu_dense.sh train CORR_MIN COMP_MIN MAX_MIN [INIT_DIR]   # python -m unwarp.train_dense, both
-#       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr). A second call
+#       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr; PRIOR=1: the
+#       completion takes INIT_DIR/<garment>_unet.pt's atlas as an input, --prior, so carry the shipped U-Nets
+#       there, byte for byte: inference checks their sha). A second call
 #       with the same arguments on the same warm machine resumes the runs (their plan.json keeps the step counts)
 # A call cut short keeps what it exported: the finished dense file of each garment, else the correspondence
 # network's latest fp16 weights (a partial file, not shippable), and the logs. The finished files are also kept in
@@ -40,6 +42,7 @@ if [ "$mode" = train ]; then
     extra=()
     [ -n "$init" ] && extra=(--init "$init/${g}_dense.pt")
     [ -n "${LR:-}" ] && extra+=(--lr "$LR")
+    [ -n "${PRIOR:-}" ] && extra+=(--prior "$init/${g}_unet.pt")
     python3 -m unwarp.train_dense --garment "$g" --data "data/${g}_dense" --config gpu --out "runs/${g}_dense" \
       --minutes "corr=$corr,completion=$comp" --max-minutes "$max" "${extra[@]}" > "runs/${g}_dense.log" 2>&1 &
   done
@@ -74,6 +77,15 @@ PY
   }
   while [ -n "$(jobs -rp)" ]; do sleep 45; snapshot; done
   snapshot
+  # a completion stage cut short by MAX_MIN: finished at its last checkpoint (finish_early keeps the planned steps on
+  # record) and exported, so the call still brings back a whole dense file
+  for g in tshirt pants; do
+    if [ ! -f "$OUT/${g}_dense.pt" ] && [ -f "runs/${g}_dense/completion.pt" ]; then
+      python3 -m unwarp.train_dense --out "runs/${g}_dense" --finish-early completion >> "$OUT/gpu_train.txt" 2>&1 &&
+        python3 -m unwarp.train_dense --export "runs/${g}_dense" --to "$OUT/${g}_dense.pt" >> "$OUT/gpu_train.txt" 2>&1 &&
+        echo "$g: completion finished early and exported" >> "$OUT/gpu_train.txt"
+    fi
+  done
   for g in tshirt pants; do
     echo "== $g"; tr '\r' '\n' < "runs/${g}_dense.log" | grep -v "step/s\]$" | grep -v "^$" | tail -6
     cat "runs/${g}_dense/plan.json" 2>/dev/null

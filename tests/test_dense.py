@@ -378,3 +378,53 @@ def test_dense_method_names_carry_their_options():
     for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur"):
         with pytest.raises(UnwarpError, match="dense option|detailSIGMA"):
             dense_options(bad)
+
+
+def test_completion_with_the_unet_prior_trains_exports_and_needs_that_very_unet(views256, tmp_path):
+    """A completion network that takes the U-Net's atlas as an input records which U-Net (by its sha); inference
+    uses that file (by default the shipped one), refuses another, and the reading shows the prior atlas."""
+    import shutil
+
+    from unwarp.dense import DensePredictor
+    from unwarp.predict import shipped_weights
+    from unwarp.train_dense import DenseTrainer, config_by_name, export_dense
+
+    unet = shipped_weights("tshirt", "unet")
+    tr = DenseTrainer(config_by_name("smoke"), "tshirt", views256, tmp_path / "r", progress=False, prior=unet)
+    assert tr.kcfg.prior_ch == 3
+    tr.run()
+    ck = torch.load(tr.ckpt_path("completion"), weights_only=False)
+    assert ck["prior"]["sha"] and ck["prior"]["file"] == unet.name
+    f = export_dense(tmp_path / "r", tmp_path / "d.pt")
+    assert torch.load(f, weights_only=False)["prior"] == ck["prior"]
+    img, mask, *_ = _test_image(views256, "stripes")
+    p = DensePredictor(f)
+    rd = p.read(img, mask=mask)
+    assert rd.prior is not None and rd.prior.shape[-1] == 3 and rd.atlas.shape[:2] == (p.atlas_res,) * 2
+    # the prior matters: another prior atlas gives another completion
+    with torch.no_grad():
+        c = torch.rand(1, 3, p.atlas_res, p.atlas_res)
+        w = (torch.rand(1, 1, p.atlas_res, p.atlas_res) > 0.7).float()
+        a0 = p.comp(c, w, torch.zeros(1, 3, 32, 32))
+        a1 = p.comp(c, w, torch.ones(1, 3, 32, 32))
+    assert float((a0 - a1).abs().max()) > 1e-4
+    with pytest.raises(UnwarpError, match="prior atlas"):
+        p.comp(c, w)
+    # another U-Net file (of other bytes) is refused, naming both
+    other = tmp_path / "other_unet.pt"
+    ck_u = torch.load(unet, weights_only=False)
+    ck_u["note"] = "another file"
+    torch.save(ck_u, other)
+    with pytest.raises(UnwarpError, match="another file"):
+        DensePredictor(f, prior=other)
+    shutil.copyfile(unet, tmp_path / "same.pt")
+    DensePredictor(f, prior=tmp_path / "same.pt")  # the same bytes elsewhere: fine
+    # resuming a run's completion stage with another prior (or none) is refused
+    (tmp_path / "r2").mkdir()
+    for s in ("corr", "completion"):
+        shutil.copyfile(tr.ckpt_path(s), tmp_path / "r2" / f"{s}.pt")
+    ck2 = torch.load(tmp_path / "r2" / "completion.pt", weights_only=False)
+    ck2["step"] -= 1
+    torch.save(ck2, tmp_path / "r2" / "completion.pt")
+    with pytest.raises(UnwarpError, match="prior"):
+        DenseTrainer(config_by_name("smoke"), "tshirt", views256, tmp_path / "r2", progress=False).run()

@@ -3,8 +3,10 @@
 The network sees, per texel: the splat's colour and weight, the same splat read through each panel's partners
 (:func:`partner_maps`: the panel on the garment's other side, front <-> back, and its mirror image, left <-> right,
 or the panel itself flipped where it has no left/right twin), each panel's mean seen colour, the atlas mask and the
-panel ids. It predicts a colour and a blend weight ``a``: the result is ``a * splat + (1 - a) * colour`` where the
-splat has weight, the predicted colour elsewhere, so the texels the image showed come straight from the photo unless
+panel ids, and optionally a prior atlas: the garment's U-Net's whole-atlas guess from the same image
+(:class:`UNetPrior`, ``CompletionConfig.prior_ch = 3``), which guesses the hidden panels' fabric as the U-Net does.
+It predicts a colour and a blend weight ``a``: the result is ``a * splat + (1 - a) * colour`` where the splat has
+weight, the predicted colour elsewhere, so the texels the image showed come straight from the photo unless
 the network judges the splat wrong there (a mis-read pixel), and the hidden ones are completed.
 
 It is trained on splats made from the correspondence network's *predicted* UVs on training images
@@ -21,6 +23,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .correspondence import PanelLayout, UNet
+from .data import crop_to_garment
+from .errors import UnwarpError
+from .models import DirectUNet, UnwarperConfig
 
 
 def _swap(name: str, a: str, b: str) -> str:
@@ -84,11 +89,13 @@ class CompletionConfig:
     widths: tuple[int, ...] = (24, 32, 64, 96, 128)
     blocks: int = 1
     scale: int = 2  # the network runs at res / scale; the splat it blends with stays at res
+    prior_ch: int = 0  # 3: a prior atlas (the U-Net's, :class:`UNetPrior`) is an input; 0: none
 
     @property
     def in_ch(self) -> int:
         # splat (3 + weight) x (itself, other side, twin) + panel mean colour (3) + mask + panel one-hot + (x, y)
-        return 4 * 3 + 3 + 1 + self.n_panels + 2
+        # + the prior atlas
+        return 4 * 3 + 3 + 1 + self.n_panels + 2 + self.prior_ch
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -126,7 +133,7 @@ class CompletionNet(nn.Module):
     def atlas_mask(self) -> torch.Tensor:
         return self.panel_ids >= 0
 
-    def inputs(self, colour: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    def inputs(self, colour: torch.Tensor, weight: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
         n, _, r, _ = colour.shape
         w = (weight / (weight + 0.5)).clamp(0, 1)  # a soft "seen" in [0, 1)
         cw = torch.cat([colour * (w > 0), w], 1).flatten(2)  # (N, 4, R*R)
@@ -142,10 +149,20 @@ class CompletionNet(nn.Module):
         glob = (cw[:, :3] * cw[:, 3:4]).sum(-1) / cw[:, 3].sum(-1, keepdim=True).clamp(min=1e-6)  # (N, 3)
         pm = torch.where(ws[:, None] > 1e-3, cs / ws[:, None].clamp(min=1e-6), glob[..., None])
         pm_img = (pm @ oh.T).view(n, 3, r, r)
-        return torch.cat([cw.view(n, 4, r, r), *maps, pm_img, self.const.expand(n, -1, -1, -1)], 1)
+        extra = []
+        if self.cfg.prior_ch:
+            if prior is None:
+                raise UnwarpError("this completion network was trained with a prior atlas (the U-Net's) as an input; "
+                                  "none was given")
+            if prior.shape[-1] != r:
+                prior = F.interpolate(prior.float(), size=(r, r), mode="bilinear", align_corners=False)
+            extra = [prior.to(colour.dtype).clamp(0, 1) * self.const[:1]]
+        return torch.cat([cw.view(n, 4, r, r), *maps, pm_img, self.const.expand(n, -1, -1, -1), *extra], 1)
 
-    def forward(self, colour: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        x = self.inputs(colour, weight) * 2 - 1
+    def forward(self, colour: torch.Tensor, weight: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        """Args: colour (N, 3, R, R) de-shaded splat in [0, 1]; weight (N, 1, R, R) its weight; prior (N, 3, R', R')
+        a prior atlas in [0, 1] (needed when ``cfg.prior_ch``; resized to R). Returns (N, 3, R, R) in [0, 1]."""
+        x = self.inputs(colour, weight, prior) * 2 - 1
         if self.cfg.scale > 1:
             x = F.avg_pool2d(x, self.cfg.scale)
         y = self.net(x)
@@ -156,3 +173,42 @@ class CompletionNet(nn.Module):
         a = torch.sigmoid(y[:, 3:4].float() + 4.0) * seen  # starts by copying what is seen
         out = a * colour + (1 - a) * rgb
         return torch.where(self.atlas_mask, out, torch.full_like(out, 0.5))
+
+
+def file_sha(path) -> str:
+    """The first 16 hex digits of a file's sha256 (a dense file records the prior file it was trained with)."""
+    import hashlib
+    from pathlib import Path
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+class UNetPrior(nn.Module):
+    """The garment's direct U-Net (:class:`unwarp.models.DirectUNet`) as the completion's prior atlas: its
+    whole-atlas guess from the image, framed by the garment mask as the U-Net was trained.
+
+    ``(images (N, 3, H, W) in [0, 1], masks (N, H, W))`` -> (N, 3, R, R) atlas in [0, 1].
+
+    Args:
+        ck: The U-Net's checkpoint or shipped fp16 file, loaded (:func:`unwarp.train.load_checkpoint`).
+        path: Where it was read from (for messages). sha: :func:`file_sha` of that file.
+    """
+
+    def __init__(self, ck: dict, path, sha: str):
+        super().__init__()
+        if ck.get("kind") != "DirectUNet":
+            raise UnwarpError(f"file {path}: a {ck.get('kind')} file, not a U-Net (the dense completion's prior)")
+        self.garment = ck["garment"]
+        self.cfg = UnwarperConfig.from_dict(ck["model_config"])
+        self.model = DirectUNet(self.cfg)
+        missing, unexpected = self.model.load_state_dict({k: v.float() for k, v in ck["model"].items()}, strict=False)
+        if missing or unexpected:
+            raise UnwarpError(f"file {path}: weights do not match their config (missing {missing[:2]}, unexpected "
+                              f"{unexpected[:2]})")
+        self.model.eval()
+        self.image_res = self.cfg.image.res
+        self.path, self.sha = str(path), sha
+
+    def forward(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        img, m = crop_to_garment(images, masks.float(), self.image_res)
+        return self.model(torch.cat([img, m], 1)).float().clamp(0, 1)

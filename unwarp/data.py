@@ -351,6 +351,7 @@ class PairBatch:
             ``image`` (:func:`unwarp.correspondence.frame_targets`): (N, S, S, 2) atlas UV (-1 off the garment),
             (N, S, S) long panel class (0 background, k + 1 panel k), (N, S, S, 3) shading.
         full_image: (N, 3, H, W) the unframed image at the views' resolution (``box`` is in its pixels).
+        full_mask: (N, H, W) the garment's coverage in [0, 1] of ``full_image`` (:meth:`PairSynthesizer.dense_batch`).
     """
 
     image: torch.Tensor
@@ -365,6 +366,7 @@ class PairBatch:
     panel: torch.Tensor | None = None
     shading: torch.Tensor | None = None
     full_image: torch.Tensor | None = None
+    full_mask: torch.Tensor | None = None
 
 
 class PairSynthesizer:
@@ -483,7 +485,7 @@ class PairSynthesizer:
         t_panel = torch.where(bare[:, None, None], torch.zeros_like(t_panel), t_panel)
         t_uv = torch.where(bare[:, None, None, None], torch.full_like(t_uv, -1.0), t_uv)
         return PairBatch(framed.float(), mask.float(), tex, self.atlas_mask, view_idx, box, uv=t_uv, panel=t_panel,
-                         shading=t_sh, full_image=img.float())
+                         shading=t_sh, full_image=img.float(), full_mask=cov)
 
     def _textures(self, texture_seeds, gen: torch.Generator) -> torch.Tensor:
         """(N, 3, R, R) textures: pool entries recoloured, or freshly generated ones."""

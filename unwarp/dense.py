@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from patterns.progress import announce
 
 from .baselines import check_rgb, fit_camera, to_uint8
-from .completion import CompletionConfig, CompletionNet
+from .completion import CompletionConfig, CompletionNet, UNetPrior, file_sha
 from .correspondence import (
     Correspondence2D,
     CorrespondenceConfig,
@@ -39,7 +39,7 @@ from .correspondence import (
 )
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
-from .splat import pixel_correspondences, push_pull_fill, splat
+from .splat import coverage_mask, push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
@@ -137,6 +137,7 @@ class DenseReading:
         correspondence: The :class:`Correspondence2D` of the framed image (N = 1).
         framed: (S, S, 3) uint8 the framed image the network read.
         mask_from: ``"mask"`` (given) or ``"coverage"`` (read).
+        prior: (R, R, 3) uint8 the completion's prior atlas (the U-Net's guess), for a file that takes one.
     """
 
     atlas: np.ndarray
@@ -145,6 +146,7 @@ class DenseReading:
     correspondence: Correspondence2D
     framed: np.ndarray
     mask_from: str
+    prior: np.ndarray | None = None
 
     def uv_picture(self) -> np.ndarray:
         """(S, S, 3) uint8: the read (u, v) as colour (:func:`unwarp.correspondence.uv_picture`)."""
@@ -199,15 +201,6 @@ def detail_copy(colour: torch.Tensor, weight: torch.Tensor, atlas: torch.Tensor,
     t = F.conv2d(t, g.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(r, 0), groups=c)
     detail = colour + (t[:, 4:7] - t[:, 1:4]) / t[:, :1].clamp(min=1e-6)
     return (a * detail + (1 - a) * atlas).clamp(0, 1)
-
-
-def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
-    """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
-    d = pixel_correspondences(corr, lo, hi)
-    x0, y0, x1, y1 = d["region"]
-    out = torch.zeros(len(corr), *size, dtype=torch.bool, device=d["panel"].device)
-    out[:, y0:y1, x0:x1] = d["panel"] >= 0
-    return out
 
 
 class CudaGraphed:
@@ -267,12 +260,15 @@ class DensePredictor:
             completion network's broad colours (:func:`detail_copy`); 0: the plain copy.
         channels_last: Run the networks on channels-last tensors (None: on the CPU, where a prediction runs
             1.18-1.20x faster so, ``docs/benchmarks.md``; the same atlas up to float rounding).
+        prior: For a file whose completion network takes a prior atlas (the file's ``prior``: the U-Net it was
+            trained with, by its sha), that U-Net's file; None: the garment's shipped U-Net. A file of other bytes
+            than the one trained with is refused (the completion learned that U-Net's errors).
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
-                 detail_sigma: float = DETAIL_SIGMA):
+                 detail_sigma: float = DETAIL_SIGMA, prior=None):
         from .train import load_checkpoint
 
         ck = load_checkpoint(path)
@@ -306,6 +302,7 @@ class DensePredictor:
         self.comp.to(memory_format=self.memory_format)
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
+        self.prior_net = self._prior(path, ck.get("prior"), prior) if self.comp.cfg.prior_ch else None
         # on CUDA the networks' forwards as CUDA graphs (inference there is launch-bound)
         self._corr_fn, self._comp_fn = ((CudaGraphed(self.corr), CudaGraphed(self.comp)) if cuda_graphs
                                         else (self.corr, self.comp))
@@ -322,6 +319,24 @@ class DensePredictor:
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
+
+    def _prior(self, path, info: dict | None, given) -> UNetPrior:
+        """The completion's prior U-Net (see ``prior`` in the class docstring), checked against the file's record."""
+        from .train import load_checkpoint
+
+        if not info or not info.get("sha"):
+            raise UnwarpError(f"file {path}: its completion network takes a prior atlas, but the file does not say "
+                              "which (no 'prior' record)")
+        src = Path(given) if given is not None else Path(__file__).parent / "weights" / f"{self.garment}_unet.pt"
+        if not src.is_file():
+            raise UnwarpError(f"file {path}: its completion network needs the U-Net {info.get('file')} (sha "
+                              f"{info['sha']}) as a prior; {src} is not there (give prior=FILE)")
+        sha = file_sha(src)
+        if sha != info["sha"]:
+            raise UnwarpError(f"file {path}: its completion network was trained with the U-Net {info.get('file')} "
+                              f"(sha {info['sha']}), and {src} is another file (sha {sha})")
+        net = UNetPrior(load_checkpoint(src), src, sha).to(self.device).eval()
+        return net.to(memory_format=self.memory_format)
 
     # ------------------------------------------------------------------ reading
     def _read(self, img: torch.Tensor, box: torch.Tensor, prior: np.ndarray | None = None) -> Correspondence2D:
@@ -417,9 +432,17 @@ class DensePredictor:
                 gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)  # the total within bounds too
                 colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
                                        gain=gain)
+        prior_atlas = None
+        if self.prior_net is not None and self.completion in ("net", "learned"):
+            # the U-Net's guess, framed by the given mask, else by the read coverage (as in training)
+            pm = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:])
+            prior_atlas = self.prior_net(img.contiguous(memory_format=self.memory_format), pm.float())
         if self.completion in ("net", "learned"):
             fmt = self.memory_format
-            atlas = self._comp_fn(colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt))
+            xs = [colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt)]
+            if prior_atlas is not None:
+                xs.append(prior_atlas.contiguous(memory_format=fmt))
+            atlas = self._comp_fn(*xs)
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
                 atlas = torch.where(self.comp.atlas_mask, detail_copy(colour, weight, atlas, self.detail_sigma),
                                     atlas)
@@ -433,7 +456,8 @@ class DensePredictor:
         framed = to_uint8(corr.framed[0].permute(1, 2, 0).cpu().numpy())
         return DenseReading(to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy()),
                             to_uint8(colour[0].permute(1, 2, 0).cpu().numpy()), weight[0, 0].cpu().numpy(), corr,
-                            framed, mask_from)
+                            framed, mask_from,
+                            None if prior_atlas is None else to_uint8(prior_atlas[0].permute(1, 2, 0).cpu().numpy()))
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         """(R, R, 3) uint8 atlas of the garment in ``image``; ``mask`` optional (read from the image otherwise)."""

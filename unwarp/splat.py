@@ -56,6 +56,15 @@ def pixel_correspondences(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Te
     return d
 
 
+def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
+    """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
+    d = pixel_correspondences(corr, lo, hi)
+    x0, y0, x1, y1 = d["region"]
+    out = torch.zeros(len(corr), *size, dtype=torch.bool, device=d["panel"].device)
+    out[:, y0:y1, x0:x1] = d["panel"] >= 0
+    return out
+
+
 def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, res: int, *,
           mask: torch.Tensor | None = None, lut: torch.Tensor | None = None, min_shading: float = 0.05,
           power: float = 2.0, fill_holes: bool = True, nearest: bool = True,

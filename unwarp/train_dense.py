@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from .completion import CompletionConfig, CompletionNet
+from .completion import CompletionConfig, CompletionNet, UNetPrior, file_sha
 from .correspondence import (
     Correspondence2D,
     CorrespondenceConfig,
@@ -38,7 +38,7 @@ from .correspondence import (
     layout_of_atlas,
 )
 from .errors import UnwarpError
-from .splat import splat
+from .splat import coverage_mask, splat
 from .train import DistInfo, code_version, init_distributed, load_checkpoint, save_checkpoint, texture_loss
 
 STAGES = ("corr", "completion")
@@ -108,7 +108,7 @@ class DenseTrainer:
     """One garment's ``dense`` training into a run folder (resumable)."""
 
     def __init__(self, cfg: DenseConfig, garment: str, data, out, *, device="cpu", views=None,
-                 dist: DistInfo | None = None, progress: bool = True, init=None):
+                 dist: DistInfo | None = None, progress: bool = True, init=None, prior=None):
         import patterns
 
         from .data import PairSynthesizer, ViewBank
@@ -131,8 +131,16 @@ class DenseTrainer:
         self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device,
                                      pool=cfg.texture_pool, augment=cfg.augment)
         self.ccfg = CorrespondenceConfig(self.layout.n_panels, cfg.image_res, cfg.corr_widths)
+        # the completion's prior atlas: the garment's U-Net, frozen, run on each training image (``prior``: its file)
+        self.prior_net, self.prior_info = None, None
+        if prior is not None:
+            self.prior_net = UNetPrior(load_checkpoint(prior), prior, file_sha(prior)).to(self.device).eval()
+            self.prior_net.requires_grad_(False)
+            if self.prior_net.garment != garment:
+                raise UnwarpError(f"file {prior}: a U-Net of garment '{self.prior_net.garment}', not '{garment}'")
+            self.prior_info = dict(method="unet", file=Path(prior).name, sha=self.prior_net.sha)
         self.kcfg = CompletionConfig(self.layout.n_panels, cfg.atlas_res, cfg.comp_widths,
-                                     scale=2 if cfg.atlas_res >= 128 else 1)
+                                     scale=2 if cfg.atlas_res >= 128 else 1, prior_ch=3 if prior is not None else 0)
         self.init = None if init is None else Path(init)
         self.init_info = None
 
@@ -202,8 +210,14 @@ class DenseTrainer:
         with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
             c2d = read_framed(corr, b.image, b.box, b.full_image.shape[-2:], self.lo, self.hi)
         colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res, lut=self.lut)
+        prior = None
+        if self.prior_net is not None:  # the U-Net framed by the read coverage, as at test time without a mask
+            with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+                m = coverage_mask(c2d, self.lo, self.hi, b.full_image.shape[-2:])
+                few = m.flatten(1).sum(1) < 16  # read no garment (a body alone): the true silhouette instead
+                prior = self.prior_net(b.full_image, torch.where(few[:, None, None], b.full_mask > 0.5, m))
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-            pred = model(colour, weight)
+            pred = model(colour, weight, prior)
         loss, logs = texture_loss(pred.float(), b.texture, b.atlas_mask, chroma_weight=self.cfg.chroma_weight)
         seen = (weight > 1e-6).float() * b.atlas_mask
         logs["seen"] = float(seen.mean() / b.atlas_mask.mean())
@@ -271,6 +285,9 @@ class DenseTrainer:
             if ck["config"]["steps"][stage] != total:
                 raise UnwarpError(f"file {path}: made with {ck['config']['steps'][stage]} steps, asked for {total}; "
                                   "use another --out")
+            if stage == "completion" and (ck.get("prior") or {}).get("sha") != (self.prior_info or {}).get("sha"):
+                raise UnwarpError(f"file {path}: trained with the prior {ck.get('prior')}, asked for "
+                                  f"{self.prior_info}; use another --out")
             model.load_state_dict({k: v.float() for k, v in ck["model"].items()})
             if ck.get("optimizer") is not None:
                 opt.load_state_dict(ck["optimizer"])
@@ -339,7 +356,7 @@ class DenseTrainer:
                 model_config=cfg.to_dict(), garment=self.garment, pattern_hash=self.pattern_hash,
                 atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res, metrics=metrics, history=history,
                 code_version=code_version(), n_views=self.n_views, device=str(self.device), ranks=self.dist.world,
-                init=self.init_info,
+                init=self.init_info, prior=self.prior_info if stage == "completion" else None,
                 model=model.state_dict(), optimizer=opt.state_dict() if step < total else None,
                 scheduler=sched.state_dict() if step < total else None))
         if self.dist.world > 1:
@@ -433,7 +450,7 @@ def export_dense(run_dir, out_path, *, force: bool = False, completion_from=None
                    steps={"corr": c["step"], "completion": k["step"]}, code_version=k["code_version"],
                    planned_steps={"corr": c.get("planned_steps", c["total_steps"]),
                                   "completion": k.get("planned_steps", k["total_steps"])},
-                   init={"corr": c.get("init"), "completion": k.get("init")},
+                   init={"corr": c.get("init"), "completion": k.get("init")}, prior=k.get("prior"),
                    device=k["device"], n_views=c["n_views"],
                    model={n: v.half() if v.is_floating_point() else v for n, v in model.items()})
     save_checkpoint(out_path, payload)
@@ -480,6 +497,9 @@ def main(argv=None) -> int:
     p.add_argument("--force", action="store_true")
     p.add_argument("--finish-early", default=None, metavar="STAGE",
                    help="declare STAGE of --out finished at its last checkpoint (its planned steps kept on record)")
+    p.add_argument("--prior", default=None, metavar="UNET.pt",
+                   help="the completion network takes this U-Net's atlas as an input (its sha is recorded; "
+                        "inference then needs the same file, by default the garment's shipped U-Net)")
     p.add_argument("--init", default=None, metavar="FILE.pt",
                    help="start each new stage from these weights (an exported dense file; same-shaped tensors)")
     a = p.parse_args(argv)
@@ -506,7 +526,7 @@ def main(argv=None) -> int:
         for s in stages:
             if s not in STAGES:
                 raise UnwarpError(f"unknown stage '{s}' (stages: {', '.join(STAGES)})")
-        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init)
+        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init, prior=a.prior)
         minutes = parse_minutes(a.minutes)
         t0 = time.perf_counter()
         for s in stages:
