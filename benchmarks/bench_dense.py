@@ -95,9 +95,16 @@ def main() -> None:
         memory_format=dense.memory_format)
     w = torch.rand(1, 1, dense.atlas_res, dense.atlas_res, device=a.device).contiguous(
         memory_format=dense.memory_format)
+    pr = None
+    if dense.prior_net is not None:  # the completion's prior atlas (the U-Net's) and the prior U-Net alone
+        pr = torch.rand(1, 3, dense.atlas_res, dense.atlas_res, device=a.device).contiguous(
+            memory_format=dense.memory_format)
+        xp = torch.rand(1, 4, dense.prior_net.image_res, dense.prior_net.image_res, device=a.device).contiguous(
+            memory_format=dense.memory_format)
+        fns["prior_unet_net_ms"] = lambda: dense._prior_fn(xp)
     with torch.no_grad():
         fns["corr_net_ms"] = lambda: dense.corr(x)
-        fns["completion_net_ms"] = lambda: dense.comp(c, w)
+        fns["completion_net_ms"] = lambda: dense.comp(c, w, pr)
         out.update(interleaved_ms(fns, a.runs, sync))
     ref = dense.predict(img, mask=mask).astype(int)
     for tag, p in variants.items():

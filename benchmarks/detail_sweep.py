@@ -7,6 +7,10 @@ the atlas and over the texels the splat copies.
         --out data/tshirt_val                                    # 16 validation poses, about 1 min here
     python benchmarks/detail_sweep.py --garment tshirt --data data/tshirt_val \\
         --weights unwarp/weights/tshirt_dense.pt --sigmas 0,1,2,4,8 --n 64
+
+``--prior-grey``: for a file whose completion takes the U-Net's atlas, also score it with that input replaced by a
+uniform grey (the U-Net says nothing): how much the completion leans on its prior (a dependency, not an ablation
+of training without it).
 """
 
 from __future__ import annotations
@@ -27,11 +31,15 @@ from unwarp.textures import TextureSampler
 
 
 def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int,
-          colour_ref: str | None = None) -> dict:
+          colour_ref: str | None = None, prior_grey: bool = False) -> dict:
     """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs
     (``colour_ref``: a U-Net file that sets the copied colours' brightness, the ``dense-ref`` ablation)."""
     ref = None if colour_ref is None else LearnedPredictor(colour_ref)
     pred = DensePredictor(weights, colour_ref=ref)
+    if prior_grey:
+        if pred.prior_net is None:
+            raise SystemExit(f"{weights}: its completion takes no prior atlas (--prior-grey)")
+        pred._prior_fn = lambda x: torch.full((x.shape[0], 3, 8, 8), 0.5)  # resized to the atlas by the completion
     synth = PairSynthesizer(views, TextureSampler(atlas, pred.atlas_res), image_res=pred.image_res, pool=0)
     m = torch.from_numpy(atlas.mask(res))[None]
     scores = {s: {"all": [], "copied": []} for s in sigmas}
@@ -70,6 +78,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--colour-ref", default=None, metavar="UNET.pt",
                     help="the copied colours' brightness from this U-Net (the dense-ref ablation)")
+    ap.add_argument("--prior-grey", action="store_true", help="the completion's prior atlas replaced by grey")
     ap.add_argument("--res", type=int, default=128, help="atlas resolution of the scores (as deepiron eval)")
     ap.add_argument("--out", default=None, help="JSON of the scores")
     a = ap.parse_args()
@@ -80,13 +89,14 @@ def main() -> None:
     sigmas = [float(s) for s in a.sigmas.split(",")]
     out = {}
     for w in a.weights:
-        out[w] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref)
+        out[w] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey)
         for s, d in out[w].items():
             print(f"{w}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  ({a.n} pairs, "
                   f"{len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,
+                           prior_grey=a.prior_grey,
                            scores=out), fh, indent=1)
 
 

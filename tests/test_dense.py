@@ -185,7 +185,7 @@ def test_shipped_dense_reads_the_plaid_the_unet_paints_over(views256):
 
 
 @pytest.mark.xfail(strict=True, reason="a known miss of the shipped weights (docs/results.md): on this image the "
-                                       "dense atlas is plaid but blurred and too light, 0.55 against the U-Net's "
+                                       "dense atlas is plaid but blurred and too light, 0.54 against the U-Net's "
                                        "0.48; the issue's target is +0.10")
 def test_shipped_dense_beats_the_unet_by_a_tenth_on_seen_plaid(views256):
     scores = _visible_scores(views256)
@@ -428,3 +428,21 @@ def test_completion_with_the_unet_prior_trains_exports_and_needs_that_very_unet(
     torch.save(ck2, tmp_path / "r2" / "completion.pt")
     with pytest.raises(UnwarpError, match="prior"):
         DenseTrainer(config_by_name("smoke"), "tshirt", views256, tmp_path / "r2", progress=False).run()
+
+
+def test_cli_unwarp_read_writes_what_was_read_with_the_prior_atlas(views256, tmp_path):
+    dense = _shipped("dense")
+    from PIL import Image
+
+    img, mask, *_ = _test_image(views256, "stripes")
+    Image.fromarray(img).save(tmp_path / "shirt.png")
+    r = subprocess.run([sys.executable, "-m", "unwarp.cli", "unwarp", str(tmp_path / "shirt.png"), "--garment",
+                        "tshirt", "--method", "dense", "--out", str(tmp_path / "a.png"), "--read",
+                        str(tmp_path / "read")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in (tmp_path / "read").iterdir()}
+    want = {"uv.png", "coverage.png", "confidence.png", "splat.png", "splat_weight.png", "framed.png"}
+    assert dense.prior_net is not None  # the shipped completion takes the U-Net's atlas
+    assert want | {"prior.png"} <= names, names
+    prior = np.asarray(Image.open(tmp_path / "read" / "prior.png"))
+    assert prior.shape == (dense.atlas_res, dense.atlas_res, 3) and prior.std() > 1

@@ -82,7 +82,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--dpi", type=float, default=None, help="print scale of --pattern (default: the atlas's)")
     u.add_argument("--weights", default=None, help="a checkpoint instead of the shipped weights")
     u.add_argument("--read", default=None, metavar="DIR",
-                   help="dense: also write what was read (uv.png, coverage.png, confidence.png, splat.png, framed.png)")
+                   help="dense: also write what was read (uv.png, coverage.png, confidence.png, splat.png, framed.png, "
+                        "prior.png: the U-Net atlas the completion took)")
     u.add_argument("--device", default="cpu")
     u.add_argument("--out", required=True)
     u.add_argument("--force", action="store_true")
@@ -273,6 +274,8 @@ def _write_reading(rd, folder: Path, force: bool) -> None:
     pics = {"uv": rd.uv_picture(), "coverage": u8(c.coverage[0].cpu().numpy()),
             "confidence": u8(c.confidence[0].cpu().numpy() * (c.panel[0] >= 0).cpu().numpy()), "splat": rd.splat,
             "splat_weight": u8(np.sqrt(w)), "framed": rd.framed}
+    if rd.prior is not None:  # the completion's prior atlas (the U-Net's guess)
+        pics["prior"] = rd.prior
     for name, im in pics.items():
         p = check_output(folder / f"{name}.png", force)
         atomic_write(p, lambda tmp, im=im: Image.fromarray(im).save(tmp, format="PNG"))

@@ -209,6 +209,10 @@ class UNetPrior(nn.Module):
         self.image_res = self.cfg.image.res
         self.path, self.sha = str(path), sha
 
-    def forward(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+    def frame(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) images, (N, H, W) masks -> (N, 4, S, S) the U-Net's framed input (image and mask)."""
         img, m = crop_to_garment(images, masks.float(), self.image_res)
-        return self.model(torch.cat([img, m], 1)).float().clamp(0, 1)
+        return torch.cat([img, m], 1)
+
+    def forward(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        return self.model(self.frame(images, masks)).float().clamp(0, 1)

@@ -39,7 +39,7 @@ from .correspondence import (
 )
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
-from .splat import coverage_mask, push_pull_fill, splat
+from .splat import coverage_mask, pixel_correspondences, push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
@@ -306,6 +306,8 @@ class DensePredictor:
         # on CUDA the networks' forwards as CUDA graphs (inference there is launch-bound)
         self._corr_fn, self._comp_fn = ((CudaGraphed(self.corr), CudaGraphed(self.comp)) if cuda_graphs
                                         else (self.corr, self.comp))
+        if self.prior_net is not None:  # the prior U-Net's forward too (its framing stays outside the graph)
+            self._prior_fn = CudaGraphed(self.prior_net.model) if cuda_graphs else self.prior_net.model
         import patterns
 
         self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res))
@@ -421,9 +423,10 @@ class DensePredictor:
         if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads "
                               f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
-        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut)
+        pixels = pixel_correspondences(corr, self.lo, self.hi)  # the full-resolution reading, made once
+        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut, pixels=pixels)
         if self.colour_ref is not None and float(weight.sum()) > 0:
-            ref_mask = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:])
+            ref_mask = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:], pixels=pixels)
             ref = self.colour_ref.predict_batch(img, ref_mask.float())
             ref = F.interpolate(ref.float().to(colour.device), size=colour.shape[-2:], mode="bilinear",
                                 align_corners=False)
@@ -431,12 +434,13 @@ class DensePredictor:
             for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
                 gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)  # the total within bounds too
                 colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
-                                       gain=gain)
+                                       gain=gain, pixels=pixels)
         prior_atlas = None
         if self.prior_net is not None and self.completion in ("net", "learned"):
             # the U-Net's guess, framed by the given mask, else by the read coverage (as in training)
-            pm = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:])
-            prior_atlas = self.prior_net(img.contiguous(memory_format=self.memory_format), pm.float())
+            pm = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:], pixels=pixels)
+            x = self.prior_net.frame(img, pm.float()).contiguous(memory_format=self.memory_format)
+            prior_atlas = self._prior_fn(x).float().clamp(0, 1)
         if self.completion in ("net", "learned"):
             fmt = self.memory_format
             xs = [colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt)]

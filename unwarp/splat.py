@@ -56,9 +56,11 @@ def pixel_correspondences(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Te
     return d
 
 
-def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size) -> torch.Tensor:
-    """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution."""
-    d = pixel_correspondences(corr, lo, hi)
+def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, size, *,
+                  pixels: dict | None = None) -> torch.Tensor:
+    """(N, H, W) bool: the input image's pixels ``corr`` reads as garment (``size`` = (H, W)), at full resolution
+    (``pixels``: :func:`pixel_correspondences` of ``corr`` when already made)."""
+    d = pixel_correspondences(corr, lo, hi) if pixels is None else pixels
     x0, y0, x1, y1 = d["region"]
     out = torch.zeros(len(corr), *size, dtype=torch.bool, device=d["panel"].device)
     out[:, y0:y1, x0:x1] = d["panel"] >= 0
@@ -68,7 +70,7 @@ def coverage_mask(corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, si
 def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: torch.Tensor, res: int, *,
           mask: torch.Tensor | None = None, lut: torch.Tensor | None = None, min_shading: float = 0.05,
           power: float = 2.0, fill_holes: bool = True, nearest: bool = True,
-          gain: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+          gain: torch.Tensor | None = None, pixels: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Image colours, de-shaded, accumulated into the atlas at the read UVs.
 
     Args:
@@ -84,12 +86,13 @@ def splat(image: torch.Tensor, corr: Correspondence2D, lo: torch.Tensor, hi: tor
         gain: Optional (N, 3) per-channel factor on the de-shaded colours (before they are clipped to [0, 1]): a
             correction of the read light's brightness and tint (:class:`unwarp.dense.DensePredictor`'s
             ``colour_ref``).
+        pixels: :func:`pixel_correspondences` of ``corr`` when already made (the default region).
 
     Returns:
         ``(colour (N, 3, R, R) in [0, 1], weight (N, 1, R, R))``: the weight is the accumulated confidence-weighted
         pixel count of each texel (0: the image did not show it).
     """
-    d = pixel_correspondences(corr, lo, hi)
+    d = pixel_correspondences(corr, lo, hi) if pixels is None else pixels
     x0, y0, x1, y1 = d["region"]
     img = image[:, :, y0:y1, x0:x1].float()
     n = img.shape[0]
