@@ -1,5 +1,6 @@
 """The figure of docs/unwarp.md's `dense` section: per test case, the input, the read correspondence, the true one,
-the splat, the completed atlas and the truth.
+the splat, the completion's prior atlas (the U-Net's guess, for a file that takes one), the completed atlas and the
+truth.
 
     python docs/figures_dense.py --weights tshirt=unwarp/weights/tshirt_dense.pt pants=unwarp/weights/pants_dense.pt \\
         --testsets tshirt=data/test_tshirt pants=data/test_pants --out docs/images/dense_method.png
@@ -40,8 +41,10 @@ def rows_for(garment: str, weights: str, testset: str, picks, row: str = "proced
             return np.asarray(Image.fromarray(a).resize((s, s), Image.Resampling.NEAREST))
 
         truth = (np.clip(c.texture, 0, 1) * 255 + 0.5).astype(np.uint8)
-        out.append(np.concatenate([c.input.image, uv_picture(d["uv"], d["panel"])[0], uv_picture(uv[None], tp[None])[0],
-                                   big(rd.splat), big(rd.atlas), big(truth)], 1))
+        cols = [c.input.image, uv_picture(d["uv"], d["panel"])[0], uv_picture(uv[None], tp[None])[0], big(rd.splat)]
+        if rd.prior is not None:
+            cols.append(big(rd.prior))
+        out.append(np.concatenate(cols + [big(rd.atlas), big(truth)], 1))
     return out
 
 
@@ -65,9 +68,12 @@ def main() -> None:
     canvas = Image.new("RGB", (grid.shape[1], grid.shape[0] + head), "white")
     canvas.paste(Image.fromarray(grid), (0, head))
     d = ImageDraw.Draw(canvas)
-    s = grid.shape[1] // 6
-    for i, lab in enumerate(["input (test view)", "read correspondence", "true correspondence", "splat (seen texels)",
-                             "completed atlas", "true atlas"]):
+    labels = ["input (test view)", "read correspondence", "true correspondence", "splat (seen texels)",
+              "prior (U-Net atlas)", "completed atlas", "true atlas"]
+    if grid.shape[1] // rows[0].shape[0] == 6:  # files without a prior
+        labels.remove("prior (U-Net atlas)")
+    s = grid.shape[1] // len(labels)
+    for i, lab in enumerate(labels):
         d.text((i * s + 3, 2), lab, fill=(0, 0, 0))
     canvas.save(a.out)
     print(a.out)

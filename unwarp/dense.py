@@ -461,7 +461,13 @@ class DensePredictor:
         return DenseReading(to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy()),
                             to_uint8(colour[0].permute(1, 2, 0).cpu().numpy()), weight[0, 0].cpu().numpy(), corr,
                             framed, mask_from,
-                            None if prior_atlas is None else to_uint8(prior_atlas[0].permute(1, 2, 0).cpu().numpy()))
+                            None if prior_atlas is None else self._prior_picture(prior_atlas))
+
+    def _prior_picture(self, prior_atlas: torch.Tensor) -> np.ndarray:
+        """(R, R, 3) uint8: the prior atlas as the completion takes it (its panels; the textures' grey off them)."""
+        p = F.interpolate(prior_atlas.float(), size=(self.atlas_res,) * 2, mode="bilinear", align_corners=False)
+        p = torch.where(self.atlas_mask.to(p.device), p, torch.full_like(p, ATLAS_BACKGROUND))
+        return to_uint8(p[0].permute(1, 2, 0).cpu().numpy())
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         """(R, R, 3) uint8 atlas of the garment in ``image``; ``mask`` optional (read from the image otherwise)."""
