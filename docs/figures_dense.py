@@ -15,7 +15,7 @@ import torch
 from PIL import Image, ImageDraw
 
 
-def rows_for(garment: str, weights: str, testset: str, picks, row: str = "procedural") -> list[np.ndarray]:
+def rows_for(garment: str, weights: str, testset: str, picks, row: str = "procedural") -> tuple[list[np.ndarray], bool]:
     from unwarp.correspondence import panel_of_uv, uv_picture
     from unwarp.dense import DensePredictor
     from unwarp.eval import Evaluator
@@ -45,7 +45,7 @@ def rows_for(garment: str, weights: str, testset: str, picks, row: str = "proced
         if rd.prior is not None:
             cols.append(big(rd.prior))
         out.append(np.concatenate(cols + [big(rd.atlas), big(truth)], 1))
-    return out
+    return out, pred.prior_net is not None
 
 
 def main() -> None:
@@ -60,9 +60,13 @@ def main() -> None:
     weights = dict(x.split("=", 1) for x in a.weights)
     tests = dict(x.split("=", 1) for x in a.testsets)
     picks = {int(x) for x in a.picks.split(",")}
-    rows = []
+    rows, priors = [], set()
     for g, f in weights.items():
-        rows += rows_for(g, f, tests[g], picks, a.row)
+        r, has_prior = rows_for(g, f, tests[g], picks, a.row)
+        rows += r
+        priors.add(has_prior)
+    if len(priors) > 1:
+        raise SystemExit("give files that all take a prior atlas, or none that does (the columns must line up)")
     grid = np.concatenate(rows, 0)
     head = 16
     canvas = Image.new("RGB", (grid.shape[1], grid.shape[0] + head), "white")
@@ -70,7 +74,7 @@ def main() -> None:
     d = ImageDraw.Draw(canvas)
     labels = ["input (test view)", "read correspondence", "true correspondence", "splat (seen texels)",
               "prior (U-Net atlas)", "completed atlas", "true atlas"]
-    if grid.shape[1] // rows[0].shape[0] == 6:  # files without a prior
+    if not priors.pop():
         labels.remove("prior (U-Net atlas)")
     s = grid.shape[1] // len(labels)
     for i, lab in enumerate(labels):

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from .correspondence import PanelLayout, UNet
 from .data import crop_to_garment
 from .errors import UnwarpError
-from .models import DirectUNet, UnwarperConfig
+from .models import DirectUNet
 
 
 def _swap(name: str, a: str, b: str) -> str:
@@ -175,38 +175,23 @@ class CompletionNet(nn.Module):
         return torch.where(self.atlas_mask, out, torch.full_like(out, 0.5))
 
 
-def file_sha(path) -> str:
-    """The first 16 hex digits of a file's sha256 (a dense file records the prior file it was trained with)."""
-    import hashlib
-    from pathlib import Path
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
 class UNetPrior(nn.Module):
     """The garment's direct U-Net (:class:`unwarp.models.DirectUNet`) as the completion's prior atlas: its
-    whole-atlas guess from the image, framed by the garment mask as the U-Net was trained.
+    whole-atlas guess from the image, framed by the garment mask as the U-Net was trained. Made from a file by
+    :func:`unwarp.train.load_unet_prior`.
 
     ``(images (N, 3, H, W) in [0, 1], masks (N, H, W))`` -> (N, 3, R, R) atlas in [0, 1].
 
     Args:
-        ck: The U-Net's checkpoint or shipped fp16 file, loaded (:func:`unwarp.train.load_checkpoint`).
-        path: Where it was read from (for messages). sha: :func:`file_sha` of that file.
+        model: The U-Net, its weights loaded. garment: Its garment. path: The file it came from (for messages).
+        sha: :func:`unwarp.train.file_sha` of that file (a dense file records the prior it was trained with).
     """
 
-    def __init__(self, ck: dict, path, sha: str):
+    def __init__(self, model: DirectUNet, garment: str, path, sha: str):
         super().__init__()
-        if ck.get("kind") != "DirectUNet":
-            raise UnwarpError(f"file {path}: a {ck.get('kind')} file, not a U-Net (the dense completion's prior)")
-        self.garment = ck["garment"]
-        self.cfg = UnwarperConfig.from_dict(ck["model_config"])
-        self.model = DirectUNet(self.cfg)
-        missing, unexpected = self.model.load_state_dict({k: v.float() for k, v in ck["model"].items()}, strict=False)
-        if missing or unexpected:
-            raise UnwarpError(f"file {path}: weights do not match their config (missing {missing[:2]}, unexpected "
-                              f"{unexpected[:2]})")
-        self.model.eval()
-        self.image_res = self.cfg.image.res
+        self.model = model.eval()
+        self.garment = garment
+        self.image_res = model.cfg.image.res
         self.path, self.sha = str(path), sha
 
     def frame(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:

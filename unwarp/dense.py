@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from patterns.progress import announce
 
 from .baselines import check_rgb, fit_camera, to_uint8
-from .completion import CompletionConfig, CompletionNet, UNetPrior, file_sha
+from .completion import CompletionConfig, CompletionNet, UNetPrior
 from .correspondence import (
     Correspondence2D,
     CorrespondenceConfig,
@@ -39,8 +39,10 @@ from .correspondence import (
 )
 from .data import CROP_MARGIN, crop_to_garment, garment_box
 from .errors import UnwarpError
+from .folders import WEIGHTS_DIR
 from .splat import coverage_mask, pixel_correspondences, push_pull_fill, splat
 from .textures import ATLAS_BACKGROUND
+from .train import load_checkpoint, load_unet_prior
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
@@ -269,8 +271,6 @@ class DensePredictor:
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
                  detail_sigma: float = DETAIL_SIGMA, prior=None):
-        from .train import load_checkpoint
-
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -324,20 +324,18 @@ class DensePredictor:
 
     def _prior(self, path, info: dict | None, given) -> UNetPrior:
         """The completion's prior U-Net (see ``prior`` in the class docstring), checked against the file's record."""
-        from .train import load_checkpoint
-
         if not info or not info.get("sha"):
             raise UnwarpError(f"file {path}: its completion network takes a prior atlas, but the file does not say "
                               "which (no 'prior' record)")
-        src = Path(given) if given is not None else Path(__file__).parent / "weights" / f"{self.garment}_unet.pt"
+        src = Path(given) if given is not None else WEIGHTS_DIR / f"{self.garment}_unet.pt"
         if not src.is_file():
             raise UnwarpError(f"file {path}: its completion network needs the U-Net {info.get('file')} (sha "
                               f"{info['sha']}) as a prior; {src} is not there (give prior=FILE)")
-        sha = file_sha(src)
-        if sha != info["sha"]:
+        net = load_unet_prior(src, self.garment)
+        if net.sha != info["sha"]:
             raise UnwarpError(f"file {path}: its completion network was trained with the U-Net {info.get('file')} "
-                              f"(sha {info['sha']}), and {src} is another file (sha {sha})")
-        net = UNetPrior(load_checkpoint(src), src, sha).to(self.device).eval()
+                              f"(sha {info['sha']}), and {src} is another file (sha {net.sha})")
+        net = net.to(self.device).eval()
         return net.to(memory_format=self.memory_format)
 
     # ------------------------------------------------------------------ reading

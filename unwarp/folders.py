@@ -15,6 +15,8 @@ from patterns.io_utils import read_jsonl
 
 from .errors import UnwarpError
 
+WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights and their manifest
+
 
 def check_pattern_hash(folder: str | os.PathLike, meta: dict, what: str, remake: str) -> None:
     """Refuse a folder made from another draft of its garment's pattern than the one installed.

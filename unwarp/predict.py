@@ -13,9 +13,9 @@ import torch
 from .baselines import check_image, fit_camera, to_uint8
 from .dense import DensePredictor
 from .errors import UnwarpError
+from .folders import WEIGHTS_DIR  # noqa: F401 (re-exported: unwarp.predict.WEIGHTS_DIR)
 from .textures import ATLAS_BACKGROUND
 
-WEIGHTS_DIR = Path(__file__).parent / "weights"
 METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "dense-ref", "unwarper", "unet",
            "hybrid", "projection", "mean")
 #: the method a checkpoint's kind runs as (:func:`resolve_method`)

@@ -27,6 +27,7 @@ pairs, gradients are averaged every step, rank 0 writes checkpoints and logs, ev
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import subprocess
@@ -37,6 +38,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from .completion import UNetPrior
 from .errors import UnwarpError
 from .metrics import ssim_map
 from .models import DirectUNet, TextureUnwarper, UnwarperConfig, unwarper_config
@@ -622,6 +624,24 @@ def load_inference_state(model: torch.nn.Module, state: dict, path) -> None:
     if needed or unexpected:
         raise UnwarpError(f"file {path}: weights do not match their config (missing {needed[:2]}, unexpected "
                           f"{unexpected[:2]})")
+
+
+def file_sha(path) -> str:
+    """The first 16 hex digits of a file's sha256."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def load_unet_prior(path, garment: str | None = None) -> UNetPrior:
+    """A U-Net file (checkpoint or shipped fp16) as the ``dense`` completion's prior (:class:`UNetPrior`, with the
+    file's sha). ``garment``: the garment it must be of."""
+    ck = load_checkpoint(path)
+    if ck["kind"] != "DirectUNet":
+        raise UnwarpError(f"file {path}: a {ck['kind']} file, not a U-Net (the dense completion's prior)")
+    if garment is not None and ck["garment"] != garment:
+        raise UnwarpError(f"file {path}: a U-Net of garment '{ck['garment']}', not '{garment}'")
+    model = DirectUNet(UnwarperConfig.from_dict(ck["model_config"]))
+    load_inference_state(model, ck["model"], path)
+    return UNetPrior(model, ck["garment"], path, file_sha(path))
 
 
 def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:

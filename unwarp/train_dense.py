@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from .completion import CompletionConfig, CompletionNet, UNetPrior, file_sha
+from .completion import CompletionConfig, CompletionNet
 from .correspondence import (
     Correspondence2D,
     CorrespondenceConfig,
@@ -38,8 +38,16 @@ from .correspondence import (
     layout_of_atlas,
 )
 from .errors import UnwarpError
-from .splat import coverage_mask, splat
-from .train import DistInfo, code_version, init_distributed, load_checkpoint, save_checkpoint, texture_loss
+from .splat import coverage_mask, pixel_correspondences, splat
+from .train import (
+    DistInfo,
+    code_version,
+    init_distributed,
+    load_checkpoint,
+    load_unet_prior,
+    save_checkpoint,
+    texture_loss,
+)
 
 STAGES = ("corr", "completion")
 KIND = {"corr": "DenseCorrespondence", "completion": "DenseCompletion"}
@@ -134,10 +142,8 @@ class DenseTrainer:
         # the completion's prior atlas: the garment's U-Net, frozen, run on each training image (``prior``: its file)
         self.prior_net, self.prior_info = None, None
         if prior is not None:
-            self.prior_net = UNetPrior(load_checkpoint(prior), prior, file_sha(prior)).to(self.device).eval()
+            self.prior_net = load_unet_prior(prior, garment).to(self.device).eval()
             self.prior_net.requires_grad_(False)
-            if self.prior_net.garment != garment:
-                raise UnwarpError(f"file {prior}: a U-Net of garment '{self.prior_net.garment}', not '{garment}'")
             self.prior_info = dict(method="unet", file=Path(prior).name, sha=self.prior_net.sha)
         self.kcfg = CompletionConfig(self.layout.n_panels, cfg.atlas_res, cfg.comp_widths,
                                      scale=2 if cfg.atlas_res >= 128 else 1, prior_ch=3 if prior is not None else 0)
@@ -209,11 +215,12 @@ class DenseTrainer:
             return correspondence_loss(logits, b.uv, b.panel, b.shading, self.lo, self.hi, self.layout.side)
         with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
             c2d = read_framed(corr, b.image, b.box, b.full_image.shape[-2:], self.lo, self.hi)
-        colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res, lut=self.lut)
+        pixels = pixel_correspondences(c2d, self.lo, self.hi)  # the full-resolution reading, made once
+        colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res, lut=self.lut, pixels=pixels)
         prior = None
         if self.prior_net is not None:  # the U-Net framed by the read coverage, as at test time without a mask
             with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                m = coverage_mask(c2d, self.lo, self.hi, b.full_image.shape[-2:])
+                m = coverage_mask(c2d, self.lo, self.hi, b.full_image.shape[-2:], pixels=pixels)
                 few = m.flatten(1).sum(1) < 16  # read no garment (a body alone): the true silhouette instead
                 prior = self.prior_net(b.full_image, torch.where(few[:, None, None], b.full_mask > 0.5, m))
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
