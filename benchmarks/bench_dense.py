@@ -54,6 +54,7 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--runs", type=int, default=20)
+    p.add_argument("--profile", action="store_true", help="on CUDA, a torch.profiler table of 5 graphed predictions")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     sync = (lambda: torch.cuda.synchronize()) if a.device.startswith("cuda") else (lambda: None)
@@ -82,6 +83,8 @@ def main() -> None:
                                              detail_sigma=0.0)
     if a.device.startswith("cuda"):  # the networks' forwards as CUDA graphs
         variants["_cuda_graphs"] = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True)
+        variants["_cuda_graphs_bf16"] = DensePredictor(a.weights, device=a.device, use_pose=False, cuda_graphs=True,
+                                                       half=True)
     fns = {}
     for tag, p in variants.items():
         fns[f"dense_ms_with_mask{tag}"] = lambda p=p: p.predict(img, mask=mask)
@@ -109,10 +112,23 @@ def main() -> None:
     ref = dense.predict(img, mask=mask).astype(int)
     for tag, p in variants.items():
         if tag:
-            out[f"max_abs_diff_u8{tag}"] = int(np.abs(p.predict(img, mask=mask).astype(int) - ref).max())
+            diff = np.abs(p.predict(img, mask=mask).astype(int) - ref)
+            out[f"max_abs_diff_u8{tag}"] = int(diff.max())
+            out[f"mean_abs_diff_u8{tag}"] = float(diff.mean())
             out[f"speedup_over{tag}"] = out[f"dense_ms_with_mask{tag}"] / out["dense_ms_with_mask"]
     if unet is not None:
         out["dense_over_unet"] = out["dense_ms_with_mask"] / out["unet_ms"]
+    if a.device.startswith("cuda"):  # graphs captured by the default path (one per stage, input size and framing)
+        out["cuda_graph_captures"] = variants["_cuda_graphs"].graphs.captures
+        if a.profile:  # where the graphed prediction's time goes
+            from torch.profiler import ProfilerActivity, profile
+
+            g = variants["_cuda_graphs"]
+            with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+                for _ in range(5):
+                    g.predict(img, mask=mask)
+                sync()
+            print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
     print(json.dumps(out, indent=1))
 
 

@@ -7,6 +7,6 @@ export PYTHONPATH=$PWD:${PYTHONPATH:-} PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu_bench_dense.txt"
 for g in tshirt pants; do
   python3 benchmarks/bench_dense.py --image ".gpu-bench/${g}_image.png" --mask ".gpu-bench/${g}_mask.png" \
-    --weights "unwarp/weights/${g}_dense.pt" --unet "unwarp/weights/${g}_unet.pt" --device cuda --runs 50 \
+    --weights "unwarp/weights/${g}_dense.pt" --unet "unwarp/weights/${g}_unet.pt" --device cuda --runs 50 ${PROFILE:+--profile} \
     2>&1 | tee -a "$OUT/gpu_bench_dense.txt"
 done

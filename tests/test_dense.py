@@ -218,6 +218,23 @@ def test_dense_predicts_without_mask_or_pose_and_refuses_an_image_without_garmen
     assert rd.weight.sum() > 0
 
 
+def test_dense_finds_a_garment_small_in_a_large_frame_without_a_mask(views256):
+    """A garment at a quarter of the frame's side (a whole-body photo) is below the scales the network reads in the
+    letterboxed whole image: the search of windows finds it, and the atlas is the one read with its mask."""
+    dense = _shipped("dense")
+    img, mask, *_ = _test_image(views256, "stripes")
+    ref = dense.predict(img, mask=mask).astype(float)
+    c = 4 * 256  # the garment (about 150 px) at 15 % of the frame's side, off centre
+    big = np.empty((c, c, 3), np.uint8)
+    big[:] = img[0, 0]
+    big[600:856, 120:376] = img
+    rd = dense.read(big)
+    assert rd.mask_from == "coverage"
+    cx, cy, side = (float(v) for v in rd.correspondence.box[0])
+    assert 120 < cx < 376 and 600 < cy < 856 and side < 256, (cx, cy, side)
+    assert np.abs(rd.atlas.astype(float) - ref).mean() < 3
+
+
 def test_cli_unwarp_says_one_line_and_exits_2_on_an_image_without_garment(tmp_path):
     _shipped("dense")
     from PIL import Image

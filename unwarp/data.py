@@ -44,10 +44,16 @@ def garment_box(mask: torch.Tensor, margin: float = CROP_MARGIN) -> torch.Tensor
         (N, 3) float ``(center_x, center_y, side)`` in pixels (x = column, y = row; pixel centers at +0.5).
     """
     m = mask > 0.5 if mask.dtype != torch.bool else mask
-    n, h, w = m.shape
     if not bool(m.flatten(1).any(1).all()):
         bad = int(torch.nonzero(~m.flatten(1).any(1))[0])
         raise UnwarpError(f"garment mask {bad} of the batch is empty: nothing to unwarp")
+    return mask_box(m, margin)
+
+
+def mask_box(m: torch.Tensor, margin: float = CROP_MARGIN) -> torch.Tensor:
+    """:func:`garment_box` without the check for empty masks (no host synchronisation: CUDA-graph safe); an empty
+    mask gets a box of side 0 far off the image."""
+    n, h, w = m.shape
     rows = m.any(2)
     cols = m.any(1)
     ar = torch.arange(h, device=m.device)
@@ -83,20 +89,37 @@ def crop_to_garment(image: torch.Tensor, mask: torch.Tensor, res: int, *, margin
     pixels, so the blur stays one of 8 to 15 pixels (atlases within 0.3 % of the full blur's on average).
     """
     box = garment_box(mask, margin) if box is None else box
+    out = crop_boxes(torch.cat([image, mask[:, None].float()], 1), box, res, frame_params(box, res))
+    return out[:, :-1], out[:, -1:]
+
+
+def frame_params(box: torch.Tensor, res: int) -> tuple[int, int]:
+    """The framing's filter sizes for boxes ``box`` (N, 3) framed to ``res``: ``(d, k)``, the block average's side
+    (1: none) and the box blur's side in the reduced image (1: none) of :func:`crop_boxes` (reads the boxes on the
+    host)."""
     scale = float((box[:, 2] / res).max())
-    x = torch.cat([image, mask[:, None].float()], 1)
-    if scale >= 16:  # blocks of d x d pixels averaged: box and scale in the reduced image's pixels
+    d = 1
+    if scale >= 16:  # blocks of d x d pixels averaged first
         d = int(scale) // 8
+        scale = scale / d
+    return d, (int(scale) if scale > 1.5 else 1)
+
+
+def crop_boxes(x: torch.Tensor, box: torch.Tensor, res: int, params: tuple[int, int]) -> torch.Tensor:
+    """(N, C, H, W) -> (N, C, S, S): ``x`` (or one image, N = 1) resampled inside ``box`` (N, 3) with the filters
+    ``params`` of :func:`frame_params` (no host synchronisation: CUDA-graph safe for fixed ``params``)."""
+    d, k = params
+    if d > 1:  # blocks of d x d pixels averaged: the box in the reduced image's pixels
         x = F.avg_pool2d(x, d, stride=d, ceil_mode=True)
-        box, scale = box / d, scale / d
+        box = box / d
     h, w = x.shape[-2:]
-    if scale > 1.5:  # prefilter: average pooling to about the output scale
-        k = int(scale)
+    if k > 1:  # prefilter: average pooling to about the output scale
         x = F.avg_pool2d(x, (k, 1), stride=1, padding=(k // 2, 0), count_include_pad=False)
         x = F.avg_pool2d(x, (1, k), stride=1, padding=(0, k // 2), count_include_pad=False)[..., :h, :w]
     g = crop_grid(box, (h, w), res)
-    out = F.grid_sample(x, g, mode="bilinear", padding_mode="border", align_corners=False)
-    return out[:, :-1], out[:, -1:]
+    if len(x) == 1 < len(g):  # one image, several boxes (filtered once)
+        x = x.expand(len(g), -1, -1, -1)
+    return F.grid_sample(x, g, mode="bilinear", padding_mode="border", align_corners=False)
 
 
 # ------------------------------------------------------------------------------------------------ views

@@ -19,6 +19,7 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,16 +38,27 @@ from .correspondence import (
     fold_batchnorms,
     panel_layout,
 )
-from .data import CROP_MARGIN, crop_to_garment, garment_box
+from .data import CROP_MARGIN, crop_boxes, frame_params, garment_box, mask_box
 from .errors import UnwarpError
 from .folders import WEIGHTS_DIR
-from .splat import coverage_mask, pixel_correspondences, push_pull_fill, splat
+from .splat import box_region, push_pull_fill, resample_correspondences, splat_pixels
 from .textures import ATLAS_BACKGROUND
 from .train import load_checkpoint, load_unet_prior
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
+SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
+ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
+MIN_SEARCH_PX = 48  # px: no search window smaller than this
+SEARCH_BATCH = 8  # search windows read together
+REFRAMES = 2  # no mask: how many times the box may grow to a garment read touching the reading's border
+
+
+def window_centres(n: int, side: float) -> np.ndarray:
+    """Centres along an image side of ``n`` pixels of windows of ``side`` pixels overlapping by half."""
+    k = max(1, int(np.ceil((n - side) / (side / 2))) + 1)
+    return np.linspace(min(side, n) / 2, n - min(side, n) / 2, k)
 
 
 class PosePrior:
@@ -111,7 +123,8 @@ class PosePrior:
 
 def prior_logits(panel_map: np.ndarray, box: torch.Tensor, res: int, n_panels: int, *, blur: int = 9,
                  floor: float = 0.05) -> torch.Tensor:
-    """A pose prior's panel map framed like the network's input: (1, P, S, S) log-odds to add to the panel logits.
+    """A pose prior's panel map framed like the network's input: (N, P, S, S) log-odds to add to the panel logits of
+    readings of the boxes ``box`` (N, 3).
 
     Each panel's share of the pixels within ``blur`` framed pixels (the drape's folds are a few cm off), floored at
     ``floor`` and normalised over the panels, as ``log(P * q)``: 0 everywhere for a uniform (or absent) prior."""
@@ -121,7 +134,8 @@ def prior_logits(panel_map: np.ndarray, box: torch.Tensor, res: int, n_panels: i
     h, w = pm.shape
     oh = torch.nn.functional.one_hot(pm.clamp(min=0), n_panels).permute(2, 0, 1).float() * (pm >= 0)
     g = crop_grid(box.float().cpu(), (h, w), res)
-    fr = F.grid_sample(oh[None], g, mode="nearest", padding_mode="zeros", align_corners=False)
+    fr = F.grid_sample(oh[None].expand(len(g), -1, -1, -1), g, mode="nearest", padding_mode="zeros",
+                       align_corners=False)
     fr = F.avg_pool2d(fr, blur, 1, blur // 2, count_include_pad=False)
     tot = fr.sum(1, keepdim=True)
     q = torch.where(tot > 1e-6, fr / tot.clamp(min=1e-6), torch.full_like(fr, 1.0 / n_panels))
@@ -205,36 +219,44 @@ def detail_copy(colour: torch.Tensor, weight: torch.Tensor, atlas: torch.Tensor,
     return (a * detail + (1 - a) * atlas).clamp(0, 1)
 
 
-class CudaGraphed:
-    """A network's forward replayed as a CUDA graph on CUDA inputs (one graph per input shape, captured on its first
-    call; inputs copied into static buffers): inference is launch-bound there (about 480 kernel launches an image
-    for 2 ms of GPU work, H100, 2026-12-24). On other devices the forward runs as it is. Call under ``no_grad``."""
+class CudaGraphs:
+    """Stages of a prediction replayed as CUDA graphs on CUDA inputs: inference there is launch-bound (about 480
+    kernel launches an image for 2 ms of GPU work, H100, 2026-12-24). A stage is a function of tensors (or None)
+    returning a tuple of tensors, with no host synchronisation and shapes set by ``key`` (the stage's name and its
+    host-side parameters) and its inputs' shapes; one graph per key and shapes, captured on its first call (the
+    ``max_graphs`` most recent kept). Elsewhere, and with ``enabled=False``, a stage runs as it is. Call under
+    ``no_grad``; outputs are copies (a later replay does not change them)."""
 
-    def __init__(self, module: torch.nn.Module):
-        self.module = module
+    def __init__(self, enabled: bool = True, max_graphs: int = 16):
+        self.enabled, self.max_graphs = enabled, max_graphs
         self.graphs: dict = {}
+        self.captures = 0  # graphs captured so far (a changing input size or framing captures anew)
 
-    def __call__(self, *xs: torch.Tensor) -> torch.Tensor:
-        if xs[0].device.type != "cuda":
-            return self.module(*xs)
-        key = tuple((tuple(x.shape), x.dtype) for x in xs)
-        if key not in self.graphs:
-            static = [x.clone() for x in xs]
+    def __call__(self, key, fn, *xs):
+        if not self.enabled or xs[0].device.type != "cuda":
+            return fn(*xs)
+        full = (key, tuple(None if x is None else (tuple(x.shape), x.dtype, x.stride()) for x in xs))
+        if full not in self.graphs:
+            static = [None if x is None else x.clone() for x in xs]
             side = torch.cuda.Stream(device=xs[0].device)
             side.wait_stream(torch.cuda.current_stream())
             with torch.cuda.stream(side):  # warm-up outside the capture (cuDNN picks its kernels)
                 for _ in range(2):
-                    self.module(*static)
+                    fn(*static)
             torch.cuda.current_stream().wait_stream(side)
             graph = torch.cuda.CUDAGraph()
             with torch.cuda.graph(graph):
-                out = self.module(*static)
-            self.graphs[key] = (graph, static, out)
-        graph, static, out = self.graphs[key]
+                out = fn(*static)
+            if len(self.graphs) >= self.max_graphs:
+                self.graphs.pop(next(iter(self.graphs)))
+            self.graphs[full] = (graph, static, out)
+            self.captures += 1
+        graph, static, out = self.graphs[full]
         for buf, x in zip(static, xs, strict=True):
-            buf.copy_(x)
+            if buf is not None:
+                buf.copy_(x)
         graph.replay()
-        return out.clone()
+        return tuple(o.clone() for o in out)
 
 
 class DensePredictor:
@@ -265,12 +287,14 @@ class DensePredictor:
         prior: For a file whose completion network takes a prior atlas (the file's ``prior``: the U-Net it was
             trained with, by its sha), that U-Net's file; None: the garment's shipped U-Net. A file of other bytes
             than the one trained with is refused (the completion learned that U-Net's errors).
+        half: On CUDA, run the three networks under bfloat16 autocast (the splat, the copy and the decisions in
+            float32). Off by default: ``benchmarks/bench_dense.py`` measures its speed and its atlas difference.
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
-                 detail_sigma: float = DETAIL_SIGMA, prior=None):
+                 detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False):
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -303,14 +327,13 @@ class DensePredictor:
         self.image_res = self.corr.cfg.res
         self.atlas_res = self.comp.cfg.res
         self.prior_net = self._prior(path, ck.get("prior"), prior) if self.comp.cfg.prior_ch else None
-        # on CUDA the networks' forwards as CUDA graphs (inference there is launch-bound)
-        self._corr_fn, self._comp_fn = ((CudaGraphed(self.corr), CudaGraphed(self.comp)) if cuda_graphs
-                                        else (self.corr, self.comp))
-        if self.prior_net is not None:  # the prior U-Net's forward too (its framing stays outside the graph)
-            self._prior_fn = CudaGraphed(self.prior_net.model) if cuda_graphs else self.prior_net.model
+        # on CUDA the prediction's stages as CUDA graphs (inference there is launch-bound)
+        self.graphs = CudaGraphs(enabled=cuda_graphs)
+        self._prior_fn = self.prior_net.model if self.prior_net is not None else None
         import patterns
 
-        self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res))
+        self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res)).to(
+            self.device)
         self.completion = completion
         self.margin = float(ck.get("margin", CROP_MARGIN))  # framing: the crop's side / the garment box' side
         self.use_pose = use_pose
@@ -318,6 +341,7 @@ class DensePredictor:
         self.name = name or ("dense" if completion == "net" else "dense-fill")
         self.colour_ref = colour_ref
         self.detail_sigma = float(detail_sigma)
+        self.half = bool(half)
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
@@ -338,128 +362,253 @@ class DensePredictor:
         net = net.to(self.device).eval()
         return net.to(memory_format=self.memory_format)
 
-    # ------------------------------------------------------------------ reading
-    def _read(self, img: torch.Tensor, box: torch.Tensor, prior: np.ndarray | None = None) -> Correspondence2D:
-        """(1, 3, H, W) image, (1, 3) box -> the correspondences of the framed box (``prior``: a pose prior's panel
-        map of the image, :class:`PosePrior`)."""
-        h, w = img.shape[-2:]
-        ones = torch.ones(1, h, w, device=img.device)
-        framed, _ = crop_to_garment(img, ones, self.image_res, box=box)
-        logits = self._corr_fn(framed.clamp(0, 1).contiguous(memory_format=self.memory_format))
-        if prior is not None:
-            p = self.layout.n_panels
-            add = prior_logits(prior, box, self.image_res, p).to(logits.device)
-            logits = torch.cat([logits[:, :1], logits[:, 1:p + 1] + add, logits[:, p + 1:]], 1)
-        d = decode(logits, self.lo, self.hi)
-        c = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], box, (h, w),
-                             logits.float())
-        c.framed = framed  # kept for pictures
-        return c
+    def _autocast(self):
+        """The networks' precision: bfloat16 autocast on CUDA with ``half`` (else float32)."""
+        return torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.half and self.device.type == "cuda")
 
-    def _without_background(self, corr: Correspondence2D) -> Correspondence2D:
-        """``corr`` read as if no pixel were background (its background logit pushed down)."""
-        logits = corr.logits.clone()
-        logits[:, 0] = -30.0
-        d = decode(logits, self.lo, self.hi)
-        out = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], corr.box,
-                               corr.image_size, logits)
-        out.framed = corr.framed
+    # ------------------------------------------------------------------ the stages (no host synchronisation)
+    def _stage_read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None, *, params):
+        """Read the framings ``box`` (N, 3) of ``img`` (1, 3, H, W): ``(logits (N, 3P + 5, S, S), framed (N, 3, S, S),
+        garment pixel count (N,), garment bounds (N, 4) x0, x1, y0, y1 in framed pixels)``; ``add``: a pose
+        prior's panel log-odds (:func:`prior_logits`); ``params``: the framing's filters (:func:`frame_params`)."""
+        framed = crop_boxes(img, box, self.image_res, params).clamp(0, 1)
+        with self._autocast():
+            logits = self.corr(framed.contiguous(memory_format=self.memory_format)).float()
+        p = self.layout.n_panels
+        if add is not None:
+            logits = torch.cat([logits[:, :1], logits[:, 1:p + 1] + add, logits[:, p + 1:]], 1)
+        garment = logits[:, :p + 1].softmax(1)[:, 0] < 0.5  # decode's garment pixels
+        s = self.image_res
+        ar = torch.arange(s, device=img.device)
+        rows, cols = garment.any(2), garment.any(1)
+        bounds = torch.stack([torch.where(cols, ar, s).min(1).values, torch.where(cols, ar, -1).max(1).values + 1,
+                              torch.where(rows, ar, s).min(1).values, torch.where(rows, ar, -1).max(1).values + 1],
+                             1).float()
+        return logits, framed, garment.flatten(1).sum(1), bounds
+
+    def _stage_splat(self, img: torch.Tensor, logits: torch.Tensor, box: torch.Tensor, origin: torch.Tensor,
+                     mask: torch.Tensor | None, gain: torch.Tensor | None, *, size, no_background: bool,
+                     coverage: bool):
+        """Splat the pixels of a region of ``img`` (``origin`` (2,) its first column and row, ``size`` (h, w) its
+        extent) through the reading ``logits`` of ``box``: ``(colour, weight, copied weight (1,))``, plus with
+        ``coverage`` the read garment mask (1, H, W) and its framing box for the prior (1, 3)."""
+        h, w = size
+        dev = img.device
+        yi = origin[1].long() + torch.arange(h, device=dev)
+        xi = origin[0].long() + torch.arange(w, device=dev)
+        d = resample_correspondences(logits, box, xi.float() + 0.5, yi.float() + 0.5, self.lo, self.hi,
+                                     no_background=no_background)
+        pix = img.index_select(2, yi).index_select(3, xi)
+        ok = None if mask is None else mask.index_select(1, yi).index_select(2, xi) > 0.5
+        colour, weight = splat_pixels(pix, d, self.atlas_res, ok=ok, lut=self.lut, gain=gain)
+        out = (colour, weight, weight.flatten(1).sum(1))
+        if coverage:
+            hh, ww = img.shape[-2:]
+            cov = torch.zeros(1, hh * ww, dtype=torch.bool, device=dev)
+            cov[:, (yi[:, None] * ww + xi[None]).flatten()] = (d["panel"] >= 0).flatten(1)
+            cov = cov.view(1, hh, ww)
+            out = out + (cov, mask_box(cov))
         return out
 
-    def _frame_from_coverage(self, img: torch.Tensor, prior=None) -> Correspondence2D:
-        h, w = img.shape[-2:]
-        whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]], device=img.device)
-        first = self._read(img, whole, prior)
-        g = first.panel[0] >= 0
-        n = int(g.sum())
-        if n < MIN_COVERAGE_PX:
-            raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment pixels "
-                              f"of {g.numel()} (at least {MIN_COVERAGE_PX} needed); is a {self.garment} in it?")
+    def _stage_complete(self, img: torch.Tensor, pm: torch.Tensor | None, box: torch.Tensor | None,
+                        colour: torch.Tensor, weight: torch.Tensor, *, params):
+        """The completed atlas (1, 3, R, R) and the prior atlas (or None) from the splat; ``pm``, ``box``,
+        ``params``: the prior U-Net's garment mask (1, H, W), framing box and filters."""
+        prior_atlas = None
+        if self.prior_net is not None and self.completion in ("net", "learned"):
+            x = crop_boxes(torch.cat([img, pm[:, None].float()], 1), box, self.prior_net.image_res, params)
+            with self._autocast():
+                prior_atlas = self._prior_fn(x.contiguous(memory_format=self.memory_format)).float().clamp(0, 1)
+        if self.completion in ("net", "learned"):
+            fmt = self.memory_format
+            xs = [colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt)]
+            if prior_atlas is not None:
+                xs.append(prior_atlas.contiguous(memory_format=fmt))
+            with self._autocast():
+                atlas = self.comp(*xs).float()
+            if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
+                atlas = torch.where(self.comp.atlas_mask, detail_copy(colour, weight, atlas, self.detail_sigma),
+                                    atlas)
+        else:
+            atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
+        # off the panels: the textures' grey, on the atlas' own mask at this resolution (the layout's mask is a
+        # subsample of a finer raster and can differ by a texel at the outlines)
+        atlas = torch.where(self.atlas_mask, atlas, torch.full_like(atlas, ATLAS_BACKGROUND))
+        return (atlas,) if prior_atlas is None else (atlas, prior_atlas)
+
+    # ------------------------------------------------------------------ reading
+    def _read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None):
+        """:meth:`_stage_read` of ``box`` (1, 3) on the host (the framing's parameters from it), as a CUDA graph on
+        CUDA."""
+        params = frame_params(box, self.image_res)
+        return self.graphs(("read", params), partial(self._stage_read, params=params), img, box.to(self.device), add)
+
+    def _region(self, box: torch.Tensor, size) -> tuple[torch.Tensor, tuple[int, int]]:
+        """The splat's pixel region for ``box``: ``(origin (2,) x0, y0, (h, w))``, the box's pixels clipped to the
+        image, its sides rounded up to multiples of 32 (fewer distinct graphs) and kept inside the image."""
+        hh, ww = size
+        x0, y0, x1, y1 = box_region(box, size)
+        w, h = min(ww, -(-(x1 - x0) // 32) * 32), min(hh, -(-(y1 - y0) // 32) * 32)
+        origin = torch.tensor([min(x0, ww - w), min(y0, hh - h)], dtype=torch.float32)
+        return origin.to(self.device), (h, w)
+
+    def _splat(self, img, logits, box, mask, gain=None, *, no_background=False):
+        origin, size = self._region(box, img.shape[-2:])  # box (1, 3) on the host
+        key = ("splat", size, no_background, mask is None)
+        fn = partial(self._stage_splat, size=size, no_background=no_background, coverage=mask is None)
+        return self.graphs(key, fn, img, logits, box.to(self.device), origin, mask, gain)
+
+    def _garment_box(self, box: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
+        """(1, 3) the framing box (margin :data:`CROP_MARGIN`) of the garment read at ``bounds`` (framed pixels
+        x0, x1, y0, y1, :meth:`_stage_read`) in a reading of ``box`` (1, 3), in image pixels."""
+        c0, c1, r0, r1 = (float(v) for v in bounds[0].cpu())
+        cx, cy, side = (float(v) for v in box[0].cpu())
         s = self.image_res
-        ys, xs = torch.nonzero(g, as_tuple=True)
-        side = float(whole[0, 2])
         # framed pixel -> image pixel: x = cx + ((i + 0.5) / S - 0.5) * side
-        x0 = float(whole[0, 0]) + (float(xs.min()) / s - 0.5) * side
-        x1 = float(whole[0, 0]) + ((float(xs.max()) + 1) / s - 0.5) * side
-        y0 = float(whole[0, 1]) + (float(ys.min()) / s - 0.5) * side
-        y1 = float(whole[0, 1]) + ((float(ys.max()) + 1) / s - 0.5) * side
-        tight = max(x1 - x0, y1 - y0) * CROP_MARGIN
-        if tight > 0.8 * side:
-            return first
-        box = torch.tensor([[(x0 + x1) / 2, (y0 + y1) / 2, tight]], device=img.device)
-        return self._read(img, box, prior)
+        x0, x1 = cx + (c0 / s - 0.5) * side, cx + (c1 / s - 0.5) * side
+        y0, y1 = cy + (r0 / s - 0.5) * side, cy + (r1 / s - 0.5) * side
+        return torch.tensor([[(x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) * CROP_MARGIN]])
+
+    def _search(self, img: torch.Tensor, add, best: tuple) -> tuple:
+        """The whole image read letterboxed shows little garment (a garment that small in the frame is below the
+        scales the network was trained on): read overlapping windows of half, then a quarter of the image's longest
+        side (:data:`SEARCH_BATCH` at a time), until one reads :data:`ACCEPT_SHARE` of its pixels as garment.
+        Returns ``(box, bounds, garment pixels)`` of the reading, ``best`` (the whole image's) included, that reads
+        the most garment."""
+        h, w = img.shape[-2:]
+        accept = ACCEPT_SHARE * self.image_res ** 2
+        for div in SEARCH_LEVELS:
+            side = max(h, w) / div
+            if best[2] >= accept or side < MIN_SEARCH_PX:
+                break
+            boxes = torch.tensor([[float(cx), float(cy), side] for cy in window_centres(h, side)
+                                  for cx in window_centres(w, side)])
+            for chunk in boxes.split(SEARCH_BATCH):
+                _, _, n, bounds = self._read(img, chunk, add(chunk))
+                i = int(n.argmax())
+                if int(n[i]) > best[2]:
+                    best = (chunk[i:i + 1], bounds[i:i + 1], int(n[i]))
+        return best
+
+    def _frame_from_coverage(self, img: torch.Tensor, add) -> tuple:
+        """No mask: read the whole image letterboxed, then the box of the garment read there (one host read of its
+        bounds between): ``(logits, framed, garment pixel count, box (1, 3) on the host)`` of the reading to use.
+        Where the whole image reads little garment, windows of it are searched (:meth:`_search`); where the garment
+        read touches its reading's border, the box grows to the garment read (at most :data:`REFRAMES` times)."""
+        h, w = img.shape[-2:]
+        whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]])
+        logits, framed, n, bounds = self._read(img, whole, add(whole))
+        n = int(n[0])
+        s = self.image_res
+        box = whole
+        if n < ACCEPT_SHARE * s * s:
+            box, bounds, n = self._search(img, add, (whole, bounds, n))
+            if n < MIN_COVERAGE_PX:
+                raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
+                                  f"pixels of {s * s} (at least {MIN_COVERAGE_PX} needed), in the whole image and "
+                                  f"in windows of it; is a {self.garment} in it?")
+            if box is not whole:
+                logits = None  # a window's reading is only a search: the garment's box is read again
+        tight = self._garment_box(box, bounds)
+        if logits is not None and float(tight[0, 2]) > 0.8 * float(box[0, 2]):
+            return logits, framed, n, whole
+        for _ in range(REFRAMES + 1):
+            box = tight
+            logits, framed, n, bounds = self._read(img, box, add(box))
+            n = int(n[0])
+            c0, c1, r0, r1 = (float(v) for v in bounds[0].cpu())
+            if n < MIN_COVERAGE_PX or min(c0, r0) > 0 or max(c1, r1) < s:  # the garment read inside the box
+                break
+            tight = self._garment_box(box, bounds)
+            if float(tight[0, 2]) <= float(box[0, 2]) * 1.02:
+                break
+        return logits, framed, n, box
 
     @torch.no_grad()
-    def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
-        """Every intermediate of one prediction (see :class:`DenseReading`)."""
+    def _run(self, image, mask=None, pose=None, camera=None) -> dict:
+        """One prediction's tensors: ``atlas, colour, weight, logits, framed, box, image_size, mask_from`` and
+        ``prior_atlas`` (or None)."""
         f, m = check_rgb(image, mask)
         camera = fit_camera(camera, np.shape(image), f.shape)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
-        prior = None
+        hw = tuple(f.shape[:2])
+        panel_map = None
         if pose is not None and self.prior is not None:
             if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
                 from .baselines import default_camera_for
 
                 camera = default_camera_for(self.garment, pose, f.shape)
-            if (camera.height, camera.width) != f.shape[:2]:
+            if (camera.height, camera.width) != hw:
                 raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
                                   f"{f.shape[1]}x{f.shape[0]}")
-            prior = self.prior.panel_map(pose, camera, f.shape[:2])
+            panel_map = self.prior.panel_map(pose, camera, hw)
+
+        def add(box):  # the pose prior's panel log-odds framed like a reading of ``box`` (None without a pose)
+            if panel_map is None:
+                return None
+            return prior_logits(panel_map, box, self.image_res, self.layout.n_panels).to(self.device)
+
+        no_background = False
         if m is not None:
-            mt = torch.from_numpy(m)[None].to(self.device)
-            corr = self._read(img, garment_box(mt, self.margin), prior)
+            mcpu = torch.from_numpy(m)[None]
+            box = garment_box(mcpu, self.margin)
+            mt = mcpu.to(self.device)
+            logits, framed, n, _ = self._read(img, box, add(box))
             mask_from = "mask"
-            if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
+            colour, weight, copied = self._splat(img, logits, box, mt)
+            n = int(n[0])  # the reading's garment pixels (the host waits for the read and the splat here)
+            if n < MIN_COVERAGE_PX:
                 # the given mask says the garment is there, the network sees none (an unusual rendering): read every
                 # pixel's most likely panel, the background class left out; the splat keeps the mask's pixels only
-                corr = self._without_background(corr)
+                no_background = True
+                colour, weight, copied = self._splat(img, logits, box, mt, no_background=True)
+                n = self.image_res ** 2
                 mask_from = "mask (the network read no garment; its panels used inside the mask)"
+            pm, pbox = mt, garment_box(mcpu)
         else:
             mt = None
-            corr = self._frame_from_coverage(img, prior)
+            logits, framed, n, box = self._frame_from_coverage(img, add)
             mask_from = "coverage"
-        if int((corr.panel >= 0).sum()) < MIN_COVERAGE_PX:
-            raise UnwarpError(f"no garment found in the image: the correspondence network reads "
-                              f"{int((corr.panel >= 0).sum())} garment pixels inside the mask's box")
-        pixels = pixel_correspondences(corr, self.lo, self.hi)  # the full-resolution reading, made once
-        colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut, pixels=pixels)
-        if self.colour_ref is not None and float(weight.sum()) > 0:
-            ref_mask = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:], pixels=pixels)
+            colour, weight, copied, pm, pbox = self._splat(img, logits, box, None)
+        if n < MIN_COVERAGE_PX:
+            raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment pixels "
+                              "inside the mask's box")
+        if float(copied[0]) <= 0:
+            raise UnwarpError("no garment found in the image: no pixel could be copied onto the pattern")
+        if self.colour_ref is not None:
+            ref_mask = mt if mt is not None else pm
             ref = self.colour_ref.predict_batch(img, ref_mask.float())
             ref = F.interpolate(ref.float().to(colour.device), size=colour.shape[-2:], mode="bilinear",
                                 align_corners=False)
             gain = torch.ones(colour.shape[0], 3, device=colour.device)
             for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
                 gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)  # the total within bounds too
-                colour, weight = splat(img, corr, self.lo, self.hi, self.atlas_res, mask=mt, lut=self.lut,
-                                       gain=gain, pixels=pixels)
-        prior_atlas = None
-        if self.prior_net is not None and self.completion in ("net", "learned"):
-            # the U-Net's guess, framed by the given mask, else by the read coverage (as in training)
-            pm = mt if mt is not None else coverage_mask(corr, self.lo, self.hi, img.shape[-2:], pixels=pixels)
-            x = self.prior_net.frame(img, pm.float()).contiguous(memory_format=self.memory_format)
-            prior_atlas = self._prior_fn(x).float().clamp(0, 1)
-        if self.completion in ("net", "learned"):
-            fmt = self.memory_format
-            xs = [colour.contiguous(memory_format=fmt), weight.contiguous(memory_format=fmt)]
-            if prior_atlas is not None:
-                xs.append(prior_atlas.contiguous(memory_format=fmt))
-            atlas = self._comp_fn(*xs)
-            if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
-                atlas = torch.where(self.comp.atlas_mask, detail_copy(colour, weight, atlas, self.detail_sigma),
-                                    atlas)
+                colour, weight = self._splat(img, logits, box, mt, gain, no_background=no_background)[:2]
+        pbox = pbox.cpu()
+        params = frame_params(pbox, self.prior_net.image_res) if self.prior_net is not None else None
+        fn = partial(self._stage_complete, params=params)
+        if self.completion == "fill":  # the ablation's fill loops on the host: never a graph
+            out = fn(img, pm, pbox.to(self.device), colour, weight)
         else:
-            atlas = push_pull_fill(colour, weight, self.comp.atlas_mask)
-        if float(weight.sum()) <= 0:
-            raise UnwarpError("no garment found in the image: no pixel could be copied onto the pattern")
-        # off the panels: the textures' grey, on the atlas' own mask at this resolution (the layout's mask is a
-        # subsample of a finer raster and can differ by a texel at the outlines)
-        atlas = torch.where(self.atlas_mask.to(atlas.device), atlas, torch.full_like(atlas, ATLAS_BACKGROUND))
-        framed = to_uint8(corr.framed[0].permute(1, 2, 0).cpu().numpy())
-        return DenseReading(to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy()),
-                            to_uint8(colour[0].permute(1, 2, 0).cpu().numpy()), weight[0, 0].cpu().numpy(), corr,
-                            framed, mask_from,
-                            None if prior_atlas is None else self._prior_picture(prior_atlas))
+            out = self.graphs(("complete", params), fn, img, pm, pbox.to(self.device), colour, weight)
+        if no_background:
+            logits = logits.clone()
+            logits[:, 0] = -30.0
+        return dict(atlas=out[0], prior_atlas=out[1] if len(out) > 1 else None, colour=colour, weight=weight,
+                    logits=logits, framed=framed, box=box, image_size=hw, mask_from=mask_from)
+
+    def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
+        """Every intermediate of one prediction (see :class:`DenseReading`)."""
+        r = self._run(image, mask, pose, camera)
+        d = decode(r["logits"], self.lo, self.hi)
+        corr = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"],
+                                r["box"].to(self.device),
+                                r["image_size"], r["logits"])
+        corr.framed = r["framed"]  # kept for pictures
+        to_np = lambda t: t[0].permute(1, 2, 0).cpu().numpy()  # noqa: E731
+        return DenseReading(to_uint8(to_np(r["atlas"])), to_uint8(to_np(r["colour"])), r["weight"][0, 0].cpu().numpy(),
+                            corr, to_uint8(to_np(r["framed"])), r["mask_from"],
+                            None if r["prior_atlas"] is None else self._prior_picture(r["prior_atlas"]))
 
     def _prior_picture(self, prior_atlas: torch.Tensor) -> np.ndarray:
         """(R, R, 3) uint8: the prior atlas as the completion takes it (its panels; the textures' grey off them)."""
@@ -469,5 +618,6 @@ class DensePredictor:
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
         """(R, R, 3) uint8 atlas of the garment in ``image``; ``mask`` optional (read from the image otherwise)."""
-        return self.read(image, mask, pose, camera).atlas
+        atlas = self._run(image, mask, pose, camera)["atlas"]
+        return to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy())
 
