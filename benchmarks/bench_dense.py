@@ -118,6 +118,16 @@ def main() -> None:
             out[f"speedup_over{tag}"] = out[f"dense_ms_with_mask{tag}"] / out["dense_ms_with_mask"]
     if unet is not None:
         out["dense_over_unet"] = out["dense_ms_with_mask"] / out["unet_ms"]
+    # the garment small in a large frame (a whole-body photo; no mask: the search of windows), default path only
+    c = 4 * max(img.shape[:2])
+    big = np.empty((c, c, 3), np.uint8)
+    big[:] = img[0, 0]
+    big[c // 2:c // 2 + img.shape[0], c // 4:c // 4 + img.shape[1]] = img
+    fast = variants.get("_cuda_graphs", dense)
+    out.update({f"{k}_small_in_frame": v for k, v in interleaved_ms({"dense_ms_no_mask": lambda: fast.predict(big)},
+                                                                      max(3, a.runs // 5), sync).items()})
+    out["max_abs_diff_u8_small_in_frame_against_masked"] = int(np.abs(fast.predict(big).astype(int) - ref).max())
+    out["mean_abs_diff_u8_small_in_frame_against_masked"] = float(np.abs(fast.predict(big).astype(int) - ref).mean())
     if a.device.startswith("cuda"):  # graphs captured by the default path (one per stage, input size and framing)
         out["cuda_graph_captures"] = variants["_cuda_graphs"].graphs.captures
         if a.profile:  # where the graphed prediction's time goes

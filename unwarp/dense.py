@@ -220,25 +220,28 @@ def detail_copy(colour: torch.Tensor, weight: torch.Tensor, atlas: torch.Tensor,
 
 
 class CudaGraphs:
-    """Stages of a prediction replayed as CUDA graphs on CUDA inputs: inference there is launch-bound (about 480
+    """Stages of a prediction replayed as CUDA graphs on a CUDA device: inference there is launch-bound (about 480
     kernel launches an image for 2 ms of GPU work, H100, 2026-12-24). A stage is a function of tensors (or None)
     returning a tuple of tensors, with no host synchronisation and shapes set by ``key`` (the stage's name and its
     host-side parameters) and its inputs' shapes; one graph per key and shapes, captured on its first call (the
-    ``max_graphs`` most recent kept). Elsewhere, and with ``enabled=False``, a stage runs as it is. Call under
-    ``no_grad``; outputs are copies (a later replay does not change them)."""
+    ``max_graphs`` most recent kept). Inputs may be on the host: they are copied into the graph's buffers. The
+    outputs are the graph's own buffers, valid until its next replay (copy what is kept). Elsewhere, and with
+    ``enabled=False``, a stage runs as it is on ``device``. Call under ``no_grad``."""
 
-    def __init__(self, enabled: bool = True, max_graphs: int = 16):
-        self.enabled, self.max_graphs = enabled, max_graphs
+    def __init__(self, device: torch.device, enabled: bool = True, max_graphs: int = 16):
+        self.device = torch.device(device)
+        self.enabled = enabled and self.device.type == "cuda"
+        self.max_graphs = max_graphs
         self.graphs: dict = {}
         self.captures = 0  # graphs captured so far (a changing input size or framing captures anew)
 
     def __call__(self, key, fn, *xs):
-        if not self.enabled or xs[0].device.type != "cuda":
-            return fn(*xs)
-        full = (key, tuple(None if x is None else (tuple(x.shape), x.dtype, x.stride()) for x in xs))
+        if not self.enabled:
+            return fn(*(None if x is None else x.to(self.device) for x in xs))
+        full = (key, tuple(None if x is None else (tuple(x.shape), x.dtype) for x in xs))
         if full not in self.graphs:
-            static = [None if x is None else x.clone() for x in xs]
-            side = torch.cuda.Stream(device=xs[0].device)
+            static = [None if x is None else x.to(self.device).contiguous().clone() for x in xs]
+            side = torch.cuda.Stream(device=self.device)
             side.wait_stream(torch.cuda.current_stream())
             with torch.cuda.stream(side):  # warm-up outside the capture (cuDNN picks its kernels)
                 for _ in range(2):
@@ -253,10 +256,10 @@ class CudaGraphs:
             self.captures += 1
         graph, static, out = self.graphs[full]
         for buf, x in zip(static, xs, strict=True):
-            if buf is not None:
-                buf.copy_(x)
+            if buf is not None and x is not buf:
+                buf.copy_(x, non_blocking=True)
         graph.replay()
-        return tuple(o.clone() for o in out)
+        return out
 
 
 class DensePredictor:
@@ -328,7 +331,7 @@ class DensePredictor:
         self.atlas_res = self.comp.cfg.res
         self.prior_net = self._prior(path, ck.get("prior"), prior) if self.comp.cfg.prior_ch else None
         # on CUDA the prediction's stages as CUDA graphs (inference there is launch-bound)
-        self.graphs = CudaGraphs(enabled=cuda_graphs)
+        self.graphs = CudaGraphs(self.device, enabled=cuda_graphs)
         self._prior_fn = self.prior_net.model if self.prior_net is not None else None
         import patterns
 
@@ -436,27 +439,35 @@ class DensePredictor:
         atlas = torch.where(self.atlas_mask, atlas, torch.full_like(atlas, ATLAS_BACKGROUND))
         return (atlas,) if prior_atlas is None else (atlas, prior_atlas)
 
+    def _stage_masked(self, img, mask, box, origin, pbox, add, *, params, size, pparams):
+        """A given mask: :meth:`_stage_read`, :meth:`_stage_splat` and :meth:`_stage_complete` in one (one graph on
+        CUDA): ``(logits, framed, garment pixel count, colour, weight, copied weight, atlas[, prior atlas])``."""
+        logits, framed, n, _ = self._stage_read(img, box, add, params=params)
+        colour, weight, copied = self._stage_splat(img, logits, box, origin, mask, None, size=size,
+                                                   no_background=False, coverage=False)
+        return (logits, framed, n, colour, weight, copied) + self._stage_complete(img, mask, pbox, colour, weight,
+                                                                                  params=pparams)
+
     # ------------------------------------------------------------------ reading
     def _read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None):
         """:meth:`_stage_read` of ``box`` (1, 3) on the host (the framing's parameters from it), as a CUDA graph on
         CUDA."""
         params = frame_params(box, self.image_res)
-        return self.graphs(("read", params), partial(self._stage_read, params=params), img, box.to(self.device), add)
+        return self.graphs(("read", params), partial(self._stage_read, params=params), img, box, add)
 
     def _region(self, box: torch.Tensor, size) -> tuple[torch.Tensor, tuple[int, int]]:
-        """The splat's pixel region for ``box``: ``(origin (2,) x0, y0, (h, w))``, the box's pixels clipped to the
-        image, its sides rounded up to multiples of 32 (fewer distinct graphs) and kept inside the image."""
+        """The splat's pixel region for ``box``: ``(origin (2,) x0, y0 on the host, (h, w))``, the box's pixels
+        clipped to the image, its sides rounded up to multiples of 32 (fewer distinct graphs) and kept inside it."""
         hh, ww = size
         x0, y0, x1, y1 = box_region(box, size)
         w, h = min(ww, -(-(x1 - x0) // 32) * 32), min(hh, -(-(y1 - y0) // 32) * 32)
-        origin = torch.tensor([min(x0, ww - w), min(y0, hh - h)], dtype=torch.float32)
-        return origin.to(self.device), (h, w)
+        return torch.tensor([min(x0, ww - w), min(y0, hh - h)], dtype=torch.float32), (h, w)
 
     def _splat(self, img, logits, box, mask, gain=None, *, no_background=False):
         origin, size = self._region(box, img.shape[-2:])  # box (1, 3) on the host
         key = ("splat", size, no_background, mask is None)
         fn = partial(self._stage_splat, size=size, no_background=no_background, coverage=mask is None)
-        return self.graphs(key, fn, img, logits, box.to(self.device), origin, mask, gain)
+        return self.graphs(key, fn, img, logits, box, origin, mask, gain)
 
     def _garment_box(self, box: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
         """(1, 3) the framing box (margin :data:`CROP_MARGIN`) of the garment read at ``bounds`` (framed pixels
@@ -485,6 +496,7 @@ class DensePredictor:
                                   for cx in window_centres(w, side)])
             for chunk in boxes.split(SEARCH_BATCH):
                 _, _, n, bounds = self._read(img, chunk, add(chunk))
+                n, bounds = n.cpu(), bounds.cpu()  # (the graph's buffers: the next reading overwrites them)
                 i = int(n.argmax())
                 if int(n[i]) > best[2]:
                     best = (chunk[i:i + 1], bounds[i:i + 1], int(n[i]))
@@ -498,7 +510,7 @@ class DensePredictor:
         h, w = img.shape[-2:]
         whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]])
         logits, framed, n, bounds = self._read(img, whole, add(whole))
-        n = int(n[0])
+        n, bounds = int(n[0]), bounds.cpu()
         s = self.image_res
         box = whole
         if n < ACCEPT_SHARE * s * s:
@@ -507,8 +519,7 @@ class DensePredictor:
                 raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
                                   f"pixels of {s * s} (at least {MIN_COVERAGE_PX} needed), in the whole image and "
                                   f"in windows of it; is a {self.garment} in it?")
-            if box is not whole:
-                logits = None  # a window's reading is only a search: the garment's box is read again
+            logits = None  # the search's readings are only a search: the garment's box is read again
         tight = self._garment_box(box, bounds)
         if logits is not None and float(tight[0, 2]) > 0.8 * float(box[0, 2]):
             return logits, framed, n, whole
@@ -516,7 +527,8 @@ class DensePredictor:
             box = tight
             logits, framed, n, bounds = self._read(img, box, add(box))
             n = int(n[0])
-            c0, c1, r0, r1 = (float(v) for v in bounds[0].cpu())
+            bounds = bounds.cpu()
+            c0, c1, r0, r1 = (float(v) for v in bounds[0])
             if n < MIN_COVERAGE_PX or min(c0, r0) > 0 or max(c1, r1) < s:  # the garment read inside the box
                 break
             tight = self._garment_box(box, bounds)
@@ -549,22 +561,30 @@ class DensePredictor:
             return prior_logits(panel_map, box, self.image_res, self.layout.n_panels).to(self.device)
 
         no_background = False
+        out = None
         if m is not None:
             mcpu = torch.from_numpy(m)[None]
-            box = garment_box(mcpu, self.margin)
-            mt = mcpu.to(self.device)
-            logits, framed, n, _ = self._read(img, box, add(box))
+            box, pbox = garment_box(mcpu, self.margin), garment_box(mcpu)  # the reading's and the prior's framing
+            mt = pm = mcpu.to(self.device)
             mask_from = "mask"
-            colour, weight, copied = self._splat(img, logits, box, mt)
-            n = int(n[0])  # the reading's garment pixels (the host waits for the read and the splat here)
+            if self.completion != "fill" and self.colour_ref is None:  # one graph: read, splat and completion
+                origin, size = self._region(box, hw)
+                params = frame_params(box, self.image_res)
+                pparams = frame_params(pbox, self.prior_net.image_res) if self.prior_net is not None else None
+                fn = partial(self._stage_masked, params=params, size=size, pparams=pparams)
+                logits, framed, n, colour, weight, copied, *out = self.graphs(
+                    ("masked", params, size, pparams), fn, img, mt, box, origin, pbox, add(box))
+            else:
+                logits, framed, n, _ = self._read(img, box, add(box))
+                colour, weight, copied = self._splat(img, logits, box, mt)
+            n = int(n[0])  # the reading's garment pixels (the host waits for the prediction here)
             if n < MIN_COVERAGE_PX:
                 # the given mask says the garment is there, the network sees none (an unusual rendering): read every
                 # pixel's most likely panel, the background class left out; the splat keeps the mask's pixels only
-                no_background = True
+                no_background, out = True, None
                 colour, weight, copied = self._splat(img, logits, box, mt, no_background=True)
                 n = self.image_res ** 2
                 mask_from = "mask (the network read no garment; its panels used inside the mask)"
-            pm, pbox = mt, garment_box(mcpu)
         else:
             mt = None
             logits, framed, n, box = self._frame_from_coverage(img, add)
@@ -584,13 +604,15 @@ class DensePredictor:
             for _ in range(COLOUR_REF_ROUNDS):  # a few rounds: brightened colours clip at white
                 gain = (gain * colour_gain(colour, weight, ref)).clamp(0.5, 2.0)  # the total within bounds too
                 colour, weight = self._splat(img, logits, box, mt, gain, no_background=no_background)[:2]
-        pbox = pbox.cpu()
-        params = frame_params(pbox, self.prior_net.image_res) if self.prior_net is not None else None
-        fn = partial(self._stage_complete, params=params)
-        if self.completion == "fill":  # the ablation's fill loops on the host: never a graph
-            out = fn(img, pm, pbox.to(self.device), colour, weight)
-        else:
-            out = self.graphs(("complete", params), fn, img, pm, pbox.to(self.device), colour, weight)
+            out = None
+        if out is None:
+            pbox = pbox.cpu()
+            params = frame_params(pbox, self.prior_net.image_res) if self.prior_net is not None else None
+            fn = partial(self._stage_complete, params=params)
+            if self.completion == "fill":  # the ablation's fill loops on the host: never a graph
+                out = fn(img, pm, pbox.to(self.device), colour, weight)
+            else:
+                out = self.graphs(("complete", params), fn, img, pm, pbox, colour, weight)
         if no_background:
             logits = logits.clone()
             logits[:, 0] = -30.0
@@ -602,9 +624,8 @@ class DensePredictor:
         r = self._run(image, mask, pose, camera)
         d = decode(r["logits"], self.lo, self.hi)
         corr = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"],
-                                r["box"].to(self.device),
-                                r["image_size"], r["logits"])
-        corr.framed = r["framed"]  # kept for pictures
+                                r["box"].to(self.device), r["image_size"], r["logits"].clone())
+        corr.framed = r["framed"].clone()  # kept for pictures (a copy: the graphs' buffers are reused)
         to_np = lambda t: t[0].permute(1, 2, 0).cpu().numpy()  # noqa: E731
         return DenseReading(to_uint8(to_np(r["atlas"])), to_uint8(to_np(r["colour"])), r["weight"][0, 0].cpu().numpy(),
                             corr, to_uint8(to_np(r["framed"])), r["mask_from"],
