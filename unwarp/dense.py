@@ -483,7 +483,8 @@ class DensePredictor:
     def _search(self, img: torch.Tensor, add, best: tuple) -> tuple:
         """The whole image read letterboxed shows little garment (a garment that small in the frame is below the
         scales the network was trained on): read overlapping windows of half, then a quarter of the image's longest
-        side (:data:`SEARCH_BATCH` at a time), until one reads :data:`ACCEPT_SHARE` of its pixels as garment.
+        side (:data:`SEARCH_BATCH` at a time; inside the best coarser reading where that read some garment), until
+        one reads :data:`ACCEPT_SHARE` of its pixels as garment.
         Returns ``(box, bounds, garment pixels)`` of the reading, ``best`` (the whole image's) included, that reads
         the most garment."""
         h, w = img.shape[-2:]
@@ -494,6 +495,10 @@ class DensePredictor:
                 break
             boxes = torch.tensor([[float(cx), float(cy), side] for cy in window_centres(h, side)
                                   for cx in window_centres(w, side)])
+            if best[2] >= MIN_COVERAGE_PX:  # some garment read at the coarser level: search inside its reading only
+                bx, by, bs = (float(v) for v in best[0][0])
+                near = ((boxes[:, 0] - bx).abs() <= bs / 2) & ((boxes[:, 1] - by).abs() <= bs / 2)
+                boxes = boxes[near] if bool(near.any()) else boxes
             for chunk in boxes.split(SEARCH_BATCH):
                 _, _, n, bounds = self._read(img, chunk, add(chunk))
                 n, bounds = n.cpu(), bounds.cpu()  # (the graph's buffers: the next reading overwrites them)
