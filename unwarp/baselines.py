@@ -11,6 +11,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
 
 from . import geometry as G
 from .errors import UnwarpError
@@ -43,14 +46,9 @@ def to_working_size(a: np.ndarray) -> np.ndarray:
     if size == (w, h):
         return a
     if a.dtype == np.uint8:
-        from PIL import Image
-
         chans = [a] if a.ndim == 2 else [a[..., c] for c in range(a.shape[2])]
         out = [np.asarray(Image.fromarray(np.ascontiguousarray(c)).resize(size, Image.Resampling.BOX)) for c in chans]
         return out[0] if a.ndim == 2 else np.stack(out, -1)
-    import torch
-    import torch.nn.functional as F
-
     t = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
     t = t[None, None] if a.ndim == 2 else t.permute(2, 0, 1)[None]
     t = F.interpolate(t, size=size[::-1], mode="area")[0]

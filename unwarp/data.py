@@ -24,11 +24,13 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 from .correspondence import frame_targets
 from .errors import UnwarpError
 from .folders import check_pattern_hash, dataset_rows  # noqa: F401 (re-exported: unwarp.data's API)
 from .gapbank import load_gapbank
+from .textures import SEED_RANGES
 
 CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
 
@@ -417,10 +419,6 @@ class PairSynthesizer:
         self.atlas_mask = textures.mask.to(self.device)[None, None].float()
         self.pool = None
         if pool:
-            from tqdm.auto import tqdm
-
-            from .textures import SEED_RANGES
-
             lo = SEED_RANGES["train"][0]
             self.pool = torch.cat([textures.sample(list(range(lo + k, lo + min(k + 64, pool)))).to(self.device).half()
                                    for k in tqdm(range(0, pool, 64), desc="texture pool", unit="batch", leave=False)])
@@ -531,8 +529,6 @@ class PairSynthesizer:
         return self._textures(tseeds, torch.Generator(device=self.device).manual_seed(s)).float()
 
     def _draw(self, n: int, step: int, seed: int, texture_split: str):
-        from .textures import SEED_RANGES
-
         g = np.random.default_rng([seed, step])
         lo, hi = SEED_RANGES[texture_split]
         idx = torch.from_numpy(g.integers(0, len(self.views), n))

@@ -18,9 +18,22 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
+from PIL import Image, ImageDraw
 
 from patterns.progress import bar as progress_bar
 from patterns.progress import quieted
+
+from . import fill_pattern, load
+from .baselines import MeanTexture
+from .cli_unwarp import _read_image
+from .correspondence import panel_layout, panel_of_uv, uv_picture
+from .errors import UnwarpError
+from .metrics import image_metrics
+from .predict import shipped_manifest
+from .protocol import test_pose_ids
+from .splat import pixel_correspondences
+from .textures import HELD_OUT_FAMILY, SEED_RANGES, PhotoBank, TextureSampler
 
 GARMENTS = ("tshirt", "pants")
 NEW_POSES = ("arm-raised", "crouch")
@@ -33,8 +46,6 @@ def demo_pose(garment: str, seed: int = 0):
     from garmentsim import Body, sample_pose
     from garmentsim.render.dataset import pose_seed
 
-    from .protocol import test_pose_ids
-
     pid = test_pose_ids(1 + GARMENTS.index(garment) if garment in GARMENTS else 1, seed=seed)[-1]
     return sample_pose(np.random.default_rng(pose_seed(seed, pid)), spread=0.5, body=Body.default()), pid
 
@@ -44,15 +55,11 @@ def demo_texture(garment: str, res: int = 256, texture=None):
     photo print (pants: a test-split photo of the built-in bank)."""
     import patterns
 
-    from .textures import HELD_OUT_FAMILY, SEED_RANGES, PhotoBank, TextureSampler
-
     atlas = patterns.Atlas(patterns.load(garment))
     if texture is not None:
         from patterns.fill import check_texture
 
         t = check_texture(atlas, str(texture))
-        from PIL import Image
-
         return np.asarray(Image.fromarray(t).resize((res, res), Image.Resampling.BICUBIC)), Path(texture).name
     seed = SEED_RANGES["test"][0] + 7
     if garment == "pants":
@@ -69,12 +76,7 @@ def demo_texture(garment: str, res: int = 256, texture=None):
 
 def atlas_ssim(pred: np.ndarray, true: np.ndarray, garment: str, res: int = 128) -> float:
     """SSIM of two atlas images over the fabric (at ``res``, as ``deepiron eval`` scores)."""
-    import torch
-    from PIL import Image
-
     import patterns
-
-    from .metrics import image_metrics
 
     def t(a):
         a = np.asarray(Image.fromarray(a).resize((res, res), Image.Resampling.BILINEAR)) if a.shape[0] != res else a
@@ -86,14 +88,10 @@ def atlas_ssim(pred: np.ndarray, true: np.ndarray, garment: str, res: int = 128)
 
 def shipped_methods(garment: str) -> list[str]:
     """The learned methods with shipped weights for ``garment``, best first (as the manifest ranks them)."""
-    from .predict import shipped_manifest
-
     return list(shipped_manifest().get("ranking", {}).get(garment, []))
 
 
 def _tile(img: np.ndarray, label: str, size: int = 256) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
     im = Image.fromarray(np.asarray(img)[..., :3]).resize((size, size), Image.Resampling.BILINEAR)
     d = ImageDraw.Draw(im)
     d.rectangle((0, 0, size, 16), fill=(255, 255, 255))
@@ -108,8 +106,6 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
     from garmentsim.body.pose import as_pose
     from garmentsim.viz import save_image
     from patterns.io_utils import atomic_write
-
-    from . import fill_pattern, load
 
     t0 = time.perf_counter()
     res = {"garment": garment, "files": {}, "ssim": {}}
@@ -148,15 +144,11 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         if true is not None:
             res["ssim"][method] = round(atlas_ssim(preds[method], true, garment), 3)
     if not preds:
-        from .errors import UnwarpError
-
         raise UnwarpError(f"no shipped weights for garment '{garment}'")
     best = next(iter(preds))
     res["method"] = best
     if true is not None:
         files["atlas_true"] = save_image(true, out / f"{garment}_atlas_true.png", force=force)
-        from .baselines import MeanTexture
-
         res["ssim"]["mean texture (floor)"] = round(atlas_ssim(MeanTexture(garment, 256).predict(img, mask=msk),
                                                                true, garment), 3)
     step(f"{garment}: fill the sewing pattern")
@@ -193,8 +185,6 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
         tiles.append(_tile(true_uv, "true correspondence"))
     if true is not None:
         tiles.append(_tile(true, "true atlas"))
-    from PIL import Image
-
     sheet = Image.open(filled.sheet).convert("RGBA")
     bg = Image.new("RGBA", sheet.size, (255, 255, 255, 255))
     bg.alpha_composite(sheet)
@@ -210,12 +200,8 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
 def _true_correspondence(drape, garment: str, device: str) -> np.ndarray:
     """(H, W, 3) uint8 picture of the demo input's true correspondence (u, v, panel as colour), rendered with the
     camera ``garmentsim.render.photo`` frames it with."""
-    import torch
-
     from garmentsim.render import Scene, render_correspondence
     from garmentsim.render.photo import default_camera
-
-    from .correspondence import panel_layout, panel_of_uv, uv_picture
 
     cam = default_camera(garment, drape.body_vertices, res=IMAGE_RES)
     corr = render_correspondence(Scene.from_drapes([drape], _warp_device(device)), cam)
@@ -227,9 +213,6 @@ def _true_correspondence(drape, garment: str, device: str) -> np.ndarray:
 
 def _read_correspondence(predictor, reading, size) -> np.ndarray:
     """(H, W, 3) uint8 picture of what a dense predictor read, over the whole input image."""
-    from .correspondence import uv_picture
-    from .splat import pixel_correspondences
-
     d = pixel_correspondences(reading.correspondence, predictor.lo, predictor.hi, region=(0, 0, size[1], size[0]))
     return uv_picture(d["uv"], d["panel"])[0]
 
@@ -291,8 +274,6 @@ def _run_demo(out, *, garments, pose, texture, image, mask, device, force) -> li
     out.mkdir(parents=True, exist_ok=True)
     img = msk = None
     if image is not None:
-        from .cli_unwarp import _read_image
-
         img = _read_image(image, "image")
         msk = _read_image(mask, "mask") if mask else None
         if msk is None and img.ndim == 3 and img.shape[2] == 4:

@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from patterns.progress import announce
 
-from .baselines import check_rgb, fit_camera, to_uint8
+from .baselines import check_rgb, default_camera_for, fit_camera, to_uint8
 from .completion import CompletionConfig, CompletionNet, UNetPrior
 from .correspondence import (
     Correspondence2D,
@@ -37,8 +37,9 @@ from .correspondence import (
     decode,
     fold_batchnorms,
     panel_layout,
+    panel_of_uv,
 )
-from .data import CROP_MARGIN, crop_boxes, frame_params, garment_box, mask_box
+from .data import CROP_MARGIN, crop_boxes, crop_grid, frame_params, garment_box, mask_box
 from .errors import UnwarpError
 from .folders import WEIGHTS_DIR
 from .splat import box_region, push_pull_fill, resample_correspondences, splat_pixels
@@ -97,8 +98,6 @@ class PosePrior:
             from garmentsim import Body, simulate
             from garmentsim.render import Scene, render_correspondence
 
-            from .correspondence import panel_of_uv
-
             if self._body is None:
                 self._body = Body.default()
             announce(f"draping the {self.garment} in the given pose for the dense method's panel prior (2 cm, "
@@ -128,8 +127,6 @@ def prior_logits(panel_map: np.ndarray, box: torch.Tensor, res: int, n_panels: i
 
     Each panel's share of the pixels within ``blur`` framed pixels (the drape's folds are a few cm off), floored at
     ``floor`` and normalised over the panels, as ``log(P * q)``: 0 everywhere for a uniform (or absent) prior."""
-    from .data import crop_grid
-
     pm = torch.from_numpy(panel_map.astype(np.int64))
     h, w = pm.shape
     oh = torch.nn.functional.one_hot(pm.clamp(min=0), n_panels).permute(2, 0, 1).float() * (pm >= 0)
@@ -552,8 +549,6 @@ class DensePredictor:
         panel_map = None
         if pose is not None and self.prior is not None:
             if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
-                from .baselines import default_camera_for
-
                 camera = default_camera_for(self.garment, pose, f.shape)
             if (camera.height, camera.width) != hw:
                 raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "

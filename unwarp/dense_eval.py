@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,9 @@ import torch
 import torch.nn.functional as F
 
 from .correspondence import panel_of_uv
+from .dense import DensePredictor
 from .errors import UnwarpError
+from .eval import Evaluator
 from .splat import pixel_correspondences
 
 
@@ -113,12 +116,7 @@ def histogram_figure(named: dict, path) -> Path:
 
 
 def main(argv=None) -> int:
-    import sys
-
     from patterns.errors import DeepironError
-
-    from .dense import DensePredictor
-    from .eval import Evaluator
 
     p = argparse.ArgumentParser(prog="python -m unwarp.dense_eval", description=__doc__.splitlines()[0])
     p.add_argument("--testset", required=True)

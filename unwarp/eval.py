@@ -23,14 +23,18 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from PIL import Image, ImageDraw
+from tqdm.auto import tqdm
 
 from patterns.progress import announce
 
 from . import geometry as G
-from .data import ViewBank, augment, composite, random_backgrounds
+from .baselines import OracleProjection
+from .data import SKIN_TONES, ViewBank, augment, composite, random_backgrounds
 from .errors import UnwarpError
 from .metrics import image_metrics
 from .protocol import TestInput, TestSet
+from .textures import HELD_OUT_FAMILY, TRAIN_FAMILIES, TextureSampler, texture_seed
 
 ROWS = ("procedural", "held-out family", "photo")
 # the robustness row: the procedural row's test poses and textures, drawn by the package's own textured renderer
@@ -65,8 +69,6 @@ class Evaluator:
     def __init__(self, testset, *, res: int = 256, textures_per_pose: int = 21, photos=None, rows=ROWS, seed: int = 0):
         import patterns
 
-        from .textures import HELD_OUT_FAMILY, TRAIN_FAMILIES, TextureSampler
-
         self.ts = testset if isinstance(testset, TestSet) else TestSet(testset)
         self.garment = self.ts.garment
         self.res = res
@@ -98,8 +100,6 @@ class Evaluator:
                                                    self.atlas.side)[0] & self.atlas_mask)
 
     def texture_seed(self, row: str, case: int, j: int) -> int:
-        from .textures import texture_seed
-
         row = "procedural" if row == ROBUST_ROW else row  # the same textures
         return texture_seed("test", (ROWS.index(row) * 10_000 + case) * 100 + j)
 
@@ -128,8 +128,6 @@ class Evaluator:
             imgs = [render_textured(c, tex[j].permute(1, 2, 0).numpy()) for j in range(n)]
             return np.stack(imgs), np.stack([np.asarray(c.coverage) >= 0.5] * n)
         gen = torch.Generator().manual_seed(1_000_003 * (ROWS.index(row) + 1) + i)
-        from .data import SKIN_TONES
-
         skin = SKIN_TONES[torch.randint(0, len(SKIN_TONES), (n,), generator=gen)]
         h = w = self.bank.res
         bg = random_backgrounds(n, h, w, gen, "cpu")
@@ -177,10 +175,6 @@ class Evaluator:
             ``(summary {row: {metric: mean}}, per-pair {row: {metric: list}}, kept {row: [(case, pred)]})``;
             ``keep`` predictions of each row are returned for figures.
         """
-        from tqdm.auto import tqdm
-
-        from .baselines import OracleProjection
-
         summary, per, kept = {}, {}, {}
         oracles: dict[int, OracleProjection] = {}
         for row in rows or self.rows:
@@ -216,8 +210,6 @@ class Evaluator:
 
 
 def _resize_u8(img: np.ndarray, res: int) -> np.ndarray:
-    from PIL import Image
-
     return np.asarray(Image.fromarray(img).resize((res, res), Image.BILINEAR))
 
 
@@ -248,8 +240,6 @@ def markdown_table(results: dict, garment: str) -> str:
 
 def figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False) -> Path:
     """Grid: per example, input | each method's atlas | ground truth | visible (green) / occluded (red) overlay."""
-    from PIL import Image, ImageDraw
-
     from patterns.io_utils import atomic_write, check_output
 
     path = check_output(path, force)
@@ -283,8 +273,6 @@ def figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False) -> Pa
 
 def novel_pose_figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False, shift: int = 1) -> Path:
     """Grid: per example, every method's atlas (and the true one) on the reference garment of another test pose."""
-    from PIL import Image, ImageDraw
-
     from patterns.io_utils import atomic_write, check_output
 
     path = check_output(path, force)

@@ -24,6 +24,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
 
@@ -50,14 +51,11 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
         limit: Stop after this many new poses (tests, time-boxed jobs).
         body: The body (default: anny female). sim_config: Simulation settings (tests use short ones).
     """
-    from tqdm.auto import tqdm
-
     import patterns
     from garmentsim import Body, Pose
     from garmentsim.camera import Camera
     from garmentsim.cloth.drape import DEFAULT_RESOLUTION, simulate_many
     from patterns.mesh import check_resolution
-
 
     if "test" in (splits or ()):
         raise UnwarpError("a gap bank is for training views: the test split's poses belong to the test set")

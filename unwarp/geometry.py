@@ -5,6 +5,8 @@ Plain-array functions: the projection baselines, the oracle and the test protoco
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 
@@ -164,8 +166,6 @@ _FILL_CACHE: dict = {}
 def _fill_systems(known: np.ndarray, regions: np.ndarray):
     """Per region: ``(id, rows, cols, solve, nb_rows, nb_cols, nb_index)``, the factorized Laplace system of its
     unknown pixels and the known neighbors feeding its right-hand side (cached by the masks' bytes)."""
-    import hashlib
-
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 

@@ -5,10 +5,12 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import math
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from .seeds import SEED_RANGES, TextureError
 
@@ -27,8 +29,6 @@ _WORDS = ("SPORT", "NEW YORK", "1987", "ATHLETIC", "OCEAN", "SUMMER", "WILD", "C
 
 # ------------------------------------------------------------------------------------------------------ graphics (PIL)
 def _font(size):
-    from PIL import ImageFont
-
     try:
         return ImageFont.load_default(size=size)
     except (TypeError, OSError, ImportError):  # Pillow without FreeType: the small bitmap font
@@ -38,8 +38,6 @@ def _font(size):
 def _graphic(rng, cols, photo=None, kind=None):
     """A print graphic as a PIL RGBA image about 600 px wide: concentric shapes, a star, text, a striped badge or
     (``photo`` given) a cropped photo; ``kind`` forces one."""
-    from PIL import Image, ImageDraw
-
     S = 600
     if kind is None:
         kinds = ["concentric", "star", "text", "badge"] + (["photo"] * 2 if photo is not None else [])
@@ -136,8 +134,6 @@ def _graphic(rng, cols, photo=None, kind=None):
 
 def _premultiplied(im, w_px, h_px):
     """(h, w, 4) float32: premultiplied RGB and alpha of a PIL RGBA image resized (area-filtered) to w x h px."""
-    from PIL import Image
-
     pm = im.convert("RGBA").convert("RGBa").resize((w_px, h_px), Image.LANCZOS)
     return np.asarray(pm, np.float32) / 255.0
 
@@ -191,8 +187,6 @@ class PhotoBank:
     def builtin(cls, cache_dir=None, **kw) -> PhotoBank:
         """Images that ship with installed packages (matplotlib's sample data; scikit-image's bundled images if it is
         installed), written once as PNGs into ``cache_dir`` (default ``~/.cache/deepiron/photos``)."""
-        from PIL import Image
-
         from patterns.io_utils import atomic_write
 
         cache = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "deepiron" / "photos"
@@ -209,8 +203,6 @@ class PhotoBank:
             except (OSError, ValueError, SyntaxError):  # a damaged or missing sample file: skip it
                 return
             atomic_write(out, lambda tmp: flat.save(tmp))
-
-        import importlib.util
 
         import matplotlib.cbook
 
@@ -244,8 +236,6 @@ class PhotoBank:
 
     def load(self, path) -> np.ndarray:
         """(H, W, 3) uint8 image (read-only, cached), downscaled so that its longest side is at most ``max_side``."""
-        from PIL import Image
-
         path = self._resolve(path)
         hit = self._cache.get(path)
         if hit is not None:

@@ -5,16 +5,29 @@ The image is framed by its garment mask exactly as the training pairs were (:fun
 
 from __future__ import annotations
 
+import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .baselines import check_image, fit_camera, to_uint8
+from .baselines import (
+    MeanTexture,
+    ProjectionBaseline,
+    check_image,
+    default_camera_for,
+    fit_camera,
+    projected_colors,
+    to_uint8,
+)
+from .data import crop_to_garment, upsample_projection
 from .dense import DensePredictor
 from .errors import UnwarpError
 from .folders import WEIGHTS_DIR  # noqa: F401 (re-exported: unwarp.predict.WEIGHTS_DIR)
+from .models import DirectUNet, FusionConfig, HybridUnwarper, TextureUnwarper, UnwarperConfig
 from .textures import ATLAS_BACKGROUND
+from .train import load_checkpoint, load_inference_state
 
 METHODS = ("dense", "dense-fill", "dense-learned", "dense-nopose", "dense-fill-nopose", "dense-ref", "unwarper", "unet",
            "hybrid", "projection", "mean")
@@ -36,9 +49,6 @@ class LearnedPredictor:
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, unwarper_only: bool = False,
                  color_match: bool = False):
-        from .models import DirectUNet, TextureUnwarper, UnwarperConfig
-        from .train import load_checkpoint, load_inference_state
-
         ck = load_checkpoint(path)
         self.meta = {k: v for k, v in ck.items() if k not in ("model", "optimizer", "scheduler", "history")}
         self.garment = ck["garment"]
@@ -49,8 +59,6 @@ class LearnedPredictor:
         self.kind = ck["kind"]
         cfg = UnwarperConfig.from_dict(ck["model_config"])
         if self.kind == "HybridUnwarper":
-            from .models import FusionConfig, HybridUnwarper
-
             fc = ck.get("fusion_config")  # files before it was recorded: the default fusion at their resolution
             self.model = HybridUnwarper(cfg, FusionConfig.from_dict(fc) if fc else FusionConfig(res=ck["fusion_res"]))
         else:
@@ -70,8 +78,6 @@ class LearnedPredictor:
 
     def model_input(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) images and (N, H, W) masks -> (N, 4, S, S) framed model input."""
-        from .data import crop_to_garment
-
         img, m = crop_to_garment(images, masks.float(), self.image_res)
         return torch.cat([img, m], 1)
 
@@ -102,19 +108,12 @@ class LearnedPredictor:
     @torch.no_grad()
     def _predict_hybrid(self, img, m, t, pose, camera) -> np.ndarray:
         """The Texture Unwarper's atlas fused with the projection through the method's own drape of ``pose``."""
-        import warnings
-
         x = self.model_input(t.to(self.device), torch.from_numpy(m)[None].to(self.device))
         if pose is None:
             warnings.warn("hybrid without a pose: falling back to the Texture Unwarper", stacklevel=3)
             return self.model.unwarper(x)[0].permute(1, 2, 0).float().cpu().numpy()
         if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
-            from .baselines import default_camera_for
-
             camera = default_camera_for(self.garment, pose, img.shape)
-        from .baselines import ProjectionBaseline, projected_colors
-        from .data import upsample_projection
-
         res = self.model.fusion.cfg.res
         # a fusion trained on gap banks saw projections on the banks' texel grid, upsampled: the same here
         grid = (self.meta.get("gap") or {}).get("res", res)
@@ -139,8 +138,6 @@ def match_color(atlas: np.ndarray, color: np.ndarray, mask: np.ndarray) -> np.nd
 def shipped_manifest() -> dict:
     """``unwarp/weights/manifest.json``: every shipped file with its run, commit, device and eval numbers, and the
     methods of each garment ranked by their test SSIM (the first is :func:`load`'s default)."""
-    import json
-
     p = WEIGHTS_DIR / "manifest.json"
     if not p.is_file():
         return {}
@@ -212,8 +209,6 @@ def resolve_method(garment: str, method: str | None = None, weights=None) -> str
         return method
     if method in ("projection", "mean"):
         raise UnwarpError(f"method '{method}' takes no weights (--weights {weights})")
-    from .train import load_checkpoint
-
     ck = load_checkpoint(weights)
     kind = ck["kind"]
     ran = KIND_METHOD.get(kind)
@@ -230,8 +225,6 @@ def resolve_method(garment: str, method: str | None = None, weights=None) -> str
 def load_weights(path, *, device: str = "cpu", name: str | None = None):
     """A predictor from any checkpoint or exported file: a ``dense`` file gives a :class:`DensePredictor`, the
     others a :class:`LearnedPredictor`."""
-    from .train import load_checkpoint
-
     if load_checkpoint(path).get("kind") == "DenseUnwarper":
         return DensePredictor(path, device=device, name=name)
     return LearnedPredictor(path, device=device, name=name)
@@ -291,12 +284,8 @@ def load(garment: str = "tshirt", method: str | None = None, *, device: str = "c
     if method.startswith("dense"):
         return dense_method(weights or shipped_weights(garment, "dense"), method, device=device)
     if method == "projection":
-        from .baselines import ProjectionBaseline
-
         return ProjectionBaseline(garment)
     if method == "mean":
-        from .baselines import MeanTexture
-
         return MeanTexture(garment)
     return LearnedPredictor(weights or shipped_weights(garment, method), device=device, name=method,
                             unwarper_only=method == "unwarper")

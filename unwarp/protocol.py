@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
 
@@ -131,8 +132,6 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         reference_resolution: Reference mesh edge [m] (default 1.5 cm; tests use coarser ones).
         gates: The drape gates a reference drape must pass (default ``garmentsim.cloth.GATES``).
     """
-    from tqdm.auto import tqdm
-
     import patterns
     from garmentsim import Body, sample_pose, simulate
     from garmentsim.cloth.materials import get_material

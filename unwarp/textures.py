@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 import torch
+from PIL import Image
 
 from .photos import IMAGE_SUFFIXES, PhotoBank, _graphic, _premultiplied  # noqa: F401 (re-exported)
 from .seeds import SEED_RANGES, TextureError, seed_split, texture_seed  # noqa: F401 (re-exported)
@@ -651,8 +652,6 @@ class TextureSampler:
         return self._place(p, img, rng, im), key
 
     def _photo_tile(self, p, rng):
-        from PIL import Image
-
         g = p.g
         arr = self.photos.load(self._photo_files[int(rng.integers(len(self._photo_files)))])
         tile = rng.uniform(0.08, 0.4)

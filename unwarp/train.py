@@ -31,17 +31,21 @@ import hashlib
 import json
 import os
 import subprocess
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 from .completion import UNetPrior
+from .data import PairSynthesizer, ViewBank
 from .errors import UnwarpError
 from .metrics import ssim_map
-from .models import DirectUNet, TextureUnwarper, UnwarperConfig, unwarper_config
+from .models import DirectUNet, FusionConfig, HybridUnwarper, TextureUnwarper, UnwarperConfig, unwarper_config
+from .textures import TextureSampler
 
 STAGES = ("texture", "image", "mapper", "finetune")
 ABLATIONS = ("e2e", "unet")
@@ -268,9 +272,6 @@ class Trainer:
                  views=None, dist: DistInfo | None = None, gap=None, hybrid_from=None):
         import patterns
 
-        from .data import PairSynthesizer, ViewBank
-        from .textures import TextureSampler
-
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
         self.dist = dist or DistInfo()
         self.progress = progress and self.dist.main
@@ -297,8 +298,6 @@ class Trainer:
 
     # --------------------------------------------------------------- state
     def fusion_config(self):
-        from .models import FusionConfig
-
         return FusionConfig(res=self.cfg.atlas_res, global_color=self.cfg.fusion_global_color)
 
     def ckpt_path(self, stage: str) -> Path:
@@ -316,8 +315,6 @@ class Trainer:
         if stage == "unet":
             return DirectUNet(self.mcfg)
         if stage == HYBRID:
-            from .models import HybridUnwarper
-
             h = HybridUnwarper(self.mcfg, self.fusion_config())
             if self.hybrid_from is not None:  # a trained unwarper from elsewhere (e.g. shipped fp16 weights)
                 ck = load_checkpoint(self.hybrid_from)
@@ -428,8 +425,6 @@ class Trainer:
     def run_stage(self, stage: str, *, max_seconds: float | None = None) -> dict:
         """Train (or resume) one stage; returns its final metrics. Stops early after ``max_seconds`` (a chunk of
         work on a machine that can be taken back), checkpointing first."""
-        from tqdm.auto import tqdm
-
         total = self.cfg.stage_steps(stage)
         path = self.ckpt_path(stage)
         model = self._model_for(stage).to(self.device)
@@ -524,8 +519,6 @@ class Trainer:
     # --------------------------------------------------------------- planning a chunk of device time
     def time_step(self, stage: str, n: int = 12, warm: int = 3) -> float:
         """Seconds per training step of ``stage`` on this device (fresh random weights, nothing saved)."""
-        from .models import HybridUnwarper
-
         if stage == "unet":
             model = DirectUNet(self.mcfg)
         elif stage == HYBRID:
@@ -744,8 +737,6 @@ def run_from_args(a) -> None:
 
 
 def main(argv=None) -> int:
-    import sys
-
     from patterns.errors import DeepironError
 
     p = argparse.ArgumentParser(prog="python -m unwarp.train", description=__doc__.splitlines()[0])

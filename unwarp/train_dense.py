@@ -22,11 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
+from tqdm.auto import tqdm
 
 from .completion import CompletionConfig, CompletionNet
 from .correspondence import (
@@ -37,8 +40,10 @@ from .correspondence import (
     decode,
     layout_of_atlas,
 )
+from .data import PairSynthesizer, ViewBank
 from .errors import UnwarpError
 from .splat import coverage_mask, pixel_correspondences, splat
+from .textures import SEED_RANGES, TextureSampler
 from .train import (
     DistInfo,
     code_version,
@@ -119,9 +124,6 @@ class DenseTrainer:
                  dist: DistInfo | None = None, progress: bool = True, init=None, prior=None):
         import patterns
 
-        from .data import PairSynthesizer, ViewBank
-        from .textures import TextureSampler
-
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
         self.dist = dist or DistInfo()
         self.progress = progress and self.dist.main
@@ -177,8 +179,6 @@ class DenseTrainer:
         own = model.state_dict()
         copied = 0
         if not any(".mlp." in k for k in state):  # weights from before the global context: mid.i is now mid.2i
-            import re
-
             state = {re.sub(r"^net\.mid\.(\d+)\.", lambda m: f"net.mid.{2 * int(m.group(1))}.", k): v
                      for k, v in state.items()}
         for k, v in state.items():
@@ -235,8 +235,6 @@ class DenseTrainer:
         k = self.cfg.pool_refresh
         if not k or self.synth.pool is None or step % 100 != 0 or step == 0:
             return
-        from .textures import SEED_RANGES
-
         pool = self.synth.pool
         start = (step // 100 * k) % len(pool)
         lo = SEED_RANGES["train"][0] + len(pool) + step // 100 * k + 1_000_000 * self.dist.rank
@@ -276,8 +274,6 @@ class DenseTrainer:
 
     # ------------------------------------------------------------------ the loop
     def run_stage(self, stage: str, *, max_seconds: float | None = None) -> dict:
-        from tqdm.auto import tqdm
-
         total = self.cfg.steps[stage]
         model = self._model(stage).to(self.device)
         corr = self.frozen_corr() if stage == "completion" else None
@@ -481,8 +477,6 @@ def parse_minutes(s: str | None) -> dict:
 
 
 def main(argv=None) -> int:
-    import sys
-
     from patterns.errors import DeepironError
 
     p = argparse.ArgumentParser(prog="python -m unwarp.train_dense", description=__doc__.splitlines()[0])
