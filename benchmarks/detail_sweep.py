@@ -31,18 +31,18 @@ from unwarp.textures import TextureSampler
 
 
 def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int,
-          colour_ref: str | None = None, prior_grey: bool = False) -> dict:
+          colour_ref: str | None = None, prior_grey: bool = False, hidden_prior: float = 0.0) -> dict:
     """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs
     (``colour_ref``: a U-Net file that sets the copied colours' brightness, the ``dense-ref`` ablation)."""
     ref = None if colour_ref is None else LearnedPredictor(colour_ref)
-    pred = DensePredictor(weights, colour_ref=ref)
+    pred = DensePredictor(weights, colour_ref=ref, hidden_prior=hidden_prior)
     if prior_grey:
         if pred.prior_net is None:
             raise SystemExit(f"{weights}: its completion takes no prior atlas (--prior-grey)")
         pred._prior_fn = lambda x: torch.full((x.shape[0], 3, 8, 8), 0.5)  # resized to the atlas by the completion
     synth = PairSynthesizer(views, TextureSampler(atlas, pred.atlas_res), image_res=pred.image_res, pool=0)
     m = torch.from_numpy(atlas.mask(res))[None]
-    scores = {s: {"all": [], "copied": []} for s in sigmas}
+    scores = {s: {"all": [], "copied": [], "hidden": []} for s in sigmas}
     done = 0
     while done < n:
         b = synth.dense_batch(8, 10_000 + done, lut, seed=99, texture_split="val", reframe=False)
@@ -59,9 +59,9 @@ def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int
                     seen = F.interpolate(seen.float(), size=(res, res), mode="area")[:, 0] > 0.5
                 at = torch.from_numpy(r.atlas).permute(2, 0, 1)[None].float() / 255
                 at = F.interpolate(at, size=(res, res), mode="area")
-                k = image_metrics(at, true, {"all": m, "copied": seen & m})
-                scores[s]["all"].append(float(k["ssim_all"][0]))
-                scores[s]["copied"].append(float(k["ssim_copied"][0]))
+                k = image_metrics(at, true, {"all": m, "copied": seen & m, "hidden": ~seen & m})
+                for name in scores[s]:
+                    scores[s][name].append(float(k[f"ssim_{name}"][0]))
             done += 1
             if done >= n:
                 break
@@ -79,6 +79,7 @@ def main() -> None:
     ap.add_argument("--colour-ref", default=None, metavar="UNET.pt",
                     help="the copied colours' brightness from this U-Net (the dense-ref ablation)")
     ap.add_argument("--prior-grey", action="store_true", help="the completion's prior atlas replaced by grey")
+    ap.add_argument("--hidden-prior", default="0", help="shares of the prior U-Net's atlas in the hidden texels")
     ap.add_argument("--res", type=int, default=128, help="atlas resolution of the scores (as deepiron eval)")
     ap.add_argument("--out", default=None, help="JSON of the scores")
     a = ap.parse_args()
@@ -89,14 +90,16 @@ def main() -> None:
     sigmas = [float(s) for s in a.sigmas.split(",")]
     out = {}
     for w in a.weights:
-        out[w] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey)
-        for s, d in out[w].items():
-            print(f"{w}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  ({a.n} pairs, "
-                  f"{len(views)} views)", flush=True)
+        for hp in (float(x) for x in a.hidden_prior.split(",")):
+            key = w if hp == 0 else f"{w} hidden_prior={hp}"
+            out[key] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp)
+            for s, d in out[key].items():
+                print(f"{key}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  hidden "
+                      f"{d['hidden']:.4f}  ({a.n} pairs, {len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,
-                           prior_grey=a.prior_grey,
+                           prior_grey=a.prior_grey, hidden_prior=a.hidden_prior,
                            scores=out), fh, indent=1)
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -47,6 +48,7 @@ from .textures import ATLAS_BACKGROUND
 from .train import load_checkpoint, load_unet_prior
 
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
+HIDDEN_PRIOR = 0.0  # share of the prior U-Net's atlas in the hidden texels (benchmarks/detail_sweep.py --hidden-prior)
 DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
@@ -245,8 +247,15 @@ class CudaGraphs:
                     fn(*static)
             torch.cuda.current_stream().wait_stream(side)
             graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph):
-                out = fn(*static)
+            try:
+                with torch.cuda.graph(graph):
+                    out = fn(*static)
+            except RuntimeError as e:  # an operation CUDA cannot capture here: run as it is from now on
+                warnings.warn(f"dense: CUDA graph capture of stage {key[0]!r} failed ({str(e).splitlines()[0]}); "
+                              "running without CUDA graphs", RuntimeWarning, stacklevel=2)
+                self.enabled = False
+                torch.cuda.synchronize(self.device)
+                return fn(*(None if x is None else x.to(self.device) for x in xs))
             if len(self.graphs) >= self.max_graphs:
                 self.graphs.pop(next(iter(self.graphs)))
             self.graphs[full] = (graph, static, out)
@@ -287,6 +296,8 @@ class DensePredictor:
         prior: For a file whose completion network takes a prior atlas (the file's ``prior``: the U-Net it was
             trained with, by its sha), that U-Net's file; None: the garment's shipped U-Net. A file of other bytes
             than the one trained with is refused (the completion learned that U-Net's errors).
+        hidden_prior: The share of the prior U-Net's atlas mixed into the completion's texels the image does not
+            show (fading out where it shows them, :data:`COPY_WEIGHT`); 0: the completion network's alone.
         half: On CUDA, run the three networks under bfloat16 autocast (the splat, the copy and the decisions in
             float32). Off by default: ``benchmarks/bench_dense.py`` measures its speed and its atlas difference.
     """
@@ -294,7 +305,8 @@ class DensePredictor:
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
-                 detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False):
+                 detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False,
+                 hidden_prior: float = HIDDEN_PRIOR):
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -342,6 +354,7 @@ class DensePredictor:
         self.colour_ref = colour_ref
         self.detail_sigma = float(detail_sigma)
         self.half = bool(half)
+        self.hidden_prior = float(hidden_prior)
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
@@ -426,6 +439,10 @@ class DensePredictor:
                 xs.append(prior_atlas.contiguous(memory_format=fmt))
             with self._autocast():
                 atlas = self.comp(*xs).float()
+            if self.hidden_prior > 0 and prior_atlas is not None:  # the U-Net's guess mixed into the hidden texels
+                up = F.interpolate(prior_atlas, size=atlas.shape[-2:], mode="bilinear", align_corners=False)
+                t = self.hidden_prior * (1 - (weight / COPY_WEIGHT).clamp(0, 1))
+                atlas = (1 - t) * atlas + t * up
             if self.completion == "net":  # what the image shows, copied: explicit, not left to the network
                 atlas = torch.where(self.comp.atlas_mask, detail_copy(colour, weight, atlas, self.detail_sigma),
                                     atlas)
