@@ -1,7 +1,7 @@
 """``dense`` without a mask on test images whose garment is small in the frame (a whole-body photo's framing).
 
-Each test image (the fixed test set's procedural row, as ``deepiron eval``) is padded on every side with its own
-border pixels (``np.pad(mode="edge")``: the background continues, no second person) so that its side grows by
+Each test image (the fixed test set's procedural row, as ``deepiron eval``) is padded on every side with the
+median colour of its border pixels (:func:`pad_frame`: a plain backdrop, no second person) so that its side grows by
 ``--scale``; the garment then spans ``1 / scale`` of the frame it had. ``dense`` reads it without a mask and
 without a pose, and the atlas is scored against the true texture as the eval scores it (SSIM all / visible /
 occluded at ``--res``), beside the same image read without a mask unpadded and with its true mask. The protocol's
@@ -21,6 +21,17 @@ import torch
 from unwarp.dense import DensePredictor
 from unwarp.errors import UnwarpError
 from unwarp.eval import Evaluator
+
+
+def pad_frame(img: np.ndarray, ph: int, pw: int) -> np.ndarray:
+    """``img`` (H, W, 3) in a larger frame: ``ph`` rows above and below, ``pw`` columns left and right, of the
+    median colour of its border pixels (a plain backdrop; padding with the edge pixels would draw the garment out
+    into bands wherever it touches the border)."""
+    h, w = img.shape[:2]
+    out = np.empty((h + 2 * ph, w + 2 * pw, 3), img.dtype)
+    out[:] = np.median(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]), 0).astype(img.dtype)
+    out[ph:ph + h, pw:pw + w] = img
+    return out
 
 
 def main() -> None:
@@ -46,7 +57,7 @@ def main() -> None:
         for s in scales:
             h, w = img.shape[:2]
             ph, pw = int(round(h * (s - 1) / 2)), int(round(w * (s - 1) / 2))
-            big = np.pad(img, ((ph, ph), (pw, pw), (0, 0)), mode="edge")
+            big = pad_frame(img, ph, pw)
             try:
                 ways[f"no mask, x{s:g}"].append(pred.predict(big))
             except UnwarpError:  # no garment found: scored as the atlas' grey

@@ -1,4 +1,4 @@
-"""The window-search figure of docs/unwarp.md: a test image padded with its own border to four times its side (the
+"""The window-search figure of docs/unwarp.md: a test image padded with its border's colour to four times its side (the
 garment at a quarter of the frame it had, a whole-body framing), read by `dense` without a mask. Per garment: the
 padded frame with the box the search framed (red), the framed image the network read, the read correspondence, the
 atlas read without a mask, the atlas read from the unpadded image with its true mask, and the truth.
@@ -22,6 +22,17 @@ CELL = 192
 TITLES = ("padded frame, found box", "read (framed)", "read UV", "no mask, padded", "true mask, unpadded", "truth")
 
 
+def pad_frame(img: np.ndarray, ph: int, pw: int) -> np.ndarray:
+    """``img`` (H, W, 3) in a larger frame: ``ph`` rows above and below, ``pw`` columns left and right, of the
+    median colour of its border pixels (a plain backdrop; padding with the edge pixels would draw the garment out
+    into bands wherever it touches the border)."""
+    h, w = img.shape[:2]
+    out = np.empty((h + 2 * ph, w + 2 * pw, 3), img.dtype)
+    out[:] = np.median(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]), 0).astype(img.dtype)
+    out[ph:ph + h, pw:pw + w] = img
+    return out
+
+
 def cell(a: np.ndarray) -> Image.Image:
     return Image.fromarray(a).convert("RGB").resize((CELL, CELL), Image.BILINEAR)
 
@@ -33,7 +44,7 @@ def row(garment: str, testset: str, case: int, scale: int) -> list[Image.Image]:
     img = c.input.image
     h, w = img.shape[:2]
     ph, pw = h * (scale - 1) // 2, w * (scale - 1) // 2
-    big = np.pad(img, ((ph, ph), (pw, pw), (0, 0)), mode="edge")
+    big = pad_frame(img, ph, pw)
     rd = pred.read(big)
     cx, cy, side = (float(v) for v in rd.correspondence.box[0].cpu())
     frame = cell(big)

@@ -55,7 +55,9 @@ SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windo
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
 MIN_SEARCH_PX = 48  # px: no search window smaller than this
 SEARCH_BATCH = 8  # search windows read together
-REFRAMES = 2  # no mask: how many times the box may grow to a garment read touching the reading's border
+SEARCH_CHECKS = 3  # a search level's candidate windows (most garment first) whose garment box is read to check it
+REFRAMES = 2  # no mask: how many times the box may be read again where its reading frames the garment otherwise
+REFRAME_TOL = 0.05  # no mask: a box whose reading frames the garment within this share of its side is kept
 
 
 def window_centres(n: int, side: float) -> np.ndarray:
@@ -494,66 +496,98 @@ class DensePredictor:
         y0, y1 = cy + (r0 / s - 0.5) * side, cy + (r1 / s - 0.5) * side
         return torch.tensor([[(x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0) * CROP_MARGIN]])
 
-    def _search(self, img: torch.Tensor, add, best: tuple) -> tuple:
+    def _search(self, img: torch.Tensor, add, whole: tuple) -> tuple[torch.Tensor, int] | None:
         """The whole image read letterboxed shows little garment (a garment that small in the frame is below the
         scales the network was trained on): read overlapping windows of half, then a quarter of the image's longest
-        side (:data:`SEARCH_BATCH` at a time; inside the best coarser reading where that read some garment), until
-        one reads :data:`ACCEPT_SHARE` of its pixels as garment.
-        Returns ``(box, bounds, garment pixels)`` of the reading, ``best`` (the whole image's) included, that reads
-        the most garment."""
+        side (:data:`SEARCH_BATCH` at a time; inside the best coarser window where that read some garment). The
+        readings that read garment are candidates, most garment first: each is checked by reading the garment's box
+        it reads (at most :data:`SEARCH_CHECKS` a level; a background read as garment reads none there), and the
+        first whose box reads :data:`ACCEPT_SHARE` of its pixels as garment ends the search.
+
+        Args:
+            whole: ``(box, bounds, garment pixels)`` of the whole image's reading (a candidate first).
+
+        Returns:
+            ``(box (1, 3), garment pixels)`` of the checked box that read the most garment, None if none was read.
+        """
         h, w = img.shape[-2:]
         accept = ACCEPT_SHARE * self.image_res ** 2
+        best, region = None, None
+
+        def check(cands):  # candidates' garment boxes read; True when one reads enough
+            nonlocal best
+            for _, box, bounds in sorted(cands, key=lambda c: -c[0])[:SEARCH_CHECKS]:
+                tight = self._garment_box(box, bounds)
+                n = int(self._read(img, tight, add(tight))[2][0])
+                if best is None or n > best[1]:
+                    best = (tight, n)
+                if n >= accept:
+                    return True
+            return False
+
+        if whole[2] >= MIN_COVERAGE_PX and check([(whole[2], whole[0], whole[1])]):
+            return best
         for div in SEARCH_LEVELS:
             side = max(h, w) / div
-            if best[2] >= accept or side < MIN_SEARCH_PX:
+            if side < MIN_SEARCH_PX:
                 break
             boxes = torch.tensor([[float(cx), float(cy), side] for cy in window_centres(h, side)
                                   for cx in window_centres(w, side)])
-            if best[2] >= MIN_COVERAGE_PX:  # some garment read at the coarser level: search inside its reading only
-                bx, by, bs = (float(v) for v in best[0][0])
+            if region is not None:  # some garment read at the coarser level: search inside that window only
+                bx, by, bs = (float(v) for v in region[0])
                 near = ((boxes[:, 0] - bx).abs() <= bs / 2) & ((boxes[:, 1] - by).abs() <= bs / 2)
                 boxes = boxes[near] if bool(near.any()) else boxes
+            cands = []
             for chunk in boxes.split(SEARCH_BATCH):
                 _, _, n, bounds = self._read(img, chunk, add(chunk))
                 n, bounds = n.cpu(), bounds.cpu()  # (the graph's buffers: the next reading overwrites them)
-                i = int(n.argmax())
-                if int(n[i]) > best[2]:
-                    best = (chunk[i:i + 1], bounds[i:i + 1], int(n[i]))
+                cands += [(int(n[i]), chunk[i:i + 1], bounds[i:i + 1]) for i in range(len(chunk))
+                          if int(n[i]) >= MIN_COVERAGE_PX]
+            if cands:
+                region = max(cands, key=lambda c: c[0])[1]
+                if check(cands):
+                    return best
         return best
 
     def _frame_from_coverage(self, img: torch.Tensor, add) -> tuple:
         """No mask: read the whole image letterboxed, then the box of the garment read there (one host read of its
         bounds between): ``(logits, framed, garment pixel count, box (1, 3) on the host)`` of the reading to use.
-        Where the whole image reads little garment, windows of it are searched (:meth:`_search`); where the garment
-        read touches its reading's border, the box grows to the garment read (at most :data:`REFRAMES` times)."""
+        Where the whole image reads little garment, windows of it are searched (:meth:`_search`); where a box's reading
+        frames the garment otherwise (by more than :data:`REFRAME_TOL` of its side: a first reading at a scale the
+        network was not trained on), that box is read (at most :data:`REFRAMES` more times)."""
         h, w = img.shape[-2:]
         whole = torch.tensor([[w / 2, h / 2, float(max(h, w))]])
         logits, framed, n, bounds = self._read(img, whole, add(whole))
         n, bounds = int(n[0]), bounds.cpu()
         s = self.image_res
-        box = whole
         if n < ACCEPT_SHARE * s * s:
-            box, bounds, n = self._search(img, add, (whole, bounds, n))
-            if n < MIN_COVERAGE_PX:
+            found = self._search(img, add, (whole, bounds, n))
+            if found is None or found[1] < MIN_COVERAGE_PX:
                 raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
                                   f"pixels of {s * s} (at least {MIN_COVERAGE_PX} needed), in the whole image and "
                                   f"in windows of it; is a {self.garment} in it?")
-            logits = None  # the search's readings are only a search: the garment's box is read again
-        tight = self._garment_box(box, bounds)
-        if logits is not None and float(tight[0, 2]) > 0.8 * float(box[0, 2]):
-            return logits, framed, n, whole
+            tight = found[0]  # the search's readings were only a search: the garment's box is read again
+        else:
+            tight = self._garment_box(whole, bounds)
+            if float(tight[0, 2]) > 0.8 * float(whole[0, 2]):
+                return logits, framed, n, whole
+        kept = None  # the last reading that read the garment
         for _ in range(REFRAMES + 1):
             box = tight
             logits, framed, n, bounds = self._read(img, box, add(box))
             n = int(n[0])
-            bounds = bounds.cpu()
-            c0, c1, r0, r1 = (float(v) for v in bounds[0])
-            if n < MIN_COVERAGE_PX or min(c0, r0) > 0 or max(c1, r1) < s:  # the garment read inside the box
+            if n < MIN_COVERAGE_PX and kept is not None:  # a re-read lost the garment: the reading before it
                 break
-            tight = self._garment_box(box, bounds)
-            if float(tight[0, 2]) <= float(box[0, 2]) * 1.02:
+            copy = self.graphs.enabled  # (a graph's buffers: a next reading of the same framing overwrites them)
+            kept = (logits.clone() if copy else logits, framed.clone() if copy else framed, n, box)
+            if n < MIN_COVERAGE_PX:
                 break
-        return logits, framed, n, box
+            tight = self._garment_box(box, bounds.cpu())
+            # read again where this reading (at the scale the network knows) frames the garment otherwise
+            if ((tight[0, :2] - box[0, :2]).abs().max() <= REFRAME_TOL * box[0, 2]
+                    and abs(float(tight[0, 2] - box[0, 2])) <= REFRAME_TOL * float(box[0, 2])):
+                break
+        return kept
 
     @torch.no_grad()
     def _run(self, image, mask=None, pose=None, camera=None) -> dict:
