@@ -126,8 +126,9 @@ def main() -> None:
     fast = variants.get("_cuda_graphs", dense)
     out.update({f"{k}_small_in_frame": v for k, v in interleaved_ms({"dense_ms_no_mask": lambda: fast.predict(big)},
                                                                       max(3, a.runs // 5), sync).items()})
-    out["max_abs_diff_u8_small_in_frame_against_masked"] = int(np.abs(fast.predict(big).astype(int) - ref).max())
-    out["mean_abs_diff_u8_small_in_frame_against_masked"] = float(np.abs(fast.predict(big).astype(int) - ref).mean())
+    diff = np.abs(fast.predict(big).astype(int) - ref)
+    out["max_abs_diff_u8_small_in_frame_against_masked"] = int(diff.max())
+    out["mean_abs_diff_u8_small_in_frame_against_masked"] = float(diff.mean())
     if a.device.startswith("cuda"):  # graphs captured by the default path (one per stage, input size and framing)
         out["cuda_graph_captures"] = variants["_cuda_graphs"].graphs.captures
         if a.profile:  # where the graphed prediction's time goes

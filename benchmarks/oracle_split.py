@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 import patterns
-from unwarp.correspondence import decode, layout_of_atlas
+from unwarp.correspondence import decode
 from unwarp.data import PairSynthesizer, ViewBank
 from unwarp.dense import DensePredictor, detail_copy
 from unwarp.metrics import image_metrics
@@ -98,7 +98,6 @@ def main() -> None:
     torch.manual_seed(0)
     atlas = patterns.Atlas(patterns.load(a.garment))
     views = ViewBank.from_datasets([a.data], (a.split,))
-    layout_of_atlas(atlas)
     out = split(a.weights, views, atlas, a.n, a.res)
     for w in WAYS:
         d = out[w]

@@ -10,6 +10,8 @@ atlas read without a mask, the atlas read from the unpadded image with its true 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -18,19 +20,11 @@ from PIL import Image, ImageDraw
 from unwarp.dense import DensePredictor
 from unwarp.eval import Evaluator
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from small_in_frame import pad_frame  # noqa: E402 (the benchmark's frame: the same padding as its scores)
+
 CELL = 192
 TITLES = ("padded frame, found box", "read (framed)", "read UV", "no mask, padded", "true mask, unpadded", "truth")
-
-
-def pad_frame(img: np.ndarray, ph: int, pw: int) -> np.ndarray:
-    """``img`` (H, W, 3) in a larger frame: ``ph`` rows above and below, ``pw`` columns left and right, of the
-    median colour of its border pixels (a plain backdrop; padding with the edge pixels would draw the garment out
-    into bands wherever it touches the border)."""
-    h, w = img.shape[:2]
-    out = np.empty((h + 2 * ph, w + 2 * pw, 3), img.dtype)
-    out[:] = np.median(np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]), 0).astype(img.dtype)
-    out[ph:ph + h, pw:pw + w] = img
-    return out
 
 
 def cell(a: np.ndarray) -> Image.Image:

@@ -264,7 +264,7 @@ class CudaGraphs:
             self.captures += 1
         graph, static, out = self.graphs[full]
         for buf, x in zip(static, xs, strict=True):
-            if buf is not None and x is not buf:
+            if buf is not None:
                 buf.copy_(x, non_blocking=True)
         graph.replay()
         return out
@@ -466,8 +466,8 @@ class DensePredictor:
 
     # ------------------------------------------------------------------ reading
     def _read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None):
-        """:meth:`_stage_read` of ``box`` (1, 3) on the host (the framing's parameters from it), as a CUDA graph on
-        CUDA."""
+        """:meth:`_stage_read` of the boxes ``box`` (N, 3) on the host (the framing's parameters from them), as a
+        CUDA graph on CUDA."""
         params = frame_params(box, self.image_res)
         return self.graphs(("read", params), partial(self._stage_read, params=params), img, box, add)
 
@@ -685,7 +685,7 @@ class DensePredictor:
     def _prior_picture(self, prior_atlas: torch.Tensor) -> np.ndarray:
         """(R, R, 3) uint8: the prior atlas as the completion takes it (its panels; the textures' grey off them)."""
         p = F.interpolate(prior_atlas.float(), size=(self.atlas_res,) * 2, mode="bilinear", align_corners=False)
-        p = torch.where(self.atlas_mask.to(p.device), p, torch.full_like(p, ATLAS_BACKGROUND))
+        p = torch.where(self.atlas_mask, p, torch.full_like(p, ATLAS_BACKGROUND))
         return to_uint8(p[0].permute(1, 2, 0).cpu().numpy())
 
     def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
