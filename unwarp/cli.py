@@ -57,6 +57,7 @@ EXAMPLES = {
     "textures photos": "deepiron textures photos --out data/photos",
     "testset build": "deepiron testset build --garment tshirt --poses 24 --out data/test_tshirt",
     "gapbank build": "deepiron gapbank build --data data/tshirt --out data/tshirt_gap",
+    "posemaps build": "deepiron posemaps build --data data/tshirt --out data/tshirt_posemaps",
     "eval": "deepiron eval --garment tshirt --testset data/test_tshirt --method mean,projection,unwarper "
             "--out results/",
     "train": "deepiron train --garment tshirt --data data/tshirt --stage all --config cpu --out runs/tshirt",

@@ -40,6 +40,20 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     gb.add_argument("--batch", type=int, default=None, help="poses simulated together (default 16 on a GPU, 1 CPU)")
     gb.set_defaults(func=_gapbank)
 
+    pm = sub.add_parser("posemaps", help="known-pose maps of a training set's views (the dense method's pose input)")
+    ps = pm.add_subparsers(dest="posemaps_cmd", required=True)
+    pb = ps.add_parser("build", help="drape every training pose's known pose and render its maps per view "
+                                     "(resumable)")
+    pb.add_argument("--data", required=True, help="dataset folder (`deepiron dataset generate`)")
+    pb.add_argument("--out", required=True)
+    pb.add_argument("--splits", default="train,val")
+    pb.add_argument("--resolution", type=float, default=None, help="own drapes' mesh edge [m] (pipeline default)")
+    pb.add_argument("--poses", type=int, default=None, help="stop after this many new poses")
+    pb.add_argument("--seed", type=int, default=0)
+    pb.add_argument("--device", default="cpu", help="Warp device")
+    pb.add_argument("--batch", type=int, default=None, help="poses simulated together (default 16 on a GPU, 1 CPU)")
+    pb.set_defaults(func=_posemaps)
+
     e = sub.add_parser("eval", help="score texture predictors on a test set (JSON, markdown table, figure grid)")
     e.add_argument("--garment", default="tshirt")
     e.add_argument("--testset", default=None,
@@ -105,6 +119,15 @@ def _gapbank(a) -> None:
     out = build_gapbank(a.data, a.out, splits=tuple(x.strip() for x in a.splits.split(",") if x.strip()),
                         res=a.res or GAP_RES, resolution=a.resolution, seed=a.seed, device=a.device,
                         batch_size=a.batch, limit=a.poses)
+    print(f"{out}: {len(read_index(out))} poses")
+
+
+def _posemaps(a) -> None:
+    from .gapbank import read_index
+    from .posemaps import build_posemaps
+
+    out = build_posemaps(a.data, a.out, splits=tuple(x.strip() for x in a.splits.split(",") if x.strip()),
+                         resolution=a.resolution, seed=a.seed, device=a.device, batch_size=a.batch, limit=a.poses)
     print(f"{out}: {len(read_index(out))} poses")
 
 

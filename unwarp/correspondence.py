@@ -22,6 +22,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from .errors import UnwarpError
+
 CONFIDENT_CM = 1.5  # a pixel read within this many cm of fabric of its true position counts as read right
 LUT_RES = 1024  # texels of the panel look-up image (UV -> panel)
 
@@ -119,6 +121,21 @@ def frame_targets(uv: torch.Tensor, coverage: torch.Tensor, shading: torch.Tenso
     return out_uv, panel, sh
 
 
+def pose_input(uv: torch.Tensor, coverage: torch.Tensor, normal: torch.Tensor, grid: torch.Tensor,
+               lut: torch.Tensor) -> torch.Tensor:
+    """Known-pose maps (:mod:`unwarp.posemaps`) framed exactly like the image, as the correspondence network's pose
+    input: (N, 6, S, S) channels (u, v) * 2 - 1, coverage, normal (x, y, z), all 0 where the drape does not cover
+    the framed pixel (resampled as :func:`frame_targets` resamples the targets).
+
+    Args:
+        uv: (N, H, W, 2) atlas UV (-1 off the drape). coverage: (N, H, W) in [0, 1]. normal: (N, H, W, 3) unit
+            normal in the camera's frame. grid: (N, S, S, 2) crop grid. lut: (L, L) long panel look-up.
+    """
+    t_uv, panel, nrm = frame_targets(uv, coverage, normal, grid, lut)
+    on = (panel > 0).float()[:, None]
+    return torch.cat([t_uv.permute(0, 3, 1, 2) * 2 - 1, torch.ones_like(on), nrm.permute(0, 3, 1, 2)], 1) * on
+
+
 # ------------------------------------------------------------------------------------------------ the result
 @dataclass
 class Correspondence2D:
@@ -194,6 +211,9 @@ class CorrespondenceConfig:
         n_panels: Pattern panels P (classes: P + 1). res: Input size S (a multiple of ``2 ** len(widths)``).
         widths: Channels per resolution level, full resolution first (each later level halves the resolution).
         in_ch: Input channels (RGB). blocks: Residual blocks at the lowest level.
+        pose_ch: Known-pose input channels (:func:`pose_input`; 0: the image alone). A network with them reads an
+            image without a pose too (those channels zero, as one training pair in :attr:`unwarp.train_dense.
+            DenseConfig.pose_drop` is).
     """
 
     n_panels: int
@@ -201,6 +221,7 @@ class CorrespondenceConfig:
     widths: tuple[int, ...] = (16, 32, 64, 96, 128, 192)
     in_ch: int = 3
     blocks: int = 2
+    pose_ch: int = 0
 
     @property
     def out_ch(self) -> int:
@@ -289,20 +310,27 @@ class UNet(nn.Module):
 
 class CorrespondenceNet(nn.Module):
     """Framed RGB image (N, 3, S, S) in [0, 1] -> raw correspondence logits (N, 3P + 5, S, S) (:func:`decode`).
-    Two coordinate channels are appended to the input (CoordConv)."""
+    Two coordinate channels are appended to the input (CoordConv), then, with ``cfg.pose_ch``, the known-pose
+    input (N, pose_ch, S, S) (:func:`pose_input`; zeros when ``pose`` is None: no pose given). Appended last, so a
+    network without them warm-starts one with them (the new input weights zero: the same outputs)."""
 
     def __init__(self, cfg: CorrespondenceConfig):
         super().__init__()
         self.cfg = cfg
-        self.net = UNet(cfg.in_ch + 2, cfg.out_ch, cfg.widths, cfg.blocks)
+        self.net = UNet(cfg.in_ch + 2 + cfg.pose_ch, cfg.out_ch, cfg.widths, cfg.blocks)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
         n, _, h, w = image.shape
         ys = torch.linspace(-1, 1, h, device=image.device, dtype=image.dtype)
         xs = torch.linspace(-1, 1, w, device=image.device, dtype=image.dtype)
         yy, xx = torch.meshgrid(ys, xs, indexing="ij")
         coords = torch.stack([xx, yy])[None].expand(n, 2, h, w)  # where in the frame (CoordConv)
-        return self.net(torch.cat([image * 2 - 1, coords], 1))
+        xs_in = [image * 2 - 1, coords]
+        if self.cfg.pose_ch:
+            xs_in.append(image.new_zeros(n, self.cfg.pose_ch, h, w) if pose is None else pose.to(image.dtype))
+        elif pose is not None:
+            raise UnwarpError("this correspondence network takes no known-pose input (pose_ch 0)")
+        return self.net(torch.cat(xs_in, 1))
 
 
 # ------------------------------------------------------------------------------------------------ the loss

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from .correspondence import frame_targets
+from .correspondence import frame_targets, pose_input
 from .errors import UnwarpError
 from .folders import check_pattern_hash, dataset_rows  # noqa: F401 (re-exported: unwarp.data's API)
 from .gapbank import load_gapbank
@@ -138,6 +138,9 @@ class ViewBank:
         pose_ids: (N,) int64. garment: Garment name. view_ids: (N,) int64 view number within its pose.
         gap_visible, gap_px, gap_shading: (N, R, R) bool, (N, R, R, 2) float16 and (N, R, R, 3) float16: what the
             hybrid's own drape of the view's known pose sees (:mod:`unwarp.gapbank`), after :meth:`attach_gap`.
+        pose_uv, pose_cov, pose_normal, pose_has: (N, H, W, 2) float16, (N, H, W) uint8 x 255, (N, H, W, 3) int8
+            x 127 and (N,) bool: the known-pose maps of each view (:mod:`unwarp.posemaps`), after
+            :meth:`attach_pose_maps` (``pose_has``: the folders hold the view).
     """
 
     uv: torch.Tensor
@@ -151,6 +154,10 @@ class ViewBank:
     gap_visible: torch.Tensor | None = None
     gap_px: torch.Tensor | None = None
     gap_shading: torch.Tensor | None = None
+    pose_uv: torch.Tensor | None = None
+    pose_cov: torch.Tensor | None = None
+    pose_normal: torch.Tensor | None = None
+    pose_has: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.uv.shape[0])
@@ -166,7 +173,7 @@ class ViewBank:
     def to(self, device) -> ViewBank:
         t = {k: (None if getattr(self, k) is None else getattr(self, k).to(device))
              for k in ("uv", "coverage", "shading", "body_only", "body_shading", "pose_ids", "view_ids",
-                       "gap_visible", "gap_px", "gap_shading")}
+                       "gap_visible", "gap_px", "gap_shading", "pose_uv", "pose_cov", "pose_normal", "pose_has")}
         return ViewBank(garment=self.garment, **t)
 
     def attach_gap(self, paths, *, min_cover: float = 0.9) -> ViewBank:
@@ -197,6 +204,38 @@ class ViewBank:
                               f"{min_cover:.0%} needed): finish them with `deepiron gapbank build`")
         return dataclasses.replace(self, gap_visible=torch.from_numpy(vis), gap_px=torch.from_numpy(px),
                                    gap_shading=torch.from_numpy(sh))
+
+    def attach_pose_maps(self, paths, *, min_cover: float = 0.9) -> ViewBank:
+        """This bank with the known-pose maps of pose-map folder(s) (``deepiron posemaps build``) attached, matched
+        by (pose id, view). Views the folders do not hold get empty maps (``pose_has`` False: no pose given).
+
+        Raises:
+            UnwarpError: the folders cover fewer than ``min_cover`` of the views, their maps are of another size
+                than the views, or the bank has no view ids.
+        """
+        from .posemaps import load_posemaps
+
+        if self.view_ids is None:
+            raise UnwarpError("these views have no view ids (a bank made from correspondences); pose maps need them")
+        maps = load_posemaps(paths, self.garment)
+        n, h, w = len(self), self.res, self.uv.shape[2]
+        uv = np.full((n, h, w, 2), -1, np.float16)
+        cov = np.zeros((n, h, w), np.uint8)
+        nrm = np.zeros((n, h, w, 3), np.int8)
+        has = np.zeros(n, bool)
+        for i, (p, v) in enumerate(zip(self.pose_ids.tolist(), self.view_ids.tolist(), strict=True)):
+            m = maps.get((p, v))
+            if m is not None:
+                if m[1].shape != (h, w):
+                    raise UnwarpError(f"pose maps {paths} are {m[1].shape[1]}x{m[1].shape[0]} pixels, the views "
+                                      f"{w}x{h}")
+                uv[i], cov[i], nrm[i] = m
+                has[i] = True
+        if has.sum() < min_cover * n:
+            raise UnwarpError(f"pose maps {paths} cover {int(has.sum())} of {n} training views (at least "
+                              f"{min_cover:.0%} needed): finish them with `deepiron posemaps build`")
+        return dataclasses.replace(self, pose_uv=torch.from_numpy(uv), pose_cov=torch.from_numpy(cov),
+                                   pose_normal=torch.from_numpy(nrm), pose_has=torch.from_numpy(has))
 
     @classmethod
     def from_datasets(cls, paths, splits=("train",), *, max_views: int | None = None) -> ViewBank:
@@ -377,6 +416,8 @@ class PairBatch:
             (N, S, S) long panel class (0 background, k + 1 panel k), (N, S, S, 3) shading.
         full_image: (N, 3, H, W) the unframed image at the views' resolution (``box`` is in its pixels).
         full_mask: (N, H, W) the garment's coverage in [0, 1] of ``full_image`` (:meth:`PairSynthesizer.dense_batch`).
+        pose: (N, 6, S, S) the known-pose input framed like ``image`` (:func:`unwarp.correspondence.pose_input`),
+            zero for pairs given no pose, when the bank has pose maps (:meth:`PairSynthesizer.dense_batch`).
     """
 
     image: torch.Tensor
@@ -392,6 +433,7 @@ class PairBatch:
     shading: torch.Tensor | None = None
     full_image: torch.Tensor | None = None
     full_mask: torch.Tensor | None = None
+    pose: torch.Tensor | None = None
 
 
 class PairSynthesizer:
@@ -406,11 +448,13 @@ class PairSynthesizer:
         pool: If > 0, the textures of the first ``pool`` training seeds are generated once and batches draw from
             them (generation, not the GPU, bounds a fast device's training otherwise), each draw recoloured by a
             random channel permutation and, half the time, inversion (12 variants of each pooled texture).
+        pose_drop: With pose maps in ``views``: the share of :meth:`dense_batch` pairs given no pose (zero maps).
     """
 
     def __init__(self, views: ViewBank, textures, *, image_res: int = 128, device="cpu", augment: float = 1.0,
-                 dtype=torch.float32, pool: int = 0):
+                 dtype=torch.float32, pool: int = 0, pose_drop: float = 0.3):
         self.device = torch.device(device)
+        self.pose_drop = float(pose_drop)
         self.views = views.to(self.device)
         self.textures = textures
         self.image_res = image_res
@@ -505,8 +549,15 @@ class PairSynthesizer:
         t_uv, t_panel, t_sh = frame_targets(uv, cov, sh.permute(0, 2, 3, 1), grid, lut)
         t_panel = torch.where(bare[:, None, None], torch.zeros_like(t_panel), t_panel)
         t_uv = torch.where(bare[:, None, None, None], torch.full_like(t_uv, -1.0), t_uv)
+        pose = None
+        if self.views.pose_uv is not None:  # the known-pose maps, framed like the image (drawn last: the stream above
+            v = self.views  # is the same with and without them)
+            pose = pose_input(v.pose_uv[view_idx].float(), v.pose_cov[view_idx].float() / 255,
+                              v.pose_normal[view_idx].float() / 127, grid, lut)
+            given = v.pose_has[view_idx] & (r(n) >= self.pose_drop)
+            pose = pose * given[:, None, None, None]
         return PairBatch(framed.float(), mask.float(), tex, self.atlas_mask, view_idx, box, uv=t_uv, panel=t_panel,
-                         shading=t_sh, full_image=img.float(), full_mask=cov)
+                         shading=t_sh, full_image=img.float(), full_mask=cov, pose=pose)
 
     def _textures(self, texture_seeds, gen: torch.Generator) -> torch.Tensor:
         """(N, 3, R, R) textures: pool entries recoloured, or freshly generated ones."""

@@ -39,10 +39,12 @@ from .correspondence import (
     fold_batchnorms,
     panel_layout,
     panel_of_uv,
+    pose_input,
 )
 from .data import CROP_MARGIN, crop_boxes, crop_grid, frame_params, garment_box, mask_box
 from .errors import UnwarpError
 from .folders import WEIGHTS_DIR
+from .posemaps import pack_maps, render_pose_maps, unpack_maps
 from .splat import box_region, push_pull_fill, resample_correspondences, splat_pixels
 from .textures import ATLAS_BACKGROUND
 from .train import load_checkpoint, load_unet_prior
@@ -68,60 +70,73 @@ def window_centres(n: int, side: float) -> np.ndarray:
 
 class PosePrior:
     """Where the panels lie in the image if the garment hangs as the pipeline drapes it in the known pose: the
-    method's own drape of the pose (the pipeline's defaults, 2 cm), rendered from the known camera, as a per-pixel
-    panel map. Its drape is not the photo's (other folds, a noisy pose and camera), so it is used softly
-    (:meth:`DensePredictor.read`): it settles which panel a pixel shows where the image alone is ambiguous (the
-    front or the back of a leg), not where exactly on it.
+    method's own drape of the pose (the pipeline's defaults, 2 cm), rendered from the known camera at the image's
+    size, as known-pose maps (:mod:`unwarp.posemaps`: atlas UV, coverage, normal). Its drape is not the photo's
+    (other folds, a noisy pose and camera). A correspondence network trained with known-pose input channels
+    (``pose_ch``) reads the maps themselves; for one without, the panel map is a soft prior on the panels
+    (:func:`prior_logits`): it settles which panel a pixel shows where the image alone is ambiguous (the front or
+    the back of a leg), not where exactly on it.
 
     Args:
-        garment: Garment name. cache_dir: Where panel maps are kept between runs (keyed by garment, pose, camera).
+        garment: Garment name. cache_dir: Where the maps are kept between runs (keyed by garment, pose, camera).
         device: Warp device of the drape.
     """
 
     def __init__(self, garment: str, *, cache_dir=None, device: str = "cpu"):
         self.garment, self.device = garment, device
         self.cache_dir = Path(cache_dir) if cache_dir else None
-        self._mem: dict[str, np.ndarray] = {}
+        self._mem: dict[str, dict] = {}
         self._body = None
         self.seconds = 0.0  # drape and render time spent (the prior's cost, reported apart)
 
-    def panel_map(self, pose, camera, shape) -> np.ndarray:
-        """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
+    def maps(self, pose, camera, shape) -> dict[str, np.ndarray]:
+        """The known-pose maps (:func:`unwarp.posemaps.maps_of_correspondence`, float32) of ``pose`` seen from
+        ``camera``, whose size must be ``shape`` (H, W)."""
         from garmentsim.body.pose import as_pose
 
+        if (camera.height, camera.width) != tuple(shape):
+            raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is {shape[1]}x{shape[0]}")
         pose = as_pose(pose)
-        key = hashlib.sha256(json.dumps([self.garment, pose.to_dict(), camera.to_dict(), "panels"],
+        key = hashlib.sha256(json.dumps([self.garment, pose.to_dict(), camera.to_dict(), "maps"],
                                         sort_keys=True).encode()).hexdigest()[:20]
         if key in self._mem:
             return self._mem[key]
-        f = self.cache_dir / f"prior_{key}.npy" if self.cache_dir else None
+        f = self.cache_dir / f"posemaps_{key}.npz" if self.cache_dir else None
         if f is not None and f.is_file():
-            out = np.load(f)
+            with np.load(f) as z:
+                out = unpack_maps(z["uv"], z["coverage"], z["normal"])
         else:
             t0 = time.perf_counter()
             from garmentsim import Body, simulate
-            from garmentsim.render import Scene, render_correspondence
 
             if self._body is None:
                 self._body = Body.default()
-            announce(f"draping the {self.garment} in the given pose for the dense method's panel prior (2 cm, "
+            announce(f"draping the {self.garment} in the given pose for the dense method's pose prior (2 cm, "
                      "about 5 s on a CPU; the first drape also dresses the garment)")
             drape = simulate(self.garment, self._body, pose, device=self.device, reuse_dress=True)
-            corr = render_correspondence(Scene.from_drapes([drape], self.device), camera, supersample=1, ao_rays=0)
-            _, _, lut = panel_layout(self.garment).tensors("cpu")
-            uv = torch.from_numpy(np.asarray(corr.uv, np.float32))
-            pm = panel_of_uv(uv, lut)
-            out = torch.where(torch.from_numpy(np.asarray(corr.coverage) >= 0.5), pm, -1).numpy().astype(np.int16)
+            packed = pack_maps(render_pose_maps(drape, camera, device=self.device))
+            out = unpack_maps(packed["uv"], packed["coverage"], packed["normal"])  # as stored, cached or not
             self.seconds += time.perf_counter() - t0
             if f is not None:
                 from patterns.io_utils import atomic_write
 
                 f.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write(f, lambda tmp: np.save(tmp, out))
-        if out.shape != tuple(shape):
-            raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is {shape[1]}x{shape[0]}")
+                atomic_write(f, lambda tmp: np.savez_compressed(tmp, **packed))
         self._mem[key] = out
         return out
+
+    def panel_map(self, pose, camera, shape) -> np.ndarray:
+        """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
+        m = self.maps(pose, camera, shape)
+        _, _, lut = panel_layout(self.garment).tensors("cpu")
+        pm = panel_of_uv(torch.from_numpy(m["uv"]), lut)
+        return torch.where(torch.from_numpy(m["coverage"] >= 0.5), pm, -1).numpy().astype(np.int16)
+
+
+def pose_tensor(maps: dict[str, np.ndarray], device) -> torch.Tensor:
+    """Known-pose maps as one (1, 6, H, W) tensor: u, v (-1 off the drape), coverage, normal (x, y, z)."""
+    x = np.concatenate([maps["uv"], maps["coverage"][..., None], maps["normal"]], -1)
+    return torch.from_numpy(np.ascontiguousarray(x, np.float32)).permute(2, 0, 1)[None].to(device)
 
 
 def prior_logits(panel_map: np.ndarray, box: torch.Tensor, res: int, n_panels: int, *, blur: int = 9,
@@ -382,13 +397,24 @@ class DensePredictor:
         return torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.half and self.device.type == "cuda")
 
     # ------------------------------------------------------------------ the stages (no host synchronisation)
-    def _stage_read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None, *, params):
+    def _stage_read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None, pose: torch.Tensor | None,
+                    *, params):
         """Read the framings ``box`` (N, 3) of ``img`` (1, 3, H, W): ``(logits (N, 3P + 5, S, S), framed (N, 3, S, S),
         garment pixel count (N,), garment bounds (N, 4) x0, x1, y0, y1 in framed pixels)``; ``add``: a pose
-        prior's panel log-odds (:func:`prior_logits`); ``params``: the framing's filters (:func:`frame_params`)."""
+        prior's panel log-odds (:func:`prior_logits`); ``pose``: the known-pose maps (1, 6, H, W)
+        (:func:`pose_tensor`) of a network that takes them (None: no pose given); ``params``: the framing's
+        filters (:func:`frame_params`)."""
         framed = crop_boxes(img, box, self.image_res, params).clamp(0, 1)
+        x = None
+        if pose is not None:  # the known-pose maps framed like the image (as in training)
+            n = box.shape[0]
+            grid = crop_grid(box.float(), img.shape[-2:], self.image_res)
+            pu = pose[:, :2].permute(0, 2, 3, 1).expand(n, -1, -1, -1)
+            pn = pose[:, 3:].permute(0, 2, 3, 1).expand(n, -1, -1, -1)
+            x = pose_input(pu, pose[:, 2].expand(n, -1, -1), pn, grid, self.lut)
+            x = x.contiguous(memory_format=self.memory_format)
         with self._autocast():
-            logits = self.corr(framed.contiguous(memory_format=self.memory_format)).float()
+            logits = self.corr(framed.contiguous(memory_format=self.memory_format), x).float()
         p = self.layout.n_panels
         if add is not None:
             logits = torch.cat([logits[:, :1], logits[:, 1:p + 1] + add, logits[:, p + 1:]], 1)
@@ -455,21 +481,21 @@ class DensePredictor:
         atlas = torch.where(self.atlas_mask, atlas, torch.full_like(atlas, ATLAS_BACKGROUND))
         return (atlas,) if prior_atlas is None else (atlas, prior_atlas)
 
-    def _stage_masked(self, img, mask, box, origin, pbox, add, *, params, size, pparams):
+    def _stage_masked(self, img, mask, box, origin, pbox, add, pose, *, params, size, pparams):
         """A given mask: :meth:`_stage_read`, :meth:`_stage_splat` and :meth:`_stage_complete` in one (one graph on
         CUDA): ``(logits, framed, garment pixel count, colour, weight, copied weight, atlas[, prior atlas])``."""
-        logits, framed, n, _ = self._stage_read(img, box, add, params=params)
+        logits, framed, n, _ = self._stage_read(img, box, add, pose, params=params)
         colour, weight, copied = self._stage_splat(img, logits, box, origin, mask, None, size=size,
                                                    no_background=False, coverage=False)
         return (logits, framed, n, colour, weight, copied) + self._stage_complete(img, mask, pbox, colour, weight,
                                                                                   params=pparams)
 
     # ------------------------------------------------------------------ reading
-    def _read(self, img: torch.Tensor, box: torch.Tensor, add: torch.Tensor | None):
+    def _read(self, img: torch.Tensor, box: torch.Tensor, prior: tuple):
         """:meth:`_stage_read` of the boxes ``box`` (N, 3) on the host (the framing's parameters from them), as a
-        CUDA graph on CUDA."""
+        CUDA graph on CUDA; ``prior``: ``(panel log-odds or None, known-pose maps or None)`` for these boxes."""
         params = frame_params(box, self.image_res)
-        return self.graphs(("read", params), partial(self._stage_read, params=params), img, box, add)
+        return self.graphs(("read", params), partial(self._stage_read, params=params), img, box, *prior)
 
     def _region(self, box: torch.Tensor, size) -> tuple[torch.Tensor, tuple[int, int]]:
         """The splat's pixel region for ``box``: ``(origin (2,) x0, y0 on the host, (h, w))``, the box's pixels
@@ -597,19 +623,22 @@ class DensePredictor:
         camera = fit_camera(camera, np.shape(image), f.shape)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
         hw = tuple(f.shape[:2])
-        panel_map = None
+        panel_map = pose_maps = None
         if pose is not None and self.prior is not None:
             if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
                 camera = default_camera_for(self.garment, pose, f.shape)
             if (camera.height, camera.width) != hw:
                 raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
                                   f"{f.shape[1]}x{f.shape[0]}")
-            panel_map = self.prior.panel_map(pose, camera, hw)
+            if self.corr.cfg.pose_ch:  # the network reads the known-pose maps itself
+                pose_maps = pose_tensor(self.prior.maps(pose, camera, hw), self.device)
+            else:
+                panel_map = self.prior.panel_map(pose, camera, hw)
 
-        def add(box):  # the pose prior's panel log-odds framed like a reading of ``box`` (None without a pose)
+        def add(box):  # ``(panel log-odds framed like a reading of box, known-pose maps)``, each None if not used
             if panel_map is None:
-                return None
-            return prior_logits(panel_map, box, self.image_res, self.layout.n_panels).to(self.device)
+                return None, pose_maps
+            return prior_logits(panel_map, box, self.image_res, self.layout.n_panels).to(self.device), pose_maps
 
         no_background = False
         out = None
@@ -624,7 +653,7 @@ class DensePredictor:
                 pparams = frame_params(pbox, self.prior_net.image_res) if self.prior_net is not None else None
                 fn = partial(self._stage_masked, params=params, size=size, pparams=pparams)
                 logits, framed, n, colour, weight, copied, *out = self.graphs(
-                    ("masked", params, size, pparams), fn, img, mt, box, origin, pbox, add(box))
+                    ("masked", params, size, pparams), fn, img, mt, box, origin, pbox, *add(box))
             else:
                 logits, framed, n, _ = self._read(img, box, add(box))
                 colour, weight, copied = self._splat(img, logits, box, mt)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+import patterns
 from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
 
 from . import geometry as G
@@ -51,43 +52,85 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
         limit: Stop after this many new poses (tests, time-boxed jobs).
         body: The body (default: anny female). sim_config: Simulation settings (tests use short ones).
     """
-    import patterns
-    from garmentsim import Body, Pose
-    from garmentsim.camera import Camera
-    from garmentsim.cloth.drape import DEFAULT_RESOLUTION, simulate_many
-    from patterns.mesh import check_resolution
-
     if "test" in (splits or ()):
         raise UnwarpError("a gap bank is for training views: the test split's poses belong to the test set")
-    data, out = Path(data), Path(out)
+    out = Path(out)
+    pattern, resolution, by_pose, todo = open_bank(data, out, splits=splits, resolution=resolution, seed=seed,
+                                                   what="gap bank", extra=dict(res=res, lights="headlight",
+                                                                               min_cos=MIN_COS))
+    atlas = patterns.Atlas(pattern)
+    if limit is not None:
+        todo = todo[:limit]
+    bar = tqdm(total=len(todo), desc=f"{pattern.name} gap bank", unit="pose", disable=None if progress else True)
+    for p, views, known, cams, drape in own_drapes(by_pose, todo, pattern, seed=seed, resolution=resolution,
+                                                   device=device, batch_size=batch_size, body=body,
+                                                   sim_config=sim_config):
+        vis, px, sh = [], [], []
+        for cam in cams:
+            v = view_of_drape(drape, cam, res, atlas.side, device=device)
+            ok = v["visible"]
+            texel_shading = G.sample_image(v["shading"], v["px"].astype(np.float64))
+            vis.append(ok)
+            px.append(np.where(ok[..., None], np.nan_to_num(v["px"]), 0).astype(np.float16))
+            sh.append(np.where(ok[..., None], texel_shading, 0).astype(np.float16))
+        arrays = dict(visible=np.stack(vis), px=np.stack(px), shading=np.stack(sh),
+                      view=np.array([r["view"] for r in views], np.int16))
+        write_pose(out, p, arrays, views, known, cams, drape)
+        bar.update(1)
+    bar.close()
+    return out
+
+
+def open_bank(data, out: Path, *, splits, resolution: float | None, seed: int, what: str, extra: dict):
+    """Make (or reopen, checking its settings) a folder of own drapes of a dataset's poses.
+
+    Returns:
+        ``(pattern, mesh edge [m], {pose_id: [dataset rows]}, pose ids still to do)``.
+    """
+    from garmentsim import __version__
+    from garmentsim.cloth.drape import DEFAULT_RESOLUTION
+    from patterns.mesh import check_resolution
+
+    data = Path(data)
     rows = dataset_rows(data, splits)
     if not rows:
         raise UnwarpError(f"folder {data}: no views of split(s) {', '.join(splits)}")
-    dmeta = json.loads((data / "meta.json").read_text())
-    pattern = patterns.load(dmeta["garment"])
-    atlas = patterns.Atlas(pattern)
+    pattern = patterns.load(json.loads((data / "meta.json").read_text())["garment"])
     resolution = DEFAULT_RESOLUTION if resolution is None else resolution
     check_resolution(pattern, resolution, default=DEFAULT_RESOLUTION)  # before the folder is made
     resolution = float(resolution)
-    meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), dataset=data.resolve().name, res=res,
-                resolution=resolution, seed=seed, lights="headlight", min_cos=MIN_COS,
-                pose_noise_deg=PROTOCOL["pose_noise_deg"], camera_noise_m=PROTOCOL["camera_noise_m"],
-                camera_noise_deg=PROTOCOL["camera_noise_deg"])
+    meta = dict(garment=pattern.name, pattern_hash=pattern.content_hash(), dataset=data.resolve().name,
+                **extra, resolution=resolution, seed=seed, pose_noise_deg=PROTOCOL["pose_noise_deg"],
+                camera_noise_m=PROTOCOL["camera_noise_m"], camera_noise_deg=PROTOCOL["camera_noise_deg"])
     (out / "views").mkdir(parents=True, exist_ok=True)
-    from garmentsim import __version__
-
-    claim_folder(out / "meta.json", meta, version=__version__, what="gap bank", error=UnwarpError)
+    claim_folder(out / "meta.json", meta, version=__version__, what=what, error=UnwarpError)
     done = {r["pose_id"] for r in read_index(out)}
     by_pose: dict[int, list[dict]] = {}
     for r in rows:
         by_pose.setdefault(int(r["pose_id"]), []).append(r)
-    todo = [p for p in sorted(by_pose) if p not in done]
-    if limit is not None:
-        todo = todo[:limit]
+    return pattern, resolution, by_pose, [p for p in sorted(by_pose) if p not in done]
+
+
+def own_drapes(by_pose: dict, todo: list, pattern, *, seed: int, resolution: float, device: str,
+               batch_size: int | None, body=None, sim_config=None):
+    """The method's own drapes of training poses' *known* poses, batch by batch.
+
+    Args:
+        by_pose: ``{pose_id: [dataset rows of its views]}``. todo: Pose ids to drape, in order.
+        pattern: The garment's pattern. seed: Seed of the pose and camera noise (per pose: resumable).
+        resolution: Mesh edge [m]. device: Warp device. batch_size: Poses simulated together (default 16 on a GPU,
+            1 on the CPU). body: The body (default: anny female). sim_config: Simulation settings.
+
+    Yields:
+        ``(pose_id, views (rows sorted by view), known pose, known cameras (one a view), drape)``: the known pose is
+        the view's true pose plus the protocol's noise, each camera the true one plus noise (:mod:`unwarp.protocol`).
+    """
+    from garmentsim import Body, Pose
+    from garmentsim.camera import Camera
+    from garmentsim.cloth.drape import simulate_many
+
     body = Body.default() if body is None else body
-    on_gpu = str(device).startswith("cuda")
-    size = max(int(batch_size or (16 if on_gpu else 1)), 1)
-    bar = tqdm(total=len(todo), desc=f"{pattern.name} gap bank", unit="pose", disable=None if progress else True)
+    size = max(int(batch_size or (16 if str(device).startswith("cuda") else 1)), 1)
     for first in range(0, len(todo), size):
         ids = todo[first:first + size]
         rngs = {p: _rng("gap", seed, p) for p in ids}
@@ -97,23 +140,15 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
         for p, drape in zip(ids, drapes, strict=True):
             views = sorted(by_pose[p], key=lambda r: r["view"])
             cams = [noisy_camera(Camera.from_dict(r["camera"]), rngs[p]) for r in views]
-            vis, px, sh = [], [], []
-            for cam in cams:
-                v = view_of_drape(drape, cam, res, atlas.side, device=device)
-                ok = v["visible"]
-                texel_shading = G.sample_image(v["shading"], v["px"].astype(np.float64))
-                vis.append(ok)
-                px.append(np.where(ok[..., None], np.nan_to_num(v["px"]), 0).astype(np.float16))
-                sh.append(np.where(ok[..., None], texel_shading, 0).astype(np.float16))
-            arrays = dict(visible=np.stack(vis), px=np.stack(px), shading=np.stack(sh),
-                          view=np.array([r["view"] for r in views], np.int16))
-            atomic_write(out / "views" / f"{p:07d}.npz", lambda tmp, a=arrays: np.savez_compressed(tmp, **a))
-            line = dict(pose_id=p, views=[int(r["view"]) for r in views], known_pose=known[p].to_dict(),
-                        known_cameras=[c.to_dict() for c in cams], report=drape.report.to_dict())
-            append_jsonl(out / "index.jsonl", [line])  # indexed only once its file is in place
-            bar.update(1)
-    bar.close()
-    return out
+            yield p, views, known[p], cams, drape
+
+
+def write_pose(out: Path, pose_id: int, arrays: dict, views: list, known, cams: list, drape) -> None:
+    """One pose's arrays into ``out/views/`` (atomically), then its line into ``out/index.jsonl``."""
+    atomic_write(out / "views" / f"{pose_id:07d}.npz", lambda tmp, a=arrays: np.savez_compressed(tmp, **a))
+    line = dict(pose_id=pose_id, views=[int(r["view"]) for r in views], known_pose=known.to_dict(),
+                known_cameras=[c.to_dict() for c in cams], report=drape.report.to_dict())
+    append_jsonl(out / "index.jsonl", [line])  # indexed only once its file is in place
 
 
 def read_index(path: str | os.PathLike) -> list[dict]:

@@ -42,6 +42,7 @@ from .correspondence import (
 )
 from .data import PairSynthesizer, ViewBank
 from .errors import UnwarpError
+from .posemaps import POSE_CH
 from .splat import coverage_mask, pixel_correspondences, splat
 from .textures import SEED_RANGES, TextureSampler
 from .train import (
@@ -69,6 +70,8 @@ class DenseConfig:
         (:class:`unwarp.data.PairSynthesizer`). pool_refresh: Pool textures replaced by fresh seeds every 100 steps
         (on the device, a small part of a step's cost). amp: bf16 autocast on CUDA. chroma_weight: The completion
         loss' colour term. augment: Camera corruption strength. ckpt_every_s: Checkpoint interval.
+        pose_drop: With known-pose maps (``--pose-maps``): the share of pairs given no pose, so the network reads
+        an image without one too.
     """
 
     image_res: int = 256
@@ -85,6 +88,7 @@ class DenseConfig:
     augment: float = 1.0
     ckpt_every_s: float = 60.0
     seed: int = 0
+    pose_drop: float = 0.3
 
 
 CONFIGS = {
@@ -108,10 +112,11 @@ def config_by_name(name: str, **over) -> DenseConfig:
     return DenseConfig(**d)
 
 
-def read_framed(net: CorrespondenceNet, image: torch.Tensor, box: torch.Tensor, size, lo, hi) -> Correspondence2D:
-    """Run the correspondence network on framed images (N, 3, S, S); ``box`` and ``size`` locate them in the full
-    images (:func:`unwarp.data.garment_box`)."""
-    logits = net(image)
+def read_framed(net: CorrespondenceNet, image: torch.Tensor, box: torch.Tensor, size, lo, hi,
+                pose: torch.Tensor | None = None) -> Correspondence2D:
+    """Run the correspondence network on framed images (N, 3, S, S) (and their known-pose input, for a network that
+    takes one); ``box`` and ``size`` locate them in the full images (:func:`unwarp.data.garment_box`)."""
+    logits = net(image, pose)
     d = decode(logits, lo, hi)
     return Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"], box, tuple(size),
                             logits.float())
@@ -121,7 +126,7 @@ class DenseTrainer:
     """One garment's ``dense`` training into a run folder (resumable)."""
 
     def __init__(self, cfg: DenseConfig, garment: str, data, out, *, device="cpu", views=None,
-                 dist: DistInfo | None = None, progress: bool = True, init=None, prior=None):
+                 dist: DistInfo | None = None, progress: bool = True, init=None, prior=None, pose_maps=None):
         import patterns
 
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
@@ -136,11 +141,19 @@ class DenseTrainer:
         views = ViewBank.from_datasets(data, ("train",)) if views is None else views
         if views.garment != atlas.pattern.name:
             raise UnwarpError(f"dataset holds garment '{views.garment}', training asked for '{garment}'")
+        # the known-pose input (``pose_maps``: pose-map folders, :mod:`unwarp.posemaps`)
+        self.pose_info = None
+        if pose_maps is not None:
+            pose_maps = [pose_maps] if isinstance(pose_maps, str | Path) else list(pose_maps)
+            views = views.attach_pose_maps(pose_maps)
+            self.pose_info = dict(folders=[Path(f).name for f in pose_maps], views=int(views.pose_has.sum()),
+                                  drop=cfg.pose_drop)
         self.n_views = len(views)
         self.textures = TextureSampler(atlas, cfg.atlas_res, device=self.device)
         self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device,
-                                     pool=cfg.texture_pool, augment=cfg.augment)
-        self.ccfg = CorrespondenceConfig(self.layout.n_panels, cfg.image_res, cfg.corr_widths)
+                                     pool=cfg.texture_pool, augment=cfg.augment, pose_drop=cfg.pose_drop)
+        self.ccfg = CorrespondenceConfig(self.layout.n_panels, cfg.image_res, cfg.corr_widths,
+                                         pose_ch=POSE_CH if pose_maps is not None else 0)
         # the completion's prior atlas: the garment's U-Net, frozen, run on each training image (``prior``: its file)
         self.prior_net, self.prior_info = None, None
         if prior is not None:
@@ -211,10 +224,10 @@ class DenseTrainer:
         b = self.synth.dense_batch(self.cfg.batch, step, self.lut, seed=seed)
         if stage == "corr":
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                logits = model(b.image)
+                logits = model(b.image, b.pose)
             return correspondence_loss(logits, b.uv, b.panel, b.shading, self.lo, self.hi, self.layout.side)
         with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-            c2d = read_framed(corr, b.image, b.box, b.full_image.shape[-2:], self.lo, self.hi)
+            c2d = read_framed(corr, b.image, b.box, b.full_image.shape[-2:], self.lo, self.hi, b.pose)
         pixels = pixel_correspondences(c2d, self.lo, self.hi)  # the full-resolution reading, made once
         colour, weight = splat(b.full_image, c2d, self.lo, self.hi, self.cfg.atlas_res, lut=self.lut, pixels=pixels)
         prior = None
@@ -288,6 +301,9 @@ class DenseTrainer:
             if ck["config"]["steps"][stage] != total:
                 raise UnwarpError(f"file {path}: made with {ck['config']['steps'][stage]} steps, asked for {total}; "
                                   "use another --out")
+            if ck.get("model_config", {}).get("pose_ch", 0) != self.ccfg.pose_ch and stage == "corr":
+                raise UnwarpError(f"file {path}: trained with pose_ch {ck['model_config'].get('pose_ch', 0)}, asked "
+                                  f"for {self.ccfg.pose_ch} (--pose-maps); use another --out")
             if stage == "completion" and (ck.get("prior") or {}).get("sha") != (self.prior_info or {}).get("sha"):
                 raise UnwarpError(f"file {path}: trained with the prior {ck.get('prior')}, asked for "
                                   f"{self.prior_info}; use another --out")
@@ -360,6 +376,7 @@ class DenseTrainer:
                 atlas_res=self.cfg.atlas_res, image_res=self.cfg.image_res, metrics=metrics, history=history,
                 code_version=code_version(), n_views=self.n_views, device=str(self.device), ranks=self.dist.world,
                 init=self.init_info, prior=self.prior_info if stage == "completion" else None,
+                pose_maps=self.pose_info,
                 model=model.state_dict(), optimizer=opt.state_dict() if step < total else None,
                 scheduler=sched.state_dict() if step < total else None))
         if self.dist.world > 1:
@@ -454,6 +471,7 @@ def export_dense(run_dir, out_path, *, force: bool = False, completion_from=None
                    planned_steps={"corr": c.get("planned_steps", c["total_steps"]),
                                   "completion": k.get("planned_steps", k["total_steps"])},
                    init={"corr": c.get("init"), "completion": k.get("init")}, prior=k.get("prior"),
+                   pose_maps=c.get("pose_maps"),
                    device=k["device"], n_views=c["n_views"],
                    model={n: v.half() if v.is_floating_point() else v for n, v in model.items()})
     save_checkpoint(out_path, payload)
@@ -501,6 +519,9 @@ def main(argv=None) -> int:
     p.add_argument("--prior", default=None, metavar="UNET.pt",
                    help="the completion network takes this U-Net's atlas as an input (its sha is recorded; "
                         "inference then needs the same file, by default the garment's shipped U-Net)")
+    p.add_argument("--pose-maps", nargs="+", default=None, metavar="DIR",
+                   help="pose-map folder(s) (`deepiron posemaps build`): the correspondence network takes the "
+                        "known-pose drape's maps as input channels")
     p.add_argument("--init", default=None, metavar="FILE.pt",
                    help="start each new stage from these weights (an exported dense file; same-shaped tensors)")
     a = p.parse_args(argv)
@@ -527,7 +548,8 @@ def main(argv=None) -> int:
         for s in stages:
             if s not in STAGES:
                 raise UnwarpError(f"unknown stage '{s}' (stages: {', '.join(STAGES)})")
-        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init, prior=a.prior)
+        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init, prior=a.prior,
+                          pose_maps=a.pose_maps)
         minutes = parse_minutes(a.minutes)
         t0 = time.perf_counter()
         for s in stages:
