@@ -11,6 +11,10 @@ the atlas and over the texels the splat copies.
 ``--prior-grey``: for a file whose completion takes the U-Net's atlas, also score it with that input replaced by a
 uniform grey (the U-Net says nothing): how much the completion leans on its prior (a dependency, not an ablation
 of training without it).
+
+``--pose-maps DIR``: known-pose maps of the validation views (``deepiron posemaps build --data data/tshirt_val
+--splits train,val``): each pair is read with its view's maps (a file whose network takes them; a file without
+reads them as its panel prior), and a file that takes them is also scored without them (``nopose``).
 """
 
 from __future__ import annotations
@@ -26,12 +30,15 @@ import patterns
 from unwarp.correspondence import layout_of_atlas
 from unwarp.data import PairSynthesizer, ViewBank
 from unwarp.metrics import image_metrics
+from unwarp.posemaps import unpack_maps
 from unwarp.predict import DensePredictor, LearnedPredictor
 from unwarp.textures import TextureSampler
+from unwarp.train import load_checkpoint
 
 
 def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int,
-          colour_ref: str | None = None, prior_grey: bool = False, hidden_prior: float = 0.0) -> dict:
+          colour_ref: str | None = None, prior_grey: bool = False, hidden_prior: float = 0.0,
+          use_pose: bool = False) -> dict:
     """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs
     (``colour_ref``: a U-Net file that sets the copied colours' brightness, the ``dense-ref`` ablation)."""
     ref = None if colour_ref is None else LearnedPredictor(colour_ref)
@@ -49,11 +56,17 @@ def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int
         cov = views.coverage[b.view_idx.cpu()].float() / 255 >= 0.5
         for i in range(len(b.image)):
             img = (b.full_image[i].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+            maps = None
+            if use_pose:
+                v = int(b.view_idx[i])
+                if not bool(views.pose_has[v]):
+                    raise SystemExit(f"view {v}: no pose maps")
+                maps = unpack_maps(views.pose_uv[v].numpy(), views.pose_cov[v].numpy(), views.pose_normal[v].numpy())
             true = F.interpolate(b.texture[i:i + 1], size=(res, res), mode="area")
             seen = None
             for s in sigmas:
                 pred.detail_sigma = s
-                r = pred.read(img, mask=cov[i].numpy())
+                r = pred.read(img, mask=cov[i].numpy(), pose_maps=maps)
                 if seen is None:
                     seen = torch.from_numpy(r.weight)[None, None] > 1e-6
                     seen = F.interpolate(seen.float(), size=(res, res), mode="area")[:, 0] > 0.5
@@ -80,25 +93,34 @@ def main() -> None:
                     help="the copied colours' brightness from this U-Net (the dense-ref ablation)")
     ap.add_argument("--prior-grey", action="store_true", help="the completion's prior atlas replaced by grey")
     ap.add_argument("--hidden-prior", default="0", help="shares of the prior U-Net's atlas in the hidden texels")
+    ap.add_argument("--pose-maps", nargs="+", default=None, help="known-pose maps of the views (see above)")
     ap.add_argument("--res", type=int, default=128, help="atlas resolution of the scores (as deepiron eval)")
     ap.add_argument("--out", default=None, help="JSON of the scores")
     a = ap.parse_args()
     torch.manual_seed(0)
     atlas = patterns.Atlas(patterns.load(a.garment))
     views = ViewBank.from_datasets([a.data], (a.split,))
+    if a.pose_maps:
+        views = views.attach_pose_maps(a.pose_maps)
     _, _, lut = layout_of_atlas(atlas).tensors("cpu")
     sigmas = [float(s) for s in a.sigmas.split(",")]
     out = {}
     for w in a.weights:
         for hp in (float(x) for x in a.hidden_prior.split(",")):
             key = w if hp == 0 else f"{w} hidden_prior={hp}"
-            out[key] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp)
+            runs = [(key, bool(a.pose_maps))]
+            if a.pose_maps and load_checkpoint(w)["corr_config"].get("pose_ch", 0):
+                runs.append((f"{key} nopose", False))
+            for k, use in runs:
+                out[k] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp, use)
+        for key in [k for k in out if k.startswith(w)]:
             for s, d in out[key].items():
                 print(f"{key}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  hidden "
                       f"{d['hidden']:.4f}  ({a.n} pairs, {len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,
+                           pose_maps=a.pose_maps,
                            prior_grey=a.prior_grey, hidden_prior=a.hidden_prior,
                            scores=out), fh, indent=1)
 

@@ -98,6 +98,10 @@ def test_dense_trains_with_the_pose_input_and_reads_with_and_without_a_pose(tiny
     assert asked == [(64, 64)]
     assert with_pose.atlas.shape == without.atlas.shape
     assert not np.array_equal(with_pose.correspondence.logits.numpy(), without.correspondence.logits.numpy())
+    given = pred.read(img, mask=mask, pose_maps=m)  # the caller's own maps: no drape
+    assert asked == [(64, 64)] and np.array_equal(given.atlas, with_pose.atlas)
+    with pytest.raises(UnwarpError, match="pose_maps are 32x32"):
+        pred.read(img, mask=mask, pose_maps={k: v[::2, ::2] for k, v in m.items()})
     # no pose: the same as zero pose channels; a network without them refuses a pose input
     net = CorrespondenceNet(CorrespondenceConfig(layout_of_atlas(patterns.Atlas(patterns.load("tshirt"))).n_panels,
                                                  64, (8, 8, 16, 16)))

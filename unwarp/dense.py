@@ -127,7 +127,10 @@ class PosePrior:
 
     def panel_map(self, pose, camera, shape) -> np.ndarray:
         """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
-        m = self.maps(pose, camera, shape)
+        return self.panel_map_of(self.maps(pose, camera, shape))
+
+    def panel_map_of(self, m: dict[str, np.ndarray]) -> np.ndarray:
+        """(H, W) int16 panel index of each pixel of known-pose maps ``m`` (-1: none)."""
         _, _, lut = panel_layout(self.garment).tensors("cpu")
         pm = panel_of_uv(torch.from_numpy(m["uv"]), lut)
         return torch.where(torch.from_numpy(m["coverage"] >= 0.5), pm, -1).numpy().astype(np.int16)
@@ -616,15 +619,25 @@ class DensePredictor:
         return kept
 
     @torch.no_grad()
-    def _run(self, image, mask=None, pose=None, camera=None) -> dict:
+    def _run(self, image, mask=None, pose=None, camera=None, pose_maps=None) -> dict:
         """One prediction's tensors: ``atlas, colour, weight, logits, framed, box, image_size, mask_from`` and
         ``prior_atlas`` (or None)."""
         f, m = check_rgb(image, mask)
         camera = fit_camera(camera, np.shape(image), f.shape)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
         hw = tuple(f.shape[:2])
-        panel_map = pose_maps = None
-        if pose is not None and self.prior is not None:
+        panel_map = given = None
+        if pose_maps is not None:  # known-pose maps of the caller's own (instead of this method's drape of ``pose``)
+            given = {k: np.asarray(pose_maps[k], np.float32) for k in ("uv", "coverage", "normal")}
+            if given["coverage"].shape != hw or given["uv"].shape != (*hw, 2) or given["normal"].shape != (*hw, 3):
+                raise UnwarpError(f"pose_maps are {given['coverage'].shape[1]}x{given['coverage'].shape[0]} "
+                                  f"pixels (uv {given['uv'].shape}, normal {given['normal'].shape}) but the image is "
+                                  f"{hw[1]}x{hw[0]}")
+            if self.corr.cfg.pose_ch:
+                pose_maps = pose_tensor(given, self.device)
+            else:
+                panel_map, pose_maps = PosePrior(self.garment).panel_map_of(given), None
+        elif pose is not None and self.prior is not None:
             if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
                 camera = default_camera_for(self.garment, pose, f.shape)
             if (camera.height, camera.width) != hw:
@@ -634,6 +647,8 @@ class DensePredictor:
                 pose_maps = pose_tensor(self.prior.maps(pose, camera, hw), self.device)
             else:
                 panel_map = self.prior.panel_map(pose, camera, hw)
+        else:
+            pose_maps = None
 
         def add(box):  # ``(panel log-odds framed like a reading of box, known-pose maps)``, each None if not used
             if panel_map is None:
@@ -699,9 +714,9 @@ class DensePredictor:
         return dict(atlas=out[0], prior_atlas=out[1] if len(out) > 1 else None, colour=colour, weight=weight,
                     logits=logits, framed=framed, box=box, image_size=hw, mask_from=mask_from)
 
-    def read(self, image, mask=None, pose=None, camera=None) -> DenseReading:
-        """Every intermediate of one prediction (see :class:`DenseReading`)."""
-        r = self._run(image, mask, pose, camera)
+    def read(self, image, mask=None, pose=None, camera=None, pose_maps=None) -> DenseReading:
+        """Every intermediate of one prediction (see :class:`DenseReading`); the arguments as :meth:`predict`'s."""
+        r = self._run(image, mask, pose, camera, pose_maps)
         d = decode(r["logits"], self.lo, self.hi)
         corr = Correspondence2D(d["coverage"], d["panel"], d["uv"], d["shading"], d["confidence"],
                                 r["box"].to(self.device), r["image_size"], r["logits"].clone())
@@ -717,8 +732,16 @@ class DensePredictor:
         p = torch.where(self.atlas_mask, p, torch.full_like(p, ATLAS_BACKGROUND))
         return to_uint8(p[0].permute(1, 2, 0).cpu().numpy())
 
-    def predict(self, image, mask=None, pose=None, camera=None) -> np.ndarray:
-        """(R, R, 3) uint8 atlas of the garment in ``image``; ``mask`` optional (read from the image otherwise)."""
-        atlas = self._run(image, mask, pose, camera)["atlas"]
+    def predict(self, image, mask=None, pose=None, camera=None, pose_maps=None) -> np.ndarray:
+        """(R, R, 3) uint8 atlas of the garment in ``image``.
+
+        Args:
+            image: (H, W, 3) uint8 (or float in [0, 1]). mask: Optional (H, W) garment mask (read from the image
+                otherwise). pose, camera: Optional known pose and camera (:class:`PosePrior`: this method's own drape
+                of the pose). pose_maps: Optional known-pose maps of the caller's own instead (``{"uv": (H, W, 2)
+                atlas UV, -1 off the garment, "coverage": (H, W), "normal": (H, W, 3) camera-frame unit normal}``,
+                :func:`unwarp.posemaps.render_pose_maps` of a drape): no drape is made.
+        """
+        atlas = self._run(image, mask, pose, camera, pose_maps)["atlas"]
         return to_uint8(atlas[0].permute(1, 2, 0).cpu().numpy())
 
