@@ -414,6 +414,12 @@ def test_completion_with_the_unet_prior_trains_exports_and_needs_that_very_unet(
     assert ck["prior"]["sha"] and ck["prior"]["file"] == unet.name
     f = export_dense(tmp_path / "r", tmp_path / "d.pt")
     assert torch.load(f, weights_only=False)["prior"] == ck["prior"]
+    # a newer corr shipped with this file's completion keeps its prior's record (and so still loads)
+    (tmp_path / "c").mkdir()
+    shutil.copyfile(tr.ckpt_path("corr"), tmp_path / "c" / "corr.pt")
+    mixed = export_dense(tmp_path / "c", tmp_path / "m.pt", completion_from=f)
+    assert torch.load(mixed, weights_only=False)["prior"] == ck["prior"]
+    DensePredictor(mixed)
     img, mask, *_ = _test_image(views256, "stripes")
     p = DensePredictor(f)
     rd = p.read(img, mask=mask)

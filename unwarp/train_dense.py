@@ -432,7 +432,7 @@ def completion_of(dense_file) -> dict:
                 planned_steps=d.get("planned_steps", {}).get("completion", steps), model_config=d["completion_config"],
                 metrics=d["metrics"]["completion"], init=dict(file=str(dense_file), of=d.get("init", {}).get(
                     "completion")), code_version=d["code_version"], device=d["device"],
-                pattern_hash=d["pattern_hash"],
+                pattern_hash=d["pattern_hash"], prior=d.get("prior"),
                 model={k[len("completion."):]: v for k, v in d["model"].items() if k.startswith("completion.")})
 
 
