@@ -133,3 +133,11 @@ def test_a_network_without_the_pose_input_warm_starts_one_with_it_unchanged(tiny
     with torch.no_grad():
         assert torch.allclose(model(b.image, b.pose), old(b.image), atol=1e-5)
     assert tr.init_info["tensors"] == len(old.state_dict())
+
+
+def test_the_cli_says_one_line_for_a_pose_map_folder_of_the_test_split(tiny_dataset, tmp_path, capsys):
+    from tests.test_bad_inputs import _one_error
+
+    _one_error(capsys, ["posemaps", "build", "--data", tiny_dataset, "--out", tmp_path / "m", "--splits", "test"],
+               "test split")
+    _one_error(capsys, ["posemaps", "build", "--data", tmp_path / "none", "--out", tmp_path / "m"], "none")
