@@ -2,7 +2,8 @@
 view's drape, the UV and the normal of the own drape of the view's noisy known pose (a pose-map folder), and where
 the two drapes' garments differ.
 
-    python docs/figures_posemaps.py --data data/tshirt_val --maps data/tshirt_val_posemaps --out docs/images/dense_posemaps.png
+    python docs/figures_posemaps.py --data data/pants_val --maps data/pants_val_posemaps --n 3 \
+        --out docs/images/dense_posemaps.png
 """
 
 from __future__ import annotations
