@@ -171,13 +171,22 @@ def load_gapbank(paths, garment: str) -> dict[tuple[int, int], tuple[np.ndarray,
         if res is not None and meta["res"] != res:
             raise UnwarpError(f"folder {p}: gap banks of texel grids {res} and {meta['res']} cannot be mixed")
         res = meta["res"]
-        for r in read_index(p):
-            f = p / "views" / f"{r['pose_id']:07d}.npz"
-            try:
-                with np.load(f) as z:
-                    vis, px, sh, views = z["visible"], z["px"], z["shading"], z["view"]
-            except (OSError, ValueError, KeyError) as e:
-                raise UnwarpError(f"file {f}: unreadable gap view ({e})") from e
-            for k, v in enumerate(views):
-                out.setdefault((int(r["pose_id"]), int(v)), (vis[k], px[k], sh[k]))
+        for key, arrays in bank_views(p, ("visible", "px", "shading"), "gap view").items():
+            out.setdefault(key, arrays)
+    return out
+
+
+def bank_views(folder: Path, keys: tuple[str, ...], what: str) -> dict[tuple[int, int], tuple[np.ndarray, ...]]:
+    """``{(pose_id, view): (one view's array of each of keys)}`` of the poses a bank folder indexes (a gap bank,
+    :mod:`unwarp.posemaps`' folders); an unreadable file raises :class:`UnwarpError` naming it and ``what``."""
+    out = {}
+    for r in read_index(folder):
+        f = folder / "views" / f"{r['pose_id']:07d}.npz"
+        try:
+            with np.load(f) as z:
+                arrays, views = [z[k] for k in keys], z["view"]
+        except (OSError, ValueError, KeyError) as e:
+            raise UnwarpError(f"file {f}: unreadable {what} ({e})") from e
+        for k, v in enumerate(views):
+            out[(int(r["pose_id"]), int(v))] = tuple(a[k] for a in arrays)
     return out

@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from .errors import UnwarpError
 from .folders import check_pattern_hash
-from .gapbank import open_bank, own_drapes, read_index, write_pose
+from .gapbank import bank_views, open_bank, own_drapes, write_pose
 
 POSE_CH = 6  # the network's known-pose input channels: (u, v), coverage, normal (x, y, z)
 
@@ -124,13 +124,6 @@ def load_posemaps(paths, garment: str) -> dict[tuple[int, int], tuple[np.ndarray
         if meta["garment"] != garment:
             raise UnwarpError(f"folder {p}: pose maps of garment '{meta['garment']}', training '{garment}'")
         check_pattern_hash(p, meta, "pose-map folder", "deepiron posemaps build")
-        for r in read_index(p):
-            f = p / "views" / f"{r['pose_id']:07d}.npz"
-            try:
-                with np.load(f) as z:
-                    uv, cov, nrm, views = z["uv"], z["coverage"], z["normal"], z["view"]
-            except (OSError, ValueError, KeyError) as e:
-                raise UnwarpError(f"file {f}: unreadable pose maps ({e})") from e
-            for k, v in enumerate(views):
-                out.setdefault((int(r["pose_id"]), int(v)), (uv[k], cov[k], nrm[k]))
+        for key, arrays in bank_views(p, ("uv", "coverage", "normal"), "pose maps").items():
+            out.setdefault(key, arrays)
     return out
