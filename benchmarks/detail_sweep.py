@@ -106,17 +106,14 @@ def main() -> None:
     sigmas = [float(s) for s in a.sigmas.split(",")]
     out = {}
     for w in a.weights:
+        takes_pose = bool(a.pose_maps) and load_checkpoint(w)["corr_config"].get("pose_ch", 0) > 0
         for hp in (float(x) for x in a.hidden_prior.split(",")):
             key = w if hp == 0 else f"{w} hidden_prior={hp}"
-            runs = [(key, bool(a.pose_maps))]
-            if a.pose_maps and load_checkpoint(w)["corr_config"].get("pose_ch", 0):
-                runs.append((f"{key} nopose", False))
-            for k, use in runs:
+            for k, use in [(key, bool(a.pose_maps))] + ([(f"{key} nopose", False)] if takes_pose else []):
                 out[k] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp, use)
-        for key in [k for k in out if k.startswith(w)]:
-            for s, d in out[key].items():
-                print(f"{key}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  hidden "
-                      f"{d['hidden']:.4f}  ({a.n} pairs, {len(views)} views)", flush=True)
+                for s, d in out[k].items():
+                    print(f"{k}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  hidden "
+                          f"{d['hidden']:.4f}  ({a.n} pairs, {len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,

@@ -24,6 +24,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .errors import UnwarpError
 
+POSE_CH = 6  # known-pose input channels (:func:`pose_input`): (u, v), coverage, normal (x, y, z)
 CONFIDENT_CM = 1.5  # a pixel read within this many cm of fabric of its true position counts as read right
 LUT_RES = 1024  # texels of the panel look-up image (UV -> panel)
 
@@ -124,7 +125,7 @@ def frame_targets(uv: torch.Tensor, coverage: torch.Tensor, shading: torch.Tenso
 def pose_input(uv: torch.Tensor, coverage: torch.Tensor, normal: torch.Tensor, grid: torch.Tensor,
                lut: torch.Tensor) -> torch.Tensor:
     """Known-pose maps (:mod:`unwarp.posemaps`) framed exactly like the image, as the correspondence network's pose
-    input: (N, 6, S, S) channels (u, v) * 2 - 1, coverage, normal (x, y, z), all 0 where the drape does not cover
+    input: (N, POSE_CH, S, S) channels (u, v) * 2 - 1, coverage, normal (x, y, z), all 0 where the drape does not cover
     the framed pixel (resampled as :func:`frame_targets` resamples the targets).
 
     Args:
@@ -133,7 +134,7 @@ def pose_input(uv: torch.Tensor, coverage: torch.Tensor, normal: torch.Tensor, g
     """
     t_uv, panel, nrm = frame_targets(uv, coverage, normal, grid, lut)
     on = (panel > 0).float()[:, None]
-    return torch.cat([t_uv.permute(0, 3, 1, 2) * 2 - 1, torch.ones_like(on), nrm.permute(0, 3, 1, 2)], 1) * on
+    return torch.cat([t_uv.permute(0, 3, 1, 2) * 2 - 1, on, nrm.permute(0, 3, 1, 2)], 1) * on
 
 
 # ------------------------------------------------------------------------------------------------ the result

@@ -30,6 +30,7 @@ from .correspondence import frame_targets, pose_input
 from .errors import UnwarpError
 from .folders import check_pattern_hash, dataset_rows  # noqa: F401 (re-exported: unwarp.data's API)
 from .gapbank import load_gapbank
+from .posemaps import load_posemaps
 from .textures import SEED_RANGES
 
 CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
@@ -213,8 +214,6 @@ class ViewBank:
             UnwarpError: the folders cover fewer than ``min_cover`` of the views, their maps are of another size
                 than the views, or the bank has no view ids.
         """
-        from .posemaps import load_posemaps
-
         if self.view_ids is None:
             raise UnwarpError("these views have no view ids (a bank made from correspondences); pose maps need them")
         maps = load_posemaps(paths, self.garment)

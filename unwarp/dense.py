@@ -125,15 +125,12 @@ class PosePrior:
         self._mem[key] = out
         return out
 
-    def panel_map(self, pose, camera, shape) -> np.ndarray:
-        """(H, W) int16 panel index of each pixel of the known-pose drape seen from ``camera`` (-1: none)."""
-        return self.panel_map_of(self.maps(pose, camera, shape))
 
-    def panel_map_of(self, m: dict[str, np.ndarray]) -> np.ndarray:
-        """(H, W) int16 panel index of each pixel of known-pose maps ``m`` (-1: none)."""
-        _, _, lut = panel_layout(self.garment).tensors("cpu")
-        pm = panel_of_uv(torch.from_numpy(m["uv"]), lut)
-        return torch.where(torch.from_numpy(m["coverage"] >= 0.5), pm, -1).numpy().astype(np.int16)
+
+def panel_map(maps: dict[str, np.ndarray], lut: torch.Tensor) -> np.ndarray:
+    """(H, W) int16 panel index of each pixel of known-pose maps (-1: none); ``lut``: the panel look-up (CPU)."""
+    pm = panel_of_uv(torch.from_numpy(maps["uv"]), lut)
+    return torch.where(torch.from_numpy(maps["coverage"] >= 0.5), pm, -1).numpy().astype(np.int16)
 
 
 def pose_tensor(maps: dict[str, np.ndarray], device) -> torch.Tensor:
@@ -626,34 +623,25 @@ class DensePredictor:
         camera = fit_camera(camera, np.shape(image), f.shape)
         img = torch.from_numpy(f).permute(2, 0, 1)[None].to(self.device)
         hw = tuple(f.shape[:2])
-        panel_map = given = None
+        maps = None
         if pose_maps is not None:  # known-pose maps of the caller's own (instead of this method's drape of ``pose``)
-            given = {k: np.asarray(pose_maps[k], np.float32) for k in ("uv", "coverage", "normal")}
-            if given["coverage"].shape != hw or given["uv"].shape != (*hw, 2) or given["normal"].shape != (*hw, 3):
-                raise UnwarpError(f"pose_maps are {given['coverage'].shape[1]}x{given['coverage'].shape[0]} "
-                                  f"pixels (uv {given['uv'].shape}, normal {given['normal'].shape}) but the image is "
+            maps = {k: np.asarray(pose_maps[k], np.float32) for k in ("uv", "coverage", "normal")}
+            if maps["coverage"].shape != hw or maps["uv"].shape != (*hw, 2) or maps["normal"].shape != (*hw, 3):
+                raise UnwarpError(f"pose_maps are {maps['coverage'].shape[1]}x{maps['coverage'].shape[0]} "
+                                  f"pixels (uv {maps['uv'].shape}, normal {maps['normal'].shape}) but the image is "
                                   f"{hw[1]}x{hw[0]}")
-            if self.corr.cfg.pose_ch:
-                pose_maps = pose_tensor(given, self.device)
-            else:
-                panel_map, pose_maps = PosePrior(self.garment).panel_map_of(given), None
         elif pose is not None and self.prior is not None:
             if camera is None:  # the camera garmentsim.render.photo frames this garment and pose with
                 camera = default_camera_for(self.garment, pose, f.shape)
-            if (camera.height, camera.width) != hw:
-                raise UnwarpError(f"camera is {camera.width}x{camera.height} but the image is "
-                                  f"{f.shape[1]}x{f.shape[0]}")
-            if self.corr.cfg.pose_ch:  # the network reads the known-pose maps itself
-                pose_maps = pose_tensor(self.prior.maps(pose, camera, hw), self.device)
-            else:
-                panel_map = self.prior.panel_map(pose, camera, hw)
-        else:
-            pose_maps = None
+            maps = self.prior.maps(pose, camera, hw)
+        # a network with the pose channels reads the maps itself; for one without, their panels are a late prior
+        pose_t = pose_tensor(maps, self.device) if maps is not None and self.corr.cfg.pose_ch else None
+        pmap = panel_map(maps, self.lut.cpu()) if maps is not None and pose_t is None else None
 
         def add(box):  # ``(panel log-odds framed like a reading of box, known-pose maps)``, each None if not used
-            if panel_map is None:
-                return None, pose_maps
-            return prior_logits(panel_map, box, self.image_res, self.layout.n_panels).to(self.device), pose_maps
+            if pmap is None:
+                return None, pose_t
+            return prior_logits(pmap, box, self.image_res, self.layout.n_panels).to(self.device), pose_t
 
         no_background = False
         out = None

@@ -52,15 +52,11 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
         limit: Stop after this many new poses (tests, time-boxed jobs).
         body: The body (default: anny female). sim_config: Simulation settings (tests use short ones).
     """
-    if "test" in (splits or ()):
-        raise UnwarpError("a gap bank is for training views: the test split's poses belong to the test set")
     out = Path(out)
     pattern, resolution, by_pose, todo = open_bank(data, out, splits=splits, resolution=resolution, seed=seed,
-                                                   what="gap bank", extra=dict(res=res, lights="headlight",
-                                                                               min_cos=MIN_COS))
+                                                   limit=limit, what="gap bank",
+                                                   extra=dict(res=res, lights="headlight", min_cos=MIN_COS))
     atlas = patterns.Atlas(pattern)
-    if limit is not None:
-        todo = todo[:limit]
     bar = tqdm(total=len(todo), desc=f"{pattern.name} gap bank", unit="pose", disable=None if progress else True)
     for p, views, known, cams, drape in own_drapes(by_pose, todo, pattern, seed=seed, resolution=resolution,
                                                    device=device, batch_size=batch_size, body=body,
@@ -81,12 +77,15 @@ def build_gapbank(data: str | os.PathLike, out: str | os.PathLike, *, splits=("t
     return out
 
 
-def open_bank(data, out: Path, *, splits, resolution: float | None, seed: int, what: str, extra: dict):
-    """Make (or reopen, checking its settings) a folder of own drapes of a dataset's poses.
+def open_bank(data, out: Path, *, splits, resolution: float | None, seed: int, limit: int | None, what: str,
+              extra: dict):
+    """Make (or reopen, checking its settings) a folder of own drapes of a dataset's training poses.
 
     Returns:
-        ``(pattern, mesh edge [m], {pose_id: [dataset rows]}, pose ids still to do)``.
+        ``(pattern, mesh edge [m], {pose_id: [dataset rows]}, pose ids still to do (at most ``limit``))``.
     """
+    if "test" in (splits or ()):
+        raise UnwarpError(f"a {what} is for training views: the test split's poses belong to the test set")
     from garmentsim import __version__
     from garmentsim.cloth.drape import DEFAULT_RESOLUTION
     from patterns.mesh import check_resolution
@@ -108,7 +107,8 @@ def open_bank(data, out: Path, *, splits, resolution: float | None, seed: int, w
     by_pose: dict[int, list[dict]] = {}
     for r in rows:
         by_pose.setdefault(int(r["pose_id"]), []).append(r)
-    return pattern, resolution, by_pose, [p for p in sorted(by_pose) if p not in done]
+    todo = [p for p in sorted(by_pose) if p not in done]
+    return pattern, resolution, by_pose, todo if limit is None else todo[:limit]
 
 
 def own_drapes(by_pose: dict, todo: list, pattern, *, seed: int, resolution: float, device: str,

@@ -32,8 +32,6 @@ from .errors import UnwarpError
 from .folders import check_pattern_hash
 from .gapbank import bank_views, open_bank, own_drapes, write_pose
 
-POSE_CH = 6  # the network's known-pose input channels: (u, v), coverage, normal (x, y, z)
-
 
 def maps_of_correspondence(corr) -> dict[str, np.ndarray]:
     """A rendered correspondence as known-pose maps.
@@ -90,13 +88,9 @@ def build_posemaps(data: str | os.PathLike, out: str | os.PathLike, *, splits=("
         limit: Stop after this many new poses (tests, time-boxed jobs).
         body: The body (default: anny female). sim_config: Simulation settings (tests use short ones).
     """
-    if "test" in (splits or ()):
-        raise UnwarpError("a pose-map folder is for training views: the test split's poses belong to the test set")
     out = Path(out)
     pattern, resolution, by_pose, todo = open_bank(data, out, splits=splits, resolution=resolution, seed=seed,
-                                                   what="pose-map folder", extra=dict(kind="posemaps"))
-    if limit is not None:
-        todo = todo[:limit]
+                                                   limit=limit, what="pose-map folder", extra=dict(kind="posemaps"))
     bar = tqdm(total=len(todo), desc=f"{pattern.name} pose maps", unit="pose", disable=None if progress else True)
     for p, views, known, cams, drape in own_drapes(by_pose, todo, pattern, seed=seed, resolution=resolution,
                                                    device=device, batch_size=batch_size, body=body,

@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from .completion import CompletionConfig, CompletionNet
 from .correspondence import (
+    POSE_CH,
     Correspondence2D,
     CorrespondenceConfig,
     CorrespondenceNet,
@@ -42,7 +43,6 @@ from .correspondence import (
 )
 from .data import PairSynthesizer, ViewBank
 from .errors import UnwarpError
-from .posemaps import POSE_CH
 from .splat import coverage_mask, pixel_correspondences, splat
 from .textures import SEED_RANGES, TextureSampler
 from .train import (
