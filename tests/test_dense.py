@@ -469,3 +469,42 @@ def test_cli_unwarp_read_writes_what_was_read_with_the_prior_atlas(views256, tmp
     assert want | {"prior.png"} <= names, names
     prior = np.asarray(Image.open(tmp_path / "read" / "prior.png"))
     assert prior.shape == (dense.atlas_res, dense.atlas_res, 3) and prior.std() > 1
+
+
+def test_uv_error_tally_is_zero_on_the_truth_and_the_shift_off_it(views256):
+    """The correspondence-error measure (``unwarp.dense_eval``) reads 0 cm and every panel right on the renderer's
+    own correspondences, and the shift's length on a shifted copy; the shipped file on composited pairs of the same
+    views is scored by the same measure."""
+    import types
+
+    from unwarp import dense_eval
+    from unwarp.data import ViewBank
+
+    views = ViewBank.from_datasets(views256, ("train", "val"))
+    dense = _shipped("dense")
+    lo, hi, lut = dense.layout.tensors("cpu")
+    h = views.res
+    uv = views.uv.float()
+    cov = views.coverage.float() / 255
+    panel = torch.where(cov >= 0.5, panel_of_uv(uv, lut) + 1, torch.zeros_like(cov, dtype=torch.long)).clamp(min=0)
+    box = torch.tensor([[h / 2, h / 2, float(h)]]).expand(len(views), 3)
+    meds = []
+    for shift in (0.0, 0.5 / 64):  # half a texel of a 64^2 atlas: 0.78 cm of the T-shirt's 1 m atlas
+        moved = uv.clone()
+        moved[..., 0] = torch.where(panel > 0, moved[..., 0] + shift, moved[..., 0])
+        lg = logits_of_truth(moved, panel, views.shading.float(), lo, hi)
+        d = decode(lg, lo, hi)
+        tally = dense_eval._Tally(dense, seam_px=2)
+        for i in range(len(views)):
+            c = Correspondence2D(*(d[k][i:i + 1] for k in ("coverage", "panel", "uv", "shading", "confidence")),
+                                 box[i:i + 1], (h, h), lg[i:i + 1])
+            tally.add(types.SimpleNamespace(correspondence=c), uv[i], cov[i])
+        r = tally.result()
+        meds.append(float(np.median(r["inside"])))
+        if shift == 0:
+            assert r["panel_acc"] > 0.99 and r["coverage_iou"] > 0.97, r["panel_acc"]
+    side_cm = dense.layout.side * 100
+    assert meds[0] < 0.05, meds
+    assert abs(meds[1] - 0.5 / 64 * side_cm) < 0.1 * side_cm / 64, (meds, side_cm)
+    read = dense_eval.summarize(dense_eval.pair_errors(dense, views, 2))
+    assert read["views"] == 2 and read["panel_acc"] > 0.8 and 0 < read["all"]["median_cm"] < 3, read

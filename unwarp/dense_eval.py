@@ -4,9 +4,15 @@ For every test view of a test set, one composited test image per view (the proto
 texture of each pose) is read by a :class:`unwarp.dense.DensePredictor`; at every garment pixel of the view the image
 shows (the reference drape's coverage is 1 there) and that the network read as garment, the read atlas UV is compared
 with the reference drape's true UV. The error is split into pixels at a seam or the silhouette (within
-``seam_px`` pixels of a pixel of another panel or of the background) and pixels inside a panel.
+``seam_px`` pixels of a pixel of another panel or of the background) and pixels inside a panel. ``--row`` reads
+another row's images of the same views (``held-out family``, ``photo`` with ``--textures``, ``rendered``).
+
+``--views DATA`` measures the same on composited pairs of a dataset's validation views instead: drapes made like
+the training data's (the pipeline's material and mesh), not the test set's perturbed reference drapes. The two
+side by side tell how much of the error is the reality gap.
 
     python -m unwarp.dense_eval --testset data/test_tshirt --weights unwarp/weights/tshirt_dense.pt --out results/x
+    python -m unwarp.dense_eval --views data/tshirt_val --weights unwarp/weights/tshirt_dense.pt --out results/x
 """
 
 from __future__ import annotations
@@ -36,17 +42,19 @@ def seam_pixels(panel: torch.Tensor, px: int = 2) -> torch.Tensor:
     return (hi != lo)[0, 0]
 
 
-def correspondence_errors(predictor, evaluator, *, limit: int | None = None, seam_px: int = 2) -> dict:
-    """Per-pixel UV errors [cm] of ``predictor`` on the first procedural texture of each test pose.
+def correspondence_errors(predictor, evaluator, *, limit: int | None = None, seam_px: int = 2,
+                          row: str = "procedural") -> dict:
+    """Per-pixel UV errors [cm] of ``predictor`` on the first texture of each test pose in ``row`` (one of the
+    evaluator's rows: the same poses and true UV, another texture or renderer).
 
     Returns:
         ``{"all": (M,) errors, "seam": (Ms,), "inside": (Mi,), "panel_acc": float, "coverage_iou": float}``.
     """
-    lo, hi, lut = predictor.layout.tensors(predictor.device)
-    side = predictor.layout.side
-    errs, seams, acc, inter, union = [], [], [], 0, 0
+    acc = _Tally(predictor, seam_px)
+    if row not in evaluator.rows:
+        raise UnwarpError(f"row '{row}' is not one of the evaluator's rows ({', '.join(evaluator.rows)})")
     done = set()
-    for c in evaluator.cases("procedural"):
+    for c in evaluator.cases(row):
         if c.case in done:
             continue
         done.add(c.case)
@@ -55,25 +63,77 @@ def correspondence_errors(predictor, evaluator, *, limit: int | None = None, sea
         ref = evaluator.ts.reference(c.case)
         true_uv = torch.from_numpy(np.asarray(ref.corr.uv, np.float32))
         cov = torch.from_numpy(np.asarray(ref.corr.coverage, np.float32))
-        true_panel = panel_of_uv(true_uv, lut.cpu())
+        acc.add(predictor.read(c.input.image, c.input.mask, c.input.pose, c.input.camera), true_uv, cov)
+    return acc.result()
+
+
+def pair_errors(predictor, views, n: int, *, seed: int = 99, seam_px: int = 2) -> dict:
+    """Per-pixel UV errors [cm] of ``predictor`` on ``n`` composited pairs of a :class:`unwarp.data.ViewBank` (the
+    training augmentation of validation textures, :meth:`unwarp.data.PairSynthesizer.dense_batch` unframed, read
+    with the true mask and no pose; its pairs painted with no garment are skipped): the same measure as
+    :func:`correspondence_errors`, on drapes made like the training data's (the pipeline's material and mesh)
+    instead of the test set's perturbed reference drapes.
+
+    Returns:
+        As :func:`correspondence_errors`.
+    """
+    import patterns
+
+    from .data import PairSynthesizer
+    from .textures import TextureSampler
+
+    _, _, lut = predictor.layout.tensors("cpu")
+    atlas = patterns.Atlas(patterns.load(predictor.garment))
+    synth = PairSynthesizer(views, TextureSampler(atlas, predictor.atlas_res), image_res=predictor.image_res,
+                            pool=0)
+    acc = _Tally(predictor, seam_px)
+    done = 0
+    while done < n:
+        b = synth.dense_batch(min(8, n - done), 10_000 + done, lut, seed=seed, texture_split="val", reframe=False)
+        for i in range(len(b.image)):
+            if not bool((b.panel[i] > 0).any()):  # a pair painted with no garment (a body alone): nothing to read
+                continue
+            v = int(b.view_idx[i])
+            cov = views.coverage[v].float() / 255
+            img = (b.full_image[i].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+            acc.add(predictor.read(img, mask=(cov >= 0.5).numpy()), views.uv[v].float(), cov)
+            done += 1
+    return acc.result()
+
+
+class _Tally:
+    """UV errors, seam flags, panel accuracy and coverage IoU of read views against their true UV."""
+
+    def __init__(self, predictor, seam_px: int):
+        self.lo, self.hi, lut = predictor.layout.tensors(predictor.device)
+        self.lut = lut.cpu()
+        self.side = predictor.layout.side
+        self.seam_px = seam_px
+        self.errs, self.seams, self.acc, self.inter, self.union = [], [], [], 0, 0
+
+    def add(self, rd, true_uv: torch.Tensor, cov: torch.Tensor) -> None:
+        """One read view: ``rd`` a :class:`unwarp.dense.DenseReading`, ``true_uv`` (H, W, 2), ``cov`` (H, W) in
+        [0, 1]."""
+        true_panel = panel_of_uv(true_uv, self.lut)
         garment = (cov >= 0.99) & (true_panel >= 0)
-        rd = predictor.read(c.input.image, c.input.mask, c.input.pose, c.input.camera)
         h, w = true_uv.shape[:2]
-        d = pixel_correspondences(rd.correspondence, lo, hi, region=(0, 0, w, h))
+        d = pixel_correspondences(rd.correspondence, self.lo, self.hi, region=(0, 0, w, h))
         pred_uv, pred_panel = d["uv"][0].cpu(), d["panel"][0].cpu()
         read = garment & (pred_panel >= 0)
-        e = (pred_uv - true_uv).norm(dim=-1) * side * 100
-        sm = seam_pixels(torch.where(cov >= 0.5, true_panel, torch.full_like(true_panel, -1)), seam_px)
-        errs.append(e[read].numpy())
-        seams.append(sm[read].numpy())
-        acc.append(float((pred_panel[garment] == true_panel[garment]).float().mean()))
-        inter += int(((pred_panel >= 0) & (cov >= 0.5)).sum())
-        union += int(((pred_panel >= 0) | (cov >= 0.5)).sum())
-    if not errs:
-        raise UnwarpError("the test set has no views to score")
-    e, s = np.concatenate(errs), np.concatenate(seams)
-    return {"all": e, "seam": e[s], "inside": e[~s], "panel_acc": float(np.mean(acc)),
-            "coverage_iou": inter / max(union, 1), "views": len(errs)}
+        e = (pred_uv - true_uv).norm(dim=-1) * self.side * 100
+        sm = seam_pixels(torch.where(cov >= 0.5, true_panel, torch.full_like(true_panel, -1)), self.seam_px)
+        self.errs.append(e[read].numpy())
+        self.seams.append(sm[read].numpy())
+        self.acc.append(float((pred_panel[garment] == true_panel[garment]).float().mean()))
+        self.inter += int(((pred_panel >= 0) & (cov >= 0.5)).sum())
+        self.union += int(((pred_panel >= 0) | (cov >= 0.5)).sum())
+
+    def result(self) -> dict:
+        if not self.errs:
+            raise UnwarpError("the test set has no views to score")
+        e, s = np.concatenate(self.errs), np.concatenate(self.seams)
+        return {"all": e, "seam": e[s], "inside": e[~s], "panel_acc": float(np.mean(self.acc)),
+                "coverage_iou": self.inter / max(self.union, 1), "views": len(self.errs)}
 
 
 def summarize(errs: dict) -> dict:
@@ -119,27 +179,55 @@ def main(argv=None) -> int:
     from patterns.errors import DeepironError
 
     p = argparse.ArgumentParser(prog="python -m unwarp.dense_eval", description=__doc__.splitlines()[0])
-    p.add_argument("--testset", required=True)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--testset", help="a test set folder (deepiron testset build): its test views")
+    src.add_argument("--views", nargs="+", metavar="DATA",
+                     help="dataset folder(s) (deepiron dataset generate): composited pairs of their --split views, "
+                          "read with the true mask and no pose (drapes made like the training data's)")
+    p.add_argument("--split", default="val", help="with --views: the split read (default val)")
+    p.add_argument("--n", type=int, default=64, help="with --views: pairs read (default 64)")
     p.add_argument("--weights", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--limit", type=int, default=None, help="test poses (default: all)")
     p.add_argument("--no-pose", action="store_true", help="without the known-pose prior")
+    p.add_argument("--row", default="procedural",
+                   help="which test row's images are read (as deepiron eval's --rows; 'photo' needs --textures)")
+    p.add_argument("--textures", default=None, help="photo folder (deepiron photos) for the photo row")
     a = p.parse_args(argv)
     try:
         torch.set_num_threads(2)
-        pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=Path(a.testset) / "method_cache")
-        ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=("procedural",))
-        errs = correspondence_errors(pred, ev, limit=a.limit)
+        cache = None if a.testset is None else Path(a.testset) / "method_cache"
+        pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=cache)
+        if a.views is not None:
+            from .data import ViewBank
+
+            views = ViewBank.from_datasets(a.views, (a.split,))
+            if views.garment != pred.garment:
+                raise UnwarpError(f"folder {a.views[0]}: views of '{views.garment}', weights for '{pred.garment}'")
+            errs = pair_errors(pred, views, a.n)
+            what, tag = f"{a.n} {a.split} pairs", f"_{a.split}-pairs"
+        else:
+            photos = None
+            if a.row == "photo":
+                if a.textures is None:
+                    raise UnwarpError("--row photo needs --textures (a photo folder)")
+                from .photos import PhotoBank
+
+                photos = PhotoBank(a.textures)
+            ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=(a.row,), photos=photos)
+            errs = correspondence_errors(pred, ev, limit=a.limit, row=a.row)
+            what = f"{errs['views']} test views" + (f", {a.row}" if a.row != "procedural" else "")
+            tag = ("" if a.row == "procedural" else "_" + a.row.replace(" ", "-")) + ("_nopose" if a.no_pose else "")
         s = summarize(errs)
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         from patterns.io_utils import atomic_write_text
 
-        tag = "_nopose" if a.no_pose else ""
-        s["pose_prior"] = not a.no_pose
-        atomic_write_text(out / f"{ev.garment}_uv_error{tag}.json", json.dumps(s, indent=1))
-        histogram_figure({f"{ev.garment} ({s['views']} test views{', no pose prior' if a.no_pose else ''})": errs},
-                         out / f"{ev.garment}_uv_error{tag}.png")
+        s["pose_prior"] = not a.no_pose and a.views is None
+        s["source"] = what
+        atomic_write_text(out / f"{pred.garment}_uv_error{tag}.json", json.dumps(s, indent=1))
+        histogram_figure({f"{pred.garment} ({what}{', no pose prior' if a.no_pose else ''})": errs},
+                         out / f"{pred.garment}_uv_error{tag}.png")
         print(json.dumps(s, indent=1))
     except DeepironError as e:
         print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
