@@ -38,11 +38,12 @@ from unwarp.train import load_checkpoint
 
 def sweep(weights: str, views: ViewBank, atlas, lut, sigmas: list[float], n: int, res: int,
           colour_ref: str | None = None, prior_grey: bool = False, hidden_prior: float = 0.0,
-          use_pose: bool = False) -> dict:
+          use_pose: bool = False, mask_share: float | None = None) -> dict:
     """Mean SSIM (all texels, copied texels) of one dense file at each detail scale on ``n`` validation pairs
     (``colour_ref``: a U-Net file that sets the copied colours' brightness, the ``dense-ref`` ablation)."""
     ref = None if colour_ref is None else LearnedPredictor(colour_ref)
-    pred = DensePredictor(weights, colour_ref=ref, hidden_prior=hidden_prior)
+    kw = {} if mask_share is None else {"mask_share": mask_share}
+    pred = DensePredictor(weights, colour_ref=ref, hidden_prior=hidden_prior, **kw)
     if prior_grey:
         if pred.prior_net is None:
             raise SystemExit(f"{weights}: its completion takes no prior atlas (--prior-grey)")
@@ -94,6 +95,8 @@ def main() -> None:
     ap.add_argument("--prior-grey", action="store_true", help="the completion's prior atlas replaced by grey")
     ap.add_argument("--hidden-prior", default="0", help="shares of the prior U-Net's atlas in the hidden texels")
     ap.add_argument("--pose-maps", nargs="+", default=None, help="known-pose maps of the views (see above)")
+    ap.add_argument("--mask-share", default=None,
+                    help="DensePredictor's mask_share values to score (comma-separated; default: its default)")
     ap.add_argument("--res", type=int, default=128, help="atlas resolution of the scores (as deepiron eval)")
     ap.add_argument("--out", default=None, help="JSON of the scores")
     a = ap.parse_args()
@@ -109,15 +112,18 @@ def main() -> None:
         takes_pose = bool(a.pose_maps) and load_checkpoint(w)["corr_config"].get("pose_ch", 0) > 0
         for hp in (float(x) for x in a.hidden_prior.split(",")):
             key = w if hp == 0 else f"{w} hidden_prior={hp}"
-            for k, use in [(key, bool(a.pose_maps))] + ([(f"{key} nopose", False)] if takes_pose else []):
-                out[k] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp, use)
+            runs = [(key, bool(a.pose_maps))] + ([(f"{key} nopose", False)] if takes_pose else [])
+            shares = [None] if a.mask_share is None else [float(x) for x in a.mask_share.split(",")]
+            for (k0, use), ms in ((r, ms) for r in runs for ms in shares):
+                k = k0 if ms is None else f"{k0} mask_share={ms}"
+                out[k] = sweep(w, views, atlas, lut, sigmas, a.n, a.res, a.colour_ref, a.prior_grey, hp, use, ms)
                 for s, d in out[k].items():
                     print(f"{k}: sigma {s:4.1f}: SSIM all {d['all']:.4f}  copied texels {d['copied']:.4f}  hidden "
                           f"{d['hidden']:.4f}  ({a.n} pairs, {len(views)} views)", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(dict(garment=a.garment, data=a.data, split=a.split, n=a.n, colour_ref=a.colour_ref,
-                           pose_maps=a.pose_maps,
+                           pose_maps=a.pose_maps, mask_share=a.mask_share,
                            prior_grey=a.prior_grey, hidden_prior=a.hidden_prior,
                            scores=out), fh, indent=1)
 

@@ -392,8 +392,10 @@ def test_dense_method_names_carry_their_options():
     assert dense_options("dense-fill-nopose") == dict(completion="fill", use_pose=False, colour_ref=False)
     assert dense_options("dense-detail0")["detail_sigma"] == 0.0
     assert dense_options("r2-learned-detail2.5")["detail_sigma"] == 2.5
-    for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur"):
-        with pytest.raises(UnwarpError, match="dense option|detailSIGMA"):
+    assert dense_options("dense-mask0-nopose") == dict(completion="net", use_pose=False, colour_ref=False,
+                                                       mask_share=0.0)
+    for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur", "dense-maskx", "dense-mask"):
+        with pytest.raises(UnwarpError, match="dense option|DETAILS|MASKS"):
             dense_options(bad)
 
 
@@ -508,3 +510,22 @@ def test_uv_error_tally_is_zero_on_the_truth_and_the_shift_off_it(views256):
     assert abs(meds[1] - 0.5 / 64 * side_cm) < 0.1 * side_cm / 64, (meds, side_cm)
     read = dense_eval.summarize(dense_eval.pair_errors(dense, views, 2))
     assert read["views"] == 2 and read["panel_acc"] > 0.8 and 0 < read["all"]["median_cm"] < 3, read
+
+
+def test_a_mask_the_reading_covers_too_little_of_is_trusted(views256):
+    """``mask_share``: when the network reads less than that share of a given mask as garment, every pixel of the
+    mask is splatted at its most likely panel (the mask says garment); by default only a reading of no garment
+    falls back so."""
+    from unwarp.dense import DensePredictor
+
+    path = _shipped_path("dense")
+    if not path.is_file():
+        pytest.skip("no shipped tshirt_dense.pt")
+    img, mask, *_ = _test_image(views256, "stripes")
+    base = DensePredictor(path).read(img, mask)
+    assert base.mask_from == "mask"
+    # no reading covers 150 % of its mask: the fallback is forced
+    trusted = DensePredictor(path, mask_share=1.5).read(img, mask)
+    assert "panels used inside the mask" in trusted.mask_from and "%" in trusted.mask_from, trusted.mask_from
+    assert int((trusted.weight > 0).sum()) >= int((base.weight > 0).sum())
+    assert not np.array_equal(trusted.atlas, base.atlas)

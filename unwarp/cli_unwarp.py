@@ -168,7 +168,8 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
             raise UnwarpError(f"unknown method '{name}' (mean, projection, oracle, dense, unwarper, unet, hybrid, "
                               "NAME=FILE.pt; dense and a dense file's NAME take options -fill (no completion "
                               "network), -learned (no explicit copy), -nopose (no pose prior), -ref (the U-Net's "
-                              "colours) and -detailS (the copy's detail scale, texels; -detail0: the plain copy))")
+                              "colours), -detailS (the copy's detail scale, texels; -detail0: the plain copy) and "
+                              "-maskS (trust a given mask the reading covers less than S of))")
     import patterns
 
     installed = patterns.load(garment).content_hash()

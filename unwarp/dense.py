@@ -52,6 +52,7 @@ from .train import load_checkpoint, load_unet_prior
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 HIDDEN_PRIOR = 0.0  # share of the prior U-Net's atlas in the hidden texels (benchmarks/detail_sweep.py --hidden-prior)
 DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
+MASK_SHARE = 0.0  # a given mask the reading covers less of: its pixels splatted at their most likely panels (0: off)
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
@@ -317,13 +318,16 @@ class DensePredictor:
             show (fading out where it shows them, :data:`COPY_WEIGHT`); 0: the completion network's alone.
         half: On CUDA, run the three networks under bfloat16 autocast (the splat, the copy and the decisions in
             float32). Off by default: ``benchmarks/bench_dense.py`` measures its speed and its atlas difference.
+        mask_share: With a given mask: when the network reads less than this share of the mask's pixels as garment
+            (a dark or unusual fabric it takes for background), the mask is trusted: every pixel of it is splatted
+            at its most likely panel, the background class left out. 0: only when it reads no garment at all.
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
                  detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False,
-                 hidden_prior: float = HIDDEN_PRIOR):
+                 hidden_prior: float = HIDDEN_PRIOR, mask_share: float = MASK_SHARE):
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -372,6 +376,7 @@ class DensePredictor:
         self.detail_sigma = float(detail_sigma)
         self.half = bool(half)
         self.hidden_prior = float(hidden_prior)
+        self.mask_share = float(mask_share)
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
@@ -661,13 +666,17 @@ class DensePredictor:
                 logits, framed, n, _ = self._read(img, box, add(box))
                 colour, weight, copied = self._splat(img, logits, box, mt)
             n = int(n[0])  # the reading's garment pixels (the host waits for the prediction here)
-            if n < MIN_COVERAGE_PX:
-                # the given mask says the garment is there, the network sees none (an unusual rendering): read every
-                # pixel's most likely panel, the background class left out; the splat keeps the mask's pixels only
+            framed_px = float(m.sum()) * (self.image_res / float(box[0, 2])) ** 2  # the mask's pixels, framed
+            share = n / max(framed_px, 1.0)
+            if n < MIN_COVERAGE_PX or n < self.mask_share * framed_px:
+                # the given mask says the garment is there, the network sees little or none of it (an unusual
+                # rendering, a dark fabric): read every pixel's most likely panel, the background class left out;
+                # the splat keeps the mask's pixels only
                 no_background, out = True, None
                 colour, weight, copied = self._splat(img, logits, box, mt, no_background=True)
+                read = "no" if n < MIN_COVERAGE_PX else f"{share:.0%} of the"
+                mask_from = f"mask (the network read {read} garment; its panels used inside the mask)"
                 n = self.image_res ** 2
-                mask_from = "mask (the network read no garment; its panels used inside the mask)"
         else:
             mt = None
             logits, framed, n, box = self._frame_from_coverage(img, add)

@@ -234,24 +234,28 @@ def dense_options(name: str) -> dict:
     """A dense method's ablation options from its name: ``-fill`` (no completion network), ``-learned`` (the
     completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), ``-ref`` (the copied colours'
     brightness and tint set by the garment's shipped U-Net: ``colour_ref``), ``-detailS`` (the copy's detail scale
-    in texels, ``detail_sigma``; ``-detail0``: the plain copy), e.g. ``dense-fill-nopose``; the
-    ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
+    in texels, ``detail_sigma``; ``-detail0``: the plain copy), ``-maskS`` (``mask_share``: the share of a given
+    mask the reading must cover before the mask is trusted; ``-mask0``: only when it reads no garment), e.g.
+    ``dense-fill-nopose``; the ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
     parts = name.split("-")[1:]
-    sigma = [x for x in parts if x.startswith("detail")]
-    parts = [x for x in parts if not x.startswith("detail")]
+    numeric = {"detail": "detail_sigma", "mask": "mask_share"}
+    nums = [x for x in parts if any(x.startswith(k) for k in numeric)]
+    parts = [x for x in parts if x not in nums]
     bad = [x for x in parts if x not in ("fill", "learned", "nopose", "ref")]
     if bad:
         raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose, "
-                          "-ref, -detailS)")
+                          "-ref, -detailS, -maskS)")
     comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
     out = dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
-    for x in sigma:
+    for x in nums:
+        key = next(k for k in numeric if x.startswith(k))
         try:
-            out["detail_sigma"] = float(x[len("detail"):])
-            if not out["detail_sigma"] >= 0:
+            out[numeric[key]] = float(x[len(key):])
+            if not out[numeric[key]] >= 0:
                 raise ValueError
         except ValueError:
-            raise UnwarpError(f"method '{name}': '-{x}' is not -detailSIGMA (e.g. -detail3)") from None
+            raise UnwarpError(f"method '{name}': '-{x}' is not -{key.upper()}S with a number S >= 0 (e.g. -{key}1)"
+                              ) from None
     return out
 
 
