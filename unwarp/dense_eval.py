@@ -48,7 +48,9 @@ def correspondence_errors(predictor, evaluator, *, limit: int | None = None, sea
     evaluator's rows: the same poses and true UV, another texture or renderer).
 
     Returns:
-        ``{"all": (M,) errors, "seam": (Ms,), "inside": (Mi,), "panel_acc": float, "coverage_iou": float}``.
+        ``{"all": (M,) errors, "seam": (Ms,), "inside": (Mi,), "panel_acc": float (mean over views),
+        "coverage_iou": float, "read_as_background", "wrong_panel": float (shares of the shown garment pixels
+        read as background / on another panel), "view_panel_acc": list (each view's), "views": int}``.
     """
     acc = _Tally(predictor, seam_px)
     if row not in evaluator.rows:
@@ -110,6 +112,7 @@ class _Tally:
         self.side = predictor.layout.side
         self.seam_px = seam_px
         self.errs, self.seams, self.acc, self.inter, self.union = [], [], [], 0, 0
+        self.n_garment = self.n_background = self.n_wrong = 0
 
     def add(self, rd, true_uv: torch.Tensor, cov: torch.Tensor) -> None:
         """One read view: ``rd`` a :class:`unwarp.dense.DenseReading`, ``true_uv`` (H, W, 2), ``cov`` (H, W) in
@@ -125,6 +128,9 @@ class _Tally:
         self.errs.append(e[read].numpy())
         self.seams.append(sm[read].numpy())
         self.acc.append(float((pred_panel[garment] == true_panel[garment]).float().mean()))
+        self.n_garment += int(garment.sum())
+        self.n_background += int((garment & (pred_panel < 0)).sum())
+        self.n_wrong += int((read & (pred_panel != true_panel)).sum())
         self.inter += int(((pred_panel >= 0) & (cov >= 0.5)).sum())
         self.union += int(((pred_panel >= 0) | (cov >= 0.5)).sum())
 
@@ -132,12 +138,16 @@ class _Tally:
         if not self.errs:
             raise UnwarpError("the test set has no views to score")
         e, s = np.concatenate(self.errs), np.concatenate(self.seams)
+        g = max(self.n_garment, 1)
         return {"all": e, "seam": e[s], "inside": e[~s], "panel_acc": float(np.mean(self.acc)),
-                "coverage_iou": self.inter / max(self.union, 1), "views": len(self.errs)}
+                "coverage_iou": self.inter / max(self.union, 1), "views": len(self.errs),
+                "read_as_background": self.n_background / g, "wrong_panel": self.n_wrong / g,
+                "view_panel_acc": [round(a, 4) for a in self.acc]}
 
 
 def summarize(errs: dict) -> dict:
-    out = {"views": errs["views"], "panel_acc": errs["panel_acc"], "coverage_iou": errs["coverage_iou"]}
+    out = {k: errs[k] for k in ("views", "panel_acc", "coverage_iou", "read_as_background", "wrong_panel",
+                                "view_panel_acc")}
     for k in ("all", "seam", "inside"):
         e = errs[k]
         out[k] = {"pixels": int(len(e)), "median_cm": float(np.median(e)) if len(e) else float("nan"),
