@@ -148,6 +148,33 @@ def test_dataset_generate_resume_shards(body, tmp_path):
     assert s3.samples == 0 and len((out / "index.jsonl").read_text().splitlines()) == len(rows)
 
 
+def test_dataset_material_jitter_drapes_each_pose_in_its_own_fabric(body, tmp_path):
+    from garmentsim.cloth.materials import MATERIAL_JITTER, get_material
+    from garmentsim.errors import SimulationError
+
+    kw = dict(poses=2, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, ao_rays=0, gates=coarse_gates())
+    generate("tshirt", tmp_path / "j", material_jitter=True, **kw)
+    rows = [json.loads(x) for x in (tmp_path / "j" / "index.jsonl").read_text().splitlines()]
+    assert rows, "no pose passed"
+    base = get_material(None, "tshirt")
+    lo, hi = MATERIAL_JITTER["stiffness_factor"]
+    for r in rows:
+        m = r["material"]
+        assert m["name"] == f"{base.name}~jittered" and m["stretch_stiffness"] != base.stretch_stiffness
+        assert lo <= m["bend_stiffness"] / base.bend_stiffness <= hi
+    if len(rows) > 1:
+        assert rows[0]["material"] != rows[1]["material"]  # a fabric of its own per pose
+    meta = json.loads((tmp_path / "j" / "meta.json").read_text())
+    assert meta["material_jitter"]["stiffness_factor"] == [lo, hi]
+    # the same dataset again: the same fabrics (seeded by the dataset seed and the pose id)
+    generate("tshirt", tmp_path / "k", material_jitter=True, **kw)
+    again = [json.loads(x) for x in (tmp_path / "k" / "index.jsonl").read_text().splitlines()]
+    assert [r["material"] for r in again] == [r["material"] for r in rows]
+    # a resumed dataset keeps its setting
+    with pytest.raises(SimulationError, match="other settings"):
+        generate("tshirt", tmp_path / "j", **kw)
+
+
 def test_dataset_shards_are_disjoint(body, tmp_path):
     kw = dict(poses=4, views=1, res=32, resolution=0.05, body=body, sim_config=FAST, ao_rays=0, gates=coarse_gates())
     generate("tshirt", tmp_path / "a", shard=(0, 2), **kw)

@@ -22,7 +22,6 @@ Building is resumable: finished poses are skipped, and each case is written atom
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -76,13 +75,11 @@ def _rng(*key) -> np.random.Generator:
 
 def perturb_material(material, rng: np.random.Generator):
     """A copy of ``material`` with the protocol's perturbation (see the module docstring)."""
-    lo, hi = np.log(PROTOCOL["stiffness_factor"])
-    return dataclasses.replace(
-        material, name=f"{material.name}~perturbed",
-        stretch_stiffness=material.stretch_stiffness * float(np.exp(rng.uniform(lo, hi))),
-        bend_stiffness=material.bend_stiffness * float(np.exp(rng.uniform(lo, hi))),
-        density=material.density * float(rng.uniform(*PROTOCOL["density_factor"])),
-        friction=material.friction * float(rng.uniform(*PROTOCOL["friction_factor"])))
+    from garmentsim.cloth.materials import jitter_material
+
+    return jitter_material(material, rng, stiffness_factor=PROTOCOL["stiffness_factor"],
+                           density_factor=PROTOCOL["density_factor"], friction_factor=PROTOCOL["friction_factor"],
+                           suffix="perturbed")
 
 
 def noisy_pose(pose, rng: np.random.Generator, sigma_deg: float | None = None):

@@ -71,3 +71,27 @@ def get_material(m: Material | str | None, garment=None) -> Material:
     if m not in MATERIALS:
         raise SimulationError(f"unknown material '{m}' (presets: {', '.join(MATERIALS)})")
     return MATERIALS[m]
+
+
+# A training dataset's material variation (``deepiron dataset generate --material-jitter``): real cloth is rarely the
+# preset, so each pose may drape another fabric near it. Wider in stiffness than the test protocol's perturbation
+# (unwarp.protocol: x [0.5, 2]), so that the test fabrics lie inside the training range, not at its edge.
+MATERIAL_JITTER = {"stiffness_factor": (0.4, 2.5), "density_factor": (0.7, 1.3), "friction_factor": (0.5, 1.5)}
+
+
+def jitter_material(material: Material, rng, *, stiffness_factor=(0.4, 2.5), density_factor=(0.7, 1.3),
+                    friction_factor=(0.5, 1.5), suffix: str = "jittered") -> Material:
+    """A copy of ``material`` with its stretch and bend stiffness each scaled by a log-uniform factor of
+    ``stiffness_factor``, its density and friction by uniform factors of their ranges (drawn in that order from the
+    NumPy generator ``rng``); named ``<name>~<suffix>``."""
+    import dataclasses
+
+    import numpy as np
+
+    lo, hi = np.log(stiffness_factor)
+    return dataclasses.replace(
+        material, name=f"{material.name}~{suffix}",
+        stretch_stiffness=material.stretch_stiffness * float(np.exp(rng.uniform(lo, hi))),
+        bend_stiffness=material.bend_stiffness * float(np.exp(rng.uniform(lo, hi))),
+        density=material.density * float(rng.uniform(*density_factor)),
+        friction=material.friction * float(rng.uniform(*friction_factor)))

@@ -78,6 +78,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--refine-from", type=float, default=None, metavar="M",
                    help="coarse-to-fine drapes: dress and pose on a mesh of this edge length [m], settle the "
                         "--resolution mesh from it (deepiron simulate --refine-from); kept in the folder's meta.json")
+    g.add_argument("--material-jitter", action="store_true",
+                   help="each pose drapes its own variation of the garment's fabric (stiffness x [0.4, 2.5], "
+                        "density x [0.7, 1.3], friction x [0.5, 1.5]); kept in the folder's meta.json")
     g.add_argument("--ray", action="store_true", help="one Ray task per pose shard (pip install '.[cluster]')")
     g.add_argument("--address", default=None, help="Ray cluster address with --ray ('auto': a running cluster)")
     g.add_argument("--jobs", type=int, default=None, help="shards with --ray (default: the cluster's CPUs)")
@@ -175,11 +178,13 @@ def _generate(args) -> None:
         print(generate_ray(args.garment, args.out, poses=args.poses, jobs=args.jobs, address=args.address,
                            gpus_per_job=args.gpus_per_job, views=args.views, res=args.res, device=device,
                            seed=args.seed, resolution=args.resolution, splits=splits, start=args.start,
-                           batch_size=args.batch, dress=args.dress, sim_config=sim))
+                           batch_size=args.batch, dress=args.dress, sim_config=sim,
+                           material_jitter=args.material_jitter))
         return
     summary = generate(args.garment, args.out, poses=args.poses, views=args.views, res=args.res, device=device,
                        seed=args.seed, shard=(i, n), resolution=args.resolution, progress=True, splits=splits,
-                       start=args.start, batch_size=args.batch, dress=args.dress, sim_config=sim)
+                       start=args.start, batch_size=args.batch, dress=args.dress, sim_config=sim,
+                       material_jitter=args.material_jitter)
     print(summary)
 
 

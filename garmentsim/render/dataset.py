@@ -33,6 +33,7 @@ from patterns.mesh import check_resolution
 
 from ..camera import Camera, frame_legs, frame_torso
 from ..cloth.drape import DEFAULT_RESOLUTION
+from ..cloth.materials import MATERIAL_JITTER, get_material, jitter_material
 from ..errors import SimulationError
 from .raycast import Correspondence, Lights, Scene, render_correspondence
 
@@ -105,6 +106,13 @@ class GenerateSummary:
                 f"{self.failed} poses failed the gates ({rate}), {per:.2f} s per sample")
 
 
+def pose_material(pattern, seed: int, pose_id: int):
+    """The fabric pose ``pose_id`` of a dataset of ``seed`` drapes with ``material_jitter``: the garment's default,
+    jittered (:data:`garmentsim.cloth.materials.MATERIAL_JITTER`) by a stream of its own (not the pose's)."""
+    return jitter_material(get_material(None, pattern), np.random.default_rng([int(seed), int(pose_id), 0x6D617472]),
+                           **MATERIAL_JITTER)
+
+
 def check_settings(*, poses: int, views: int = 2, res: int = 256, start: int = 0, shard: tuple[int, int] = (0, 1),
                    splits: tuple[str, ...] | None = None, dress: str | None = None, batch_size: int | None = None,
                    spread: float = 0.5, shard_size: int = 32, supersample: int = 2, ao_rays: int = 4) -> None:
@@ -149,7 +157,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
              progress: bool = False,
              sim_config=None, stop_after: int | None = None, splits: tuple[str, ...] | None = None,
              start: int = 0, gates: dict | None = None, batch_size: int | None = None,
-             dress: str | None = None, pose_workers: int | None = None) -> GenerateSummary:
+             dress: str | None = None, pose_workers: int | None = None,
+             material_jitter: bool = False) -> GenerateSummary:
     """Generate (or resume) a correspondence dataset. See the module docstring for the layout.
 
     Args:
@@ -176,6 +185,10 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             mode, and a shared dress goes on with the dress seed its poses were made with.
         pose_workers: Processes that sample the next batches' poses while one simulates (None: up to 4 on a GPU,
             none on the CPU; 0: none, e.g. inside a Ray task that has its own CPU share).
+        material_jitter: Each pose drapes its own variation of the garment's default fabric
+            (:func:`pose_material`, seeded by the dataset seed and the pose id; recorded in each index row and in
+            ``meta.json``, and a resumed dataset keeps its setting). A pose then dresses on its own (a dress
+            depends on the fabric): about 40 % more frames a pose with ``dress="shared"``.
     """
     from tqdm.auto import tqdm
 
@@ -201,6 +214,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
             "seed": seed, "resolution": resolution, "spread": spread, "supersample": supersample}
     if dress != "per_pose":  # a dataset made before the setting existed has no key, and is per pose
         meta["dress"] = dress
+    if material_jitter:  # absent: every pose in the garment's default fabric (as before the setting existed)
+        meta["material_jitter"] = {k: list(v) for k, v in MATERIAL_JITTER.items()}
     if sim_config is not None and sim_config.refine_from is not None:  # coarse-to-fine drapes (absent: the fine
         meta["refine_from"] = float(sim_config.refine_from)            # protocol, as before the setting existed)
     from .. import __version__
@@ -307,6 +322,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                        "garment": pattern.name, "pattern_hash": meta["pattern_hash"],
                        "code_version": drape.meta["code_version"], "seed": seed, "drape_seed": drape.meta["seed"],
                        "dress_reused": bool(drape.meta.get("dress_reused", False))}
+                if material_jitter:
+                    row["material"] = drape.meta["material"]
                 if drape.meta.get("refined_from") is not None:  # coarse-to-fine: its coarse drape, and a fallback
                     row["refined_from"] = drape.meta["refined_from"]
                 buf.append((pack_sample(corr), row))
@@ -344,7 +361,8 @@ def generate(garment: str, out: str | os.PathLike, *, poses: int, views: int = 2
                 rngs, poses_ = _sample_poses(ids, body, spread, seed)
                 transitions = [None] * len(ids)
             shared = dress == "shared"
-            jobs = [dict(garment=pattern, pose=p, seed=dress_seed if shared else i, transition=t)
+            jobs = [dict(garment=pattern, pose=p, seed=dress_seed if shared else i, transition=t,
+                         material=pose_material(pattern, seed, i) if material_jitter else None)
                     for p, i, t in zip(poses_, ids, transitions, strict=True)]
             drapes = simulate_many(jobs, body, resolution=resolution, device=device, config=sim_config, gates=gates,
                                    reuse_dress=shared)
