@@ -3,7 +3,9 @@
 # Needs the staged wheels in $HOME/site (../shared/gpu/stage.sh) and the cached anny body in .gpu-cache/ (carry it).
 #   bash benchmarks/gpu_dense.sh data POSES          # deepiron dataset generate, 256^2 views, 2 cm, both garments
 #       (POSEMAPS=1: then deepiron posemaps build on their training views, data/<garment>_posemaps; JITTER=1: each
-#       pose in its own variation of the fabric, --material-jitter; MESH=M: the mesh edge length [m], default 0.02)
+#       pose in its own variation of the fabric, --material-jitter; MESH=M: the mesh edge length [m], default 0.02;
+#       VIEWS=N: cameras a pose, default 4: front, sides and back, as the test protocol's views; with 2 a network
+#       never sees a side view, and reads 0.40 of a side view's pixels on the right panel, docs/results.md)
 #   bash benchmarks/gpu_dense.sh train CORR_MIN COMP_MIN MAX_MIN [INIT_DIR]   # python -m unwarp.train_dense, both
 #       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr; PRIOR=1: the
 #       completion takes INIT_DIR/<garment>_unet.pt's atlas as an input, --prior, so carry the shipped U-Nets
@@ -31,7 +33,7 @@ if [ "$mode" = data ]; then
       t0=$SECONDS
       jitter=()
       [ -n "${JITTER:-}" ] && jitter=(--material-jitter)
-      python3 -m unwarp.cli dataset generate --garment "$g" --poses "$poses" --views 2 --res 256 \
+      python3 -m unwarp.cli dataset generate --garment "$g" --poses "$poses" --views "${VIEWS:-4}" --res 256 \
         --resolution "${MESH:-0.02}" "${jitter[@]}" --splits train,val --device cuda:0 --batch 64 \
         --out "data/${g}_dense" > "logs/${g}_data.log" 2>&1
       echo "$g: rc $? $(wc -l < "data/${g}_dense/index.jsonl") views, $((SECONDS - t0)) s" >> "$OUT/gpu_data.txt"

@@ -177,6 +177,14 @@ class ViewBank:
                        "gap_visible", "gap_px", "gap_shading", "pose_uv", "pose_cov", "pose_normal", "pose_has")}
         return ViewBank(garment=self.garment, **t)
 
+    def select(self, idx) -> ViewBank:
+        """The views ``idx`` ((M,) indices or an (N,) bool mask) of the bank, every field with them."""
+        idx = torch.as_tensor(idx)
+        t = {k: (None if getattr(self, k) is None else getattr(self, k)[idx.to(getattr(self, k).device)])
+             for k in ("uv", "coverage", "shading", "body_only", "body_shading", "pose_ids", "view_ids",
+                       "gap_visible", "gap_px", "gap_shading", "pose_uv", "pose_cov", "pose_normal", "pose_has")}
+        return ViewBank(garment=self.garment, **t)
+
     def attach_gap(self, paths, *, min_cover: float = 0.9) -> ViewBank:
         """This bank with the gap views of gap-bank folder(s) (``deepiron gapbank build``) attached, matched by
         (pose id, view). Views the banks do not hold get no visible texels (their projection is empty).

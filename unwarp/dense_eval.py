@@ -196,6 +196,9 @@ def main(argv=None) -> int:
                           "read with the true mask and no pose (drapes made like the training data's)")
     p.add_argument("--split", default="val", help="with --views: the split read (default val)")
     p.add_argument("--n", type=int, default=64, help="with --views: pairs read (default 64)")
+    p.add_argument("--view-ids", default=None,
+                   help="with --views: only these view numbers of each pose (comma-separated; a dataset of --views "
+                        "4 has 0 front, 1 and 3 the sides, 2 the back)")
     p.add_argument("--weights", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--limit", type=int, default=None, help="test poses (default: all)")
@@ -214,8 +217,18 @@ def main(argv=None) -> int:
             views = ViewBank.from_datasets(a.views, (a.split,))
             if views.garment != pred.garment:
                 raise UnwarpError(f"folder {a.views[0]}: views of '{views.garment}', weights for '{pred.garment}'")
-            errs = pair_errors(pred, views, a.n)
             what, tag = f"{a.n} {a.split} pairs", f"_{a.split}-pairs"
+            if a.view_ids is not None:
+                try:
+                    ids = sorted({int(x) for x in a.view_ids.split(",")})
+                except ValueError:
+                    raise UnwarpError(f"--view-ids: '{a.view_ids}' is not comma-separated view numbers") from None
+                keep = torch.isin(views.view_ids, torch.tensor(ids))
+                if not bool(keep.any()):
+                    raise UnwarpError(f"folder {a.views[0]}: no {a.split} views numbered {a.view_ids}")
+                views = views.select(keep)
+                what, tag = f"{what} of views {a.view_ids}", f"{tag}_views{'-'.join(map(str, ids))}"
+            errs = pair_errors(pred, views, a.n)
         else:
             photos = None
             if a.row == "photo":

@@ -60,7 +60,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     g = ds.add_parser("generate", help="simulate poses and render correspondences (resumable)")
     g.add_argument("--garment", default="tshirt")
     g.add_argument("--poses", type=int, required=True)
-    g.add_argument("--views", type=int, default=2)
+    g.add_argument("--views", type=int, default=2,
+                   help="cameras a pose, spread around the body, each within 35 deg of its sector's centre (2: front "
+                        "and back only; 4: the sides too, as the test protocol's views)")
     g.add_argument("--res", type=int, default=256)
     g.add_argument("--out", required=True)
     g.add_argument("--device", default="cpu")
