@@ -514,8 +514,8 @@ def test_uv_error_tally_is_zero_on_the_truth_and_the_shift_off_it(views256):
 
 def test_a_mask_the_reading_covers_too_little_of_is_trusted(views256):
     """``mask_share``: when the network reads less than that share of a given mask as garment, every pixel of the
-    mask is splatted at its most likely panel (the mask says garment); by default only a reading of no garment
-    falls back so."""
+    mask is splatted at its most likely panel (the mask says garment); with 0 only a reading of no garment falls
+    back so."""
     from unwarp.dense import DensePredictor
 
     path = _shipped_path("dense")
@@ -523,7 +523,8 @@ def test_a_mask_the_reading_covers_too_little_of_is_trusted(views256):
         pytest.skip("no shipped tshirt_dense.pt")
     img, mask, *_ = _test_image(views256, "stripes")
     base = DensePredictor(path).read(img, mask)
-    assert base.mask_from == "mask"
+    assert base.mask_from == "mask"  # this view is read whole: the default share does not fall back
+    assert DensePredictor(path, mask_share=0).read(img, mask).mask_from == "mask"
     # no reading covers 150 % of its mask: the fallback is forced
     trusted = DensePredictor(path, mask_share=1.5).read(img, mask)
     assert "panels used inside the mask" in trusted.mask_from and "%" in trusted.mask_from, trusted.mask_from

@@ -52,7 +52,10 @@ from .train import load_checkpoint, load_unet_prior
 COPY_WEIGHT = 1.0  # splat weight (about one confidently read pixel) at and above which a texel is copied as seen
 HIDDEN_PRIOR = 0.0  # share of the prior U-Net's atlas in the hidden texels (benchmarks/detail_sweep.py --hidden-prior)
 DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than this (benchmarks/detail_sweep.py)
-MASK_SHARE = 0.0  # a given mask the reading covers less of: its pixels splatted at their most likely panels (0: off)
+# a given mask the reading covers less of is trusted: its pixels splatted at their most likely panels (0: only when
+# it reads no garment). Chosen on validation pairs of 4 views a pose (side views, as the protocol's): +0.018 SSIM on
+# both garments; on front and back views alone +0.000 / -0.001 (docs/results.md)
+MASK_SHARE = 0.75
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
@@ -319,8 +322,9 @@ class DensePredictor:
         half: On CUDA, run the three networks under bfloat16 autocast (the splat, the copy and the decisions in
             float32). Off by default: ``benchmarks/bench_dense.py`` measures its speed and its atlas difference.
         mask_share: With a given mask: when the network reads less than this share of the mask's pixels as garment
-            (a dark or unusual fabric it takes for background), the mask is trusted: every pixel of it is splatted
-            at its most likely panel, the background class left out. 0: only when it reads no garment at all.
+            (a view unlike its training views, a dark fabric it takes for background), the mask is trusted: every
+            pixel of it is splatted at its most likely panel, the background class left out
+            (:data:`MASK_SHARE`). 0: only when it reads no garment at all.
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",

@@ -235,7 +235,7 @@ def dense_options(name: str) -> dict:
     completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), ``-ref`` (the copied colours'
     brightness and tint set by the garment's shipped U-Net: ``colour_ref``), ``-detailS`` (the copy's detail scale
     in texels, ``detail_sigma``; ``-detail0``: the plain copy), ``-maskS`` (``mask_share``: the share of a given
-    mask the reading must cover before the mask is trusted; ``-mask0``: only when it reads no garment), e.g.
+    mask the reading must cover, else the mask is trusted; ``-mask0``: only when it reads no garment), e.g.
     ``dense-fill-nopose``; the ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
     parts = name.split("-")[1:]
     numeric = {"detail": "detail_sigma", "mask": "mask_share"}
