@@ -530,3 +530,13 @@ def test_a_mask_the_reading_covers_too_little_of_is_trusted(views256):
     assert "panels used inside the mask" in trusted.mask_from and "%" in trusted.mask_from, trusted.mask_from
     assert int((trusted.weight > 0).sum()) >= int((base.weight > 0).sum())
     assert not np.array_equal(trusted.atlas, base.atlas)
+    # the reading it hands on says so: the mask's pixels garment, the rest as the network read them
+    from unwarp.splat import coverage_mask
+
+    dense = DensePredictor(path)
+    lo, hi, _ = dense.layout.tensors("cpu")
+    m = torch.from_numpy(np.asarray(mask, bool))
+    got = coverage_mask(trusted.correspondence, lo, hi, m.shape)[0]
+    was = coverage_mask(base.correspondence, lo, hi, m.shape)[0]
+    assert float(got[m].float().mean()) > 0.97
+    assert abs(float(got[~m].float().mean()) - float(was[~m].float().mean())) < 0.01

@@ -709,9 +709,11 @@ class DensePredictor:
                 out = fn(img, pm, pbox.to(self.device), colour, weight)
             else:
                 out = self.graphs(("complete", params), fn, img, pm, pbox, colour, weight)
-        if no_background:
-            logits = logits.clone()
-            logits[:, 0] = -30.0
+        if no_background:  # the reading handed on says what was splatted: garment inside the mask, each pixel at
+            logits = logits.clone()  # its most likely panel; outside it, what the network read
+            inside = F.grid_sample(mt.float()[:, None], crop_grid(box.float().to(self.device), hw, logits.shape[-1]),
+                                   mode="nearest", padding_mode="zeros", align_corners=False)[:, 0] > 0.5
+            logits[:, 0] = torch.where(inside, torch.full_like(logits[:, 0], -30.0), logits[:, 0])
         return dict(atlas=out[0], prior_atlas=out[1] if len(out) > 1 else None, colour=colour, weight=weight,
                     logits=logits, framed=framed, box=box, image_size=hw, mask_from=mask_from)
 

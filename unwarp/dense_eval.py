@@ -203,6 +203,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--limit", type=int, default=None, help="test poses (default: all)")
     p.add_argument("--no-pose", action="store_true", help="without the known-pose prior")
+    p.add_argument("--mask-share", type=float, default=None,
+                   help="the predictor's mask_share (default: its default; 0: the network's own reading of the "
+                        "garment, a given mask never trusted over it)")
     p.add_argument("--row", default="procedural",
                    help="which test row's images are read (as deepiron eval's --rows; 'photo' needs --textures)")
     p.add_argument("--textures", default=None, help="photo folder (deepiron photos) for the photo row")
@@ -210,7 +213,8 @@ def main(argv=None) -> int:
     try:
         torch.set_num_threads(2)
         cache = None if a.testset is None else Path(a.testset) / "method_cache"
-        pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=cache)
+        kw = {} if a.mask_share is None else {"mask_share": a.mask_share}
+        pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=cache, **kw)
         if a.views is not None:
             from .data import ViewBank
 
@@ -247,6 +251,7 @@ def main(argv=None) -> int:
         from patterns.io_utils import atomic_write_text
 
         s["pose_prior"] = not a.no_pose and a.views is None
+        s["mask_share"] = pred.mask_share
         s["source"] = what
         atomic_write_text(out / f"{pred.garment}_uv_error{tag}.json", json.dumps(s, indent=1))
         histogram_figure({f"{pred.garment} ({what}{', no pose prior' if a.no_pose else ''})": errs},
