@@ -12,9 +12,10 @@ import argparse
 
 import numpy as np
 import torch
-from PIL import Image, ImageDraw
+from PIL import Image
 
 import patterns
+from garmentsim.viz import with_column_titles
 from unwarp.correspondence import layout_of_atlas, panel_of_uv, uv_picture
 from unwarp.data import PairSynthesizer, ViewBank
 from unwarp.textures import TextureSampler
@@ -51,16 +52,7 @@ def main() -> None:
         diff[tn & ~kn] = (230, 60, 60)
         diff[~tn & kn] = (60, 110, 230)
         rows.append(np.concatenate([img, t_pic, k_pic, n_pic, diff], 1))
-    grid = np.concatenate(rows, 0)
-    head = Image.new("RGB", (grid.shape[1], 18), "white")
-    d = ImageDraw.Draw(head)
-    w = grid.shape[1] // len(TITLES)
-    for k, t in enumerate(TITLES):
-        d.text((k * w + 4, 3), t, fill="black")
-    out = Image.new("RGB", (grid.shape[1], grid.shape[0] + 18), "white")
-    out.paste(head, (0, 0))
-    out.paste(Image.fromarray(grid), (0, 18))
-    out.save(a.out)
+    Image.fromarray(with_column_titles(np.concatenate(rows, 0), TITLES)).save(a.out)
     print(a.out)
 
 

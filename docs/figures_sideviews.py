@@ -16,6 +16,7 @@ import torch
 from PIL import Image, ImageDraw
 
 import patterns
+from garmentsim.viz import with_column_titles
 from unwarp.correspondence import layout_of_atlas, panel_of_uv, uv_picture
 from unwarp.data import SKIN_TONES, ViewBank, composite, random_backgrounds
 from unwarp.dense import DensePredictor
@@ -62,17 +63,8 @@ def main() -> None:
             im = Image.fromarray(row)
             ImageDraw.Draw(im).text((4, 4), f"pose {pid} view {int(views.view_ids[v])}", fill="white")
             rows.append(np.asarray(im))
-    grid = np.concatenate(rows, 0)
     titles = ["image", "true UV"] + [f"read: {n}" for n, _ in preds]
-    head = Image.new("RGB", (grid.shape[1], 18), "white")
-    d = ImageDraw.Draw(head)
-    w = grid.shape[1] // len(titles)
-    for k, t in enumerate(titles):
-        d.text((k * w + 4, 3), t, fill="black")
-    out = Image.new("RGB", (grid.shape[1], grid.shape[0] + 18), "white")
-    out.paste(head, (0, 0))
-    out.paste(Image.fromarray(grid), (0, 18))
-    out.save(a.out)
+    Image.fromarray(with_column_titles(np.concatenate(rows, 0), titles)).save(a.out)
     print(a.out)
 
 

@@ -101,3 +101,15 @@ def grid(images: list[np.ndarray], cols: int, labels: list[str] | None = None) -
             ImageDraw.Draw(tile).text((8, 8), labels[i], fill=(0, 0, 0))
         out[r * h:(r + 1) * h, c * w:(c + 1) * w] = np.asarray(tile)
     return out
+
+
+def with_column_titles(image: np.ndarray, titles: list[str], height: int = 18) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with a white band of ``height`` pixels on top naming its equally wide columns."""
+    from PIL import Image, ImageDraw
+
+    band = Image.new("RGB", (image.shape[1], height), "white")
+    d = ImageDraw.Draw(band)
+    w = image.shape[1] // len(titles)
+    for k, t in enumerate(titles):
+        d.text((k * w + 4, 3), t, fill="black")
+    return np.concatenate([np.asarray(band), image[..., :3]], 0)

@@ -171,19 +171,19 @@ class ViewBank:
     def has_gap(self) -> bool:
         return self.gap_px is not None
 
-    def to(self, device) -> ViewBank:
-        t = {k: (None if getattr(self, k) is None else getattr(self, k).to(device))
-             for k in ("uv", "coverage", "shading", "body_only", "body_shading", "pose_ids", "view_ids",
-                       "gap_visible", "gap_px", "gap_shading", "pose_uv", "pose_cov", "pose_normal", "pose_has")}
+    def _map(self, fn) -> ViewBank:
+        """A bank of ``fn(tensor)`` of each of this bank's per-view tensors (None stays None)."""
+        t = {f.name: (None if getattr(self, f.name) is None else fn(getattr(self, f.name)))
+             for f in dataclasses.fields(self) if f.name != "garment"}
         return ViewBank(garment=self.garment, **t)
+
+    def to(self, device) -> ViewBank:
+        return self._map(lambda x: x.to(device))
 
     def select(self, idx) -> ViewBank:
         """The views ``idx`` ((M,) indices or an (N,) bool mask) of the bank, every field with them."""
         idx = torch.as_tensor(idx)
-        t = {k: (None if getattr(self, k) is None else getattr(self, k)[idx.to(getattr(self, k).device)])
-             for k in ("uv", "coverage", "shading", "body_only", "body_shading", "pose_ids", "view_ids",
-                       "gap_visible", "gap_px", "gap_shading", "pose_uv", "pose_cov", "pose_normal", "pose_has")}
-        return ViewBank(garment=self.garment, **t)
+        return self._map(lambda x: x[idx.to(x.device)])
 
     def attach_gap(self, paths, *, min_cover: float = 0.9) -> ViewBank:
         """This bank with the gap views of gap-bank folder(s) (``deepiron gapbank build``) attached, matched by

@@ -26,11 +26,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+import patterns
+
 from .correspondence import panel_of_uv
+from .data import PairSynthesizer, ViewBank
 from .dense import DensePredictor
 from .errors import UnwarpError
 from .eval import Evaluator
+from .photos import PhotoBank
 from .splat import pixel_correspondences
+from .textures import TextureSampler
 
 
 def seam_pixels(panel: torch.Tensor, px: int = 2) -> torch.Tensor:
@@ -79,11 +84,6 @@ def pair_errors(predictor, views, n: int, *, seed: int = 99, seam_px: int = 2) -
     Returns:
         As :func:`correspondence_errors`.
     """
-    import patterns
-
-    from .data import PairSynthesizer
-    from .textures import TextureSampler
-
     _, _, lut = predictor.layout.tensors("cpu")
     atlas = patterns.Atlas(patterns.load(predictor.garment))
     synth = PairSynthesizer(views, TextureSampler(atlas, predictor.atlas_res), image_res=predictor.image_res,
@@ -216,8 +216,6 @@ def main(argv=None) -> int:
         kw = {} if a.mask_share is None else {"mask_share": a.mask_share}
         pred = DensePredictor(a.weights, use_pose=not a.no_pose, cache_dir=cache, **kw)
         if a.views is not None:
-            from .data import ViewBank
-
             views = ViewBank.from_datasets(a.views, (a.split,))
             if views.garment != pred.garment:
                 raise UnwarpError(f"folder {a.views[0]}: views of '{views.garment}', weights for '{pred.garment}'")
@@ -238,8 +236,6 @@ def main(argv=None) -> int:
             if a.row == "photo":
                 if a.textures is None:
                     raise UnwarpError("--row photo needs --textures (a photo folder)")
-                from .photos import PhotoBank
-
                 photos = PhotoBank(a.textures)
             ev = Evaluator(a.testset, res=128, textures_per_pose=1, rows=(a.row,), photos=photos)
             errs = correspondence_errors(pred, ev, limit=a.limit, row=a.row)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
 
 from ..errors import SimulationError
 
@@ -79,17 +81,15 @@ def get_material(m: Material | str | None, garment=None) -> Material:
 MATERIAL_JITTER = {"stiffness_factor": (0.4, 2.5), "density_factor": (0.7, 1.3), "friction_factor": (0.5, 1.5)}
 
 
-def jitter_material(material: Material, rng, *, stiffness_factor=(0.4, 2.5), density_factor=(0.7, 1.3),
-                    friction_factor=(0.5, 1.5), suffix: str = "jittered") -> Material:
+def jitter_material(material: Material, rng: np.random.Generator, *,
+                    stiffness_factor=MATERIAL_JITTER["stiffness_factor"],
+                    density_factor=MATERIAL_JITTER["density_factor"],
+                    friction_factor=MATERIAL_JITTER["friction_factor"], suffix: str = "jittered") -> Material:
     """A copy of ``material`` with its stretch and bend stiffness each scaled by a log-uniform factor of
     ``stiffness_factor``, its density and friction by uniform factors of their ranges (drawn in that order from the
-    NumPy generator ``rng``); named ``<name>~<suffix>``."""
-    import dataclasses
-
-    import numpy as np
-
+    NumPy generator ``rng``); named ``<name>~<suffix>``. The defaults: :data:`MATERIAL_JITTER`."""
     lo, hi = np.log(stiffness_factor)
-    return dataclasses.replace(
+    return replace(
         material, name=f"{material.name}~{suffix}",
         stretch_stiffness=material.stretch_stiffness * float(np.exp(rng.uniform(lo, hi))),
         bend_stiffness=material.bend_stiffness * float(np.exp(rng.uniform(lo, hi))),

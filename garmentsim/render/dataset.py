@@ -109,8 +109,7 @@ class GenerateSummary:
 def pose_material(pattern, seed: int, pose_id: int):
     """The fabric pose ``pose_id`` of a dataset of ``seed`` drapes with ``material_jitter``: the garment's default,
     jittered (:data:`garmentsim.cloth.materials.MATERIAL_JITTER`) by a stream of its own (not the pose's)."""
-    return jitter_material(get_material(None, pattern), np.random.default_rng([int(seed), int(pose_id), 0x6D617472]),
-                           **MATERIAL_JITTER)
+    return jitter_material(get_material(None, pattern), np.random.default_rng([int(seed), int(pose_id), 0x6D617472]))
 
 
 def check_settings(*, poses: int, views: int = 2, res: int = 256, start: int = 0, shard: tuple[int, int] = (0, 1),
