@@ -5,6 +5,9 @@
 mean, oracle), ``models`` and ``train`` (the Texture Unwarper, trained in stages), ``predict`` (:func:`load`).
 """
 
+import patterns
+from patterns.fill import write_filled_pattern
+
 from .errors import UnwarpError
 
 __all__ = ["UnwarpError", "fill_pattern", "load"]
@@ -23,8 +26,6 @@ def fill_pattern(garment, atlas, out, *, dpi: float | None = None, force: bool =
     cut to its outline, the whole pattern as PNG and true-size SVG, and its GarmentCode JSON with the texture beside
     it (see :func:`patterns.fill.write_filled_pattern`). ``garment``: a name, specification file or
     :class:`patterns.Pattern`."""
-    import patterns
-    from patterns.fill import write_filled_pattern
 
     pattern = garment if isinstance(garment, patterns.Pattern) else patterns.load(garment)
     return write_filled_pattern(patterns.Atlas(pattern), atlas, out, dpi=dpi, force=force)

@@ -15,6 +15,9 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+import patterns
+from patterns.io_utils import atomic_write
+
 from . import geometry as G
 from .errors import UnwarpError
 
@@ -169,8 +172,6 @@ class MeanTexture:
     name = "mean"
 
     def __init__(self, garment: str = "tshirt", res: int = 256):
-        import patterns
-
         self.garment, self.res = garment, res
         self.atlas = patterns.Atlas(patterns.load(garment))
         self._mask = self.atlas.mask(res)
@@ -224,7 +225,6 @@ class ProjectionBaseline:
 
     def __init__(self, garment: str = "tshirt", res: int = 256, *, resolution: float | None = None,
                  device: str = "cpu", cache_dir: str | None = None):
-        import patterns
         from garmentsim.cloth.drape import DEFAULT_RESOLUTION
 
         self.garment, self.res, self.device = garment, res, device
@@ -262,7 +262,6 @@ class ProjectionBaseline:
                              reuse_dress=True)  # one dress for every pose it drapes
             view = view_of_drape(drape, camera, self.res, self.atlas.side, device=self.device)
             if f is not None:
-                from patterns.io_utils import atomic_write
 
                 atomic_write(f, lambda tmp: np.savez_compressed(tmp, **view))
         self._mem[key] = view

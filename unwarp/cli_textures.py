@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+import patterns
+from patterns.io_utils import atomic_write, check_output
+
 
 def show(garment: str = "tshirt", n: int = 32, res: int = 256, seed: int = 0, split: str = "train",
          textures: str | Path | None = None, out: str | Path = "grid.png", force: bool = False,
@@ -26,9 +29,6 @@ def show(garment: str = "tshirt", n: int = 32, res: int = 256, seed: int = 0, sp
         PatternError: an unknown garment.
     """
     from PIL import Image, ImageDraw
-
-    import patterns
-    from patterns.io_utils import atomic_write, check_output
 
     from .textures import FAMILIES, PHOTO_FAMILIES, PhotoBank, TextureError, TextureSampler, texture_seed
 

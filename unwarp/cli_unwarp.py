@@ -7,9 +7,13 @@ import argparse
 import json
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+import patterns
+from patterns.io_utils import atomic_write, check_output
 
 from .errors import UnwarpError
 from .eval import ALL_ROWS, ROWS
@@ -170,7 +174,6 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
                               "network), -learned (no explicit copy), -nopose (no pose prior), -ref (the U-Net's "
                               "colours), -detailS (the copy's detail scale, texels; -detail0: the plain copy) and "
                               "-maskS (trust a given mask the reading covers less than S of))")
-    import patterns
 
     installed = patterns.load(garment).content_hash()
     for m in out:
@@ -181,9 +184,6 @@ def make_methods(spec: str, garment: str, res: int, cache_dir, device: str = "cp
 
 
 def _eval(a) -> None:
-    import patterns
-    from patterns.io_utils import check_output
-
     from .eval import Evaluator, figure, markdown_table, novel_pose_figure, save_results
     from .textures import PhotoBank
 
@@ -289,8 +289,6 @@ def _write_reading(rd, folder: Path, force: bool) -> None:
     """The intermediates of a dense prediction as PNGs in ``folder``."""
     from PIL import Image
 
-    from patterns.io_utils import atomic_write, check_output
-
     folder.mkdir(parents=True, exist_ok=True)
     c = rd.correspondence
     u8 = lambda x: (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)  # noqa: E731
@@ -308,8 +306,6 @@ def _write_reading(rd, folder: Path, force: bool) -> None:
 
 def _unwarp(a) -> None:
     from PIL import Image
-
-    from patterns.io_utils import atomic_write, check_output
 
     from .baselines import working_size
     from .predict import load, resolve_method
@@ -332,7 +328,6 @@ def _unwarp(a) -> None:
                           f"{im.size[0]}x{im.size[1]}")
     size = working_size(*im.size)
     if a.camera:
-        from dataclasses import replace
 
         from garmentsim.camera import Camera
 

@@ -22,6 +22,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+import patterns
+
 from .errors import UnwarpError
 
 POSE_CH = 6  # known-pose input channels (:func:`pose_input`): (u, v), coverage, normal (x, y, z)
@@ -62,7 +64,6 @@ class PanelLayout:
 @lru_cache(maxsize=8)
 def panel_layout(garment: str, lut_res: int = LUT_RES) -> PanelLayout:
     """The :class:`PanelLayout` of an installed garment (``"tshirt"``, ``"pants"``)."""
-    import patterns
 
     return layout_of_atlas(patterns.Atlas(patterns.load(garment)), lut_res)
 

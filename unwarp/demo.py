@@ -21,6 +21,9 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
+import patterns
+from patterns.fill import check_texture
+from patterns.io_utils import atomic_write, atomic_write_text, check_output
 from patterns.progress import bar as progress_bar
 from patterns.progress import quieted
 
@@ -53,11 +56,9 @@ def demo_pose(garment: str, seed: int = 0):
 def demo_texture(garment: str, res: int = 256, texture=None):
     """(R, R, 3) uint8 atlas and its label: the user's file, or a held-out fabric (T-shirt: plaid) or a held-out
     photo print (pants: a test-split photo of the built-in bank)."""
-    import patterns
 
     atlas = patterns.Atlas(patterns.load(garment))
     if texture is not None:
-        from patterns.fill import check_texture
 
         t = check_texture(atlas, str(texture))
         return np.asarray(Image.fromarray(t).resize((res, res), Image.Resampling.BICUBIC)), Path(texture).name
@@ -76,7 +77,6 @@ def demo_texture(garment: str, res: int = 256, texture=None):
 
 def atlas_ssim(pred: np.ndarray, true: np.ndarray, garment: str, res: int = 128) -> float:
     """SSIM of two atlas images over the fabric (at ``res``, as ``deepiron eval`` scores)."""
-    import patterns
 
     def t(a):
         a = np.asarray(Image.fromarray(a).resize((res, res), Image.Resampling.BILINEAR)) if a.shape[0] != res else a
@@ -105,7 +105,6 @@ def run_garment(garment: str, out: Path, *, pose=None, texture=None, image=None,
     import garmentsim
     from garmentsim.body.pose import as_pose
     from garmentsim.viz import save_image
-    from patterns.io_utils import atomic_write
 
     t0 = time.perf_counter()
     res = {"garment": garment, "files": {}, "ssim": {}}
@@ -224,7 +223,6 @@ def _warp_device(device: str) -> str:
 def write_sheet(results: list[dict], out: Path, *, force: bool = False) -> tuple[Path, Path]:
     """One PNG sheet and one index.html page of every garment's rows."""
     from garmentsim.viz import save_image
-    from patterns.io_utils import atomic_write_text, check_output
 
     rows = [r for res in results for r in res["rows"]]
     w = max(r.shape[1] for r in rows)
@@ -266,8 +264,6 @@ def run_demo(out: str | Path = "deepiron_demo", *, garments=GARMENTS, pose=None,
 
 
 def _run_demo(out, *, garments, pose, texture, image, mask, device, force) -> list[dict]:
-    from patterns.io_utils import check_output
-
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not force:
         check_output(out / "index.html", force)  # one clear line: the folder holds an earlier demo

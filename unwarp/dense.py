@@ -27,6 +27,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+import patterns
+from patterns.io_utils import atomic_write
 from patterns.progress import announce
 
 from .baselines import check_rgb, default_camera_for, fit_camera, to_uint8
@@ -122,7 +124,6 @@ class PosePrior:
             out = unpack_maps(packed["uv"], packed["coverage"], packed["normal"])  # as stored, cached or not
             self.seconds += time.perf_counter() - t0
             if f is not None:
-                from patterns.io_utils import atomic_write
 
                 f.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write(f, lambda tmp: np.savez_compressed(tmp, **packed))
@@ -367,7 +368,6 @@ class DensePredictor:
         # on CUDA the prediction's stages as CUDA graphs (inference there is launch-bound)
         self.graphs = CudaGraphs(self.device, enabled=cuda_graphs)
         self._prior_fn = self.prior_net.model if self.prior_net is not None else None
-        import patterns
 
         self.atlas_mask = torch.from_numpy(patterns.Atlas(patterns.load(self.garment)).mask(self.atlas_res)).to(
             self.device)

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 
 import patterns
+from patterns.errors import DeepironError
+from patterns.io_utils import atomic_write, atomic_write_text
 
 from .correspondence import panel_of_uv
 from .data import PairSynthesizer, ViewBank
@@ -163,8 +165,6 @@ def histogram_figure(named: dict, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from patterns.io_utils import atomic_write
-
     fig, axes = plt.subplots(1, len(named), figsize=(5 * len(named), 3.4), squeeze=False)
     bins = np.logspace(-2, 2.3, 60)
     for ax, (name, errs) in zip(axes[0], named.items(), strict=True):
@@ -186,8 +186,6 @@ def histogram_figure(named: dict, path) -> Path:
 
 
 def main(argv=None) -> int:
-    from patterns.errors import DeepironError
-
     p = argparse.ArgumentParser(prog="python -m unwarp.dense_eval", description=__doc__.splitlines()[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--testset", help="a test set folder (deepiron testset build): its test views")
@@ -244,7 +242,6 @@ def main(argv=None) -> int:
         s = summarize(errs)
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
-        from patterns.io_utils import atomic_write_text
 
         s["pose_prior"] = not a.no_pose and a.views is None
         s["mask_share"] = pred.mask_share

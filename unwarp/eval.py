@@ -26,6 +26,8 @@ import torch.nn.functional as F
 from PIL import Image, ImageDraw
 from tqdm.auto import tqdm
 
+import patterns
+from patterns.io_utils import atomic_write, atomic_write_text, check_output
 from patterns.progress import announce
 
 from . import geometry as G
@@ -67,8 +69,6 @@ class Evaluator:
     """
 
     def __init__(self, testset, *, res: int = 256, textures_per_pose: int = 21, photos=None, rows=ROWS, seed: int = 0):
-        import patterns
-
         self.ts = testset if isinstance(testset, TestSet) else TestSet(testset)
         self.garment = self.ts.garment
         self.res = res
@@ -240,7 +240,6 @@ def markdown_table(results: dict, garment: str) -> str:
 
 def figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False) -> Path:
     """Grid: per example, input | each method's atlas | ground truth | visible (green) / occluded (red) overlay."""
-    from patterns.io_utils import atomic_write, check_output
 
     path = check_output(path, force)
     methods = list(kept)
@@ -273,7 +272,6 @@ def figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False) -> Pa
 
 def novel_pose_figure(evaluator: Evaluator, kept: dict, path, *, force: bool = False, shift: int = 1) -> Path:
     """Grid: per example, every method's atlas (and the true one) on the reference garment of another test pose."""
-    from patterns.io_utils import atomic_write, check_output
 
     path = check_output(path, force)
     methods = list(kept)
@@ -303,7 +301,6 @@ def novel_pose_figure(evaluator: Evaluator, kept: dict, path, *, force: bool = F
 
 def save_results(results: dict, out, garment: str, command: str, *, force: bool = False) -> dict[str, Path]:
     """Write ``results.json`` (every number) and ``results.md`` (the tables and the command)."""
-    from patterns.io_utils import atomic_write_text, check_output
 
     out = Path(out)
     j = check_output(out / f"{garment}_results.json", force)

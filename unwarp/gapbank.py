@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 import patterns
 from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
+from patterns.mesh import check_resolution
 
 from . import geometry as G
 from .baselines import MIN_COS, view_of_drape
@@ -88,7 +89,6 @@ def open_bank(data, out: Path, *, splits, resolution: float | None, seed: int, l
         raise UnwarpError(f"a {what} is for training views: the test split's poses belong to the test set")
     from garmentsim import __version__
     from garmentsim.cloth.drape import DEFAULT_RESOLUTION
-    from patterns.mesh import check_resolution
 
     data = Path(data)
     rows = dataset_rows(data, splits)

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from patterns.io_utils import atomic_write
+
 from .seeds import SEED_RANGES, TextureError
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -187,7 +189,6 @@ class PhotoBank:
     def builtin(cls, cache_dir=None, **kw) -> PhotoBank:
         """Images that ship with installed packages (matplotlib's sample data; scikit-image's bundled images if it is
         installed), written once as PNGs into ``cache_dir`` (default ``~/.cache/deepiron/photos``)."""
-        from patterns.io_utils import atomic_write
 
         cache = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "deepiron" / "photos"
         cache.mkdir(parents=True, exist_ok=True)

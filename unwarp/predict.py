@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import patterns
+
 from .baselines import (
     MeanTexture,
     ProjectionBaseline,
@@ -96,7 +98,6 @@ class LearnedPredictor:
             out = self.predict_batch(t, torch.from_numpy(m)[None])[0].permute(1, 2, 0).cpu().numpy()
         r = out.shape[0]
         if r not in self._atlas_mask:
-            import patterns
 
             self._atlas_mask[r] = patterns.Atlas(patterns.load(self.garment)).mask(r)
         am = self._atlas_mask[r]
@@ -178,7 +179,6 @@ def shipped_weights(garment: str, method: str = "unwarper") -> Path:
     """
     p = _weights_file(garment, method)
     if not p.is_file():
-        import patterns
 
         known = garment in patterns.builtin_names()
         why = (f"the {garment} ships {', '.join(shipped_methods(garment))}" if known else
@@ -197,7 +197,6 @@ def resolve_method(garment: str, method: str | None = None, weights=None) -> str
         PatternError: an unknown garment. UnwarpError: an unknown method, one that does not ship (listing those
             that do), or a checkpoint of another method or garment, naming the file.
     """
-    import patterns
 
     patterns.check_garment(garment)
     if method is not None and method not in METHODS:

@@ -31,7 +31,9 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+import patterns
 from patterns.io_utils import append_jsonl, atomic_write, claim_folder, read_jsonl
+from patterns.mesh import check_resolution
 
 from .errors import UnwarpError
 from .folders import check_pattern_hash
@@ -129,12 +131,10 @@ def build_testset(garment: str, out: str | os.PathLike, *, n_poses: int = 25, se
         reference_resolution: Reference mesh edge [m] (default 1.5 cm; tests use coarser ones).
         gates: The drape gates a reference drape must pass (default ``garmentsim.cloth.GATES``).
     """
-    import patterns
     from garmentsim import Body, sample_pose, simulate
     from garmentsim.cloth.materials import get_material
     from garmentsim.render import Lights, Scene, render_correspondence
     from garmentsim.render.dataset import MAX_RES, MIN_RES, pack_sample, pose_seed, sample_camera
-    from patterns.mesh import check_resolution
 
     res = PROTOCOL["image_res"] if res is None else res
     ref_res = PROTOCOL["reference_resolution"] if reference_resolution is None else reference_resolution

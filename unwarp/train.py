@@ -40,6 +40,10 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+import patterns
+from patterns.errors import DeepironError
+from patterns.io_utils import atomic_write, atomic_write_text, check_output
+
 from .completion import UNetPrior
 from .data import PairSynthesizer, ViewBank
 from .errors import UnwarpError
@@ -207,8 +211,6 @@ def texture_loss(pred: torch.Tensor, true: torch.Tensor, mask: torch.Tensor, *,
 
 # ------------------------------------------------------------------------------------------------ checkpoints
 def save_checkpoint(path: Path, payload: dict) -> None:
-    from patterns.io_utils import atomic_write
-
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
@@ -270,8 +272,6 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, garment: str, data, out, *, device="cpu", progress: bool = True,
                  views=None, dist: DistInfo | None = None, gap=None, hybrid_from=None):
-        import patterns
-
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
         self.dist = dist or DistInfo()
         self.progress = progress and self.dist.main
@@ -571,7 +571,6 @@ class Trainer:
             else:  # e2e / unet take the sum of the staged steps: give the staged slots the same total
                 d["steps"] = {k: max(1, round(n * v / sum(d["steps"].values()))) for k, v in d["steps"].items()}
                 d["steps"]["texture"] += n - sum(d["steps"].values())
-        from patterns.io_utils import atomic_write_text
 
         atomic_write_text(path, json.dumps(dict(seconds=seconds, seconds_per_step=secs, device=str(self.device),
                                                 config=d), indent=1))
@@ -639,7 +638,6 @@ def load_unet_prior(path, garment: str | None = None) -> UNetPrior:
 
 def export_weights(ckpt_path, out_path, *, force: bool = False) -> Path:
     """Ship a finished checkpoint: fp16 weights of the modules inference needs, with the config and metrics."""
-    from patterns.io_utils import check_output
 
     ck = load_checkpoint(ckpt_path)
     out_path = check_output(out_path, force)
@@ -737,8 +735,6 @@ def run_from_args(a) -> None:
 
 
 def main(argv=None) -> int:
-    from patterns.errors import DeepironError
-
     p = argparse.ArgumentParser(prog="python -m unwarp.train", description=__doc__.splitlines()[0])
     add_arguments(p)
     a = p.parse_args(argv)

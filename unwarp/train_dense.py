@@ -31,6 +31,10 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+import patterns
+from patterns.errors import DeepironError
+from patterns.io_utils import atomic_write_text, check_output
+
 from .completion import CompletionConfig, CompletionNet
 from .correspondence import (
     POSE_CH,
@@ -127,8 +131,6 @@ class DenseTrainer:
 
     def __init__(self, cfg: DenseConfig, garment: str, data, out, *, device="cpu", views=None,
                  dist: DistInfo | None = None, progress: bool = True, init=None, prior=None, pose_maps=None):
-        import patterns
-
         self.cfg, self.garment, self.device = cfg, garment, torch.device(device)
         self.dist = dist or DistInfo()
         self.progress = progress and self.dist.main
@@ -280,7 +282,6 @@ class DenseTrainer:
             plan[stage] = dict(seconds=seconds, seconds_per_step=sec, steps=max(10, int(0.95 * seconds / sec)),
                                device=str(self.device))
             if self.dist.main:
-                from patterns.io_utils import atomic_write_text
 
                 atomic_write_text(path, json.dumps(plan, indent=1))
         return int(plan[stage]["steps"])
@@ -443,7 +444,6 @@ def export_dense(run_dir, out_path, *, force: bool = False, completion_from=None
     ``completion_from`` (an exported dense file) supplies the completion stage instead of the run's own, for a
     run whose call ended inside its completion stage: the newer correspondence network is shipped with the
     completion network trained on the older one's splats (recorded in ``init.completion``)."""
-    from patterns.io_utils import check_output
 
     run_dir = Path(run_dir)
     cks = {}
@@ -495,8 +495,6 @@ def parse_minutes(s: str | None) -> dict:
 
 
 def main(argv=None) -> int:
-    from patterns.errors import DeepironError
-
     p = argparse.ArgumentParser(prog="python -m unwarp.train_dense", description=__doc__.splitlines()[0])
     p.add_argument("--garment", default="tshirt")
     p.add_argument("--data", nargs="+", help="correspondence dataset folder(s) (train split)")
