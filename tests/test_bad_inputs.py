@@ -384,3 +384,18 @@ def test_the_cli_names_a_damaged_index(tmp_path, capsys):
     (ts / "meta.json").write_text(json.dumps({"garment": "tshirt"}))
     (ts / "cases.jsonl").write_text('{"pose_id": 3}\n{"pose_id": \n{"pose_id": 5}\n')
     _one_error(capsys, ["eval", "--testset", ts, "--out", tmp_path / "r"], "cases.jsonl, line 2")
+
+
+def test_the_training_entry_points_say_one_line_and_exit_2(tmp_path, capsys):
+    from unwarp import train, train_dense
+
+    for entry, argv, needle in [
+        (train_dense.main, ["--export", str(tmp_path / "run")], "--to"),
+        (train_dense.main, ["--finish-early", "corr"], "--out"),
+        (train_dense.main, ["--garment", "tshirt", "--out", str(tmp_path / "r")], "--data"),
+        (train_dense.main, ["--data", str(tmp_path), "--out", str(tmp_path / "r"), "--stage", "paint"], "paint"),
+        (train.main, ["--garment", "tshirt", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "r")], "none"),
+    ]:
+        assert entry(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("deepiron: error:") and needle in err[0], (argv, err)

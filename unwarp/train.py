@@ -734,12 +734,11 @@ def run_from_args(a) -> None:
                   " ".join(f"{k} {v:.4f}" for k, v in ck["metrics"].items()))
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m unwarp.train", description=__doc__.splitlines()[0])
-    add_arguments(p)
-    a = p.parse_args(argv)
+def run_cli(run, a) -> int:
+    """A training entry point's ``run(a)``: exit status 0, or a :class:`DeepironError` printed on one line and 2;
+    the process group (``torchrun``) torn down either way."""
     try:
-        run_from_args(a)
+        run(a)
     except DeepironError as e:
         print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
@@ -749,6 +748,12 @@ def main(argv=None) -> int:
         if dist.is_available() and dist.is_initialized():
             dist.destroy_process_group()
     return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m unwarp.train", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run_cli(run_from_args, p.parse_args(argv))
 
 
 if __name__ == "__main__":

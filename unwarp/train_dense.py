@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -32,7 +31,6 @@ import torch
 from tqdm.auto import tqdm
 
 import patterns
-from patterns.errors import DeepironError
 from patterns.io_utils import atomic_write_text, check_output
 
 from .completion import CompletionConfig, CompletionNet
@@ -55,6 +53,7 @@ from .train import (
     init_distributed,
     load_checkpoint,
     load_unet_prior,
+    run_cli,
     save_checkpoint,
     texture_loss,
 )
@@ -494,6 +493,50 @@ def parse_minutes(s: str | None) -> dict:
     return out
 
 
+def run_from_args(a) -> None:
+    """Train, export or finish early as the command line ``a`` says (see :func:`main`)."""
+    if a.finish_early:
+        if not a.out:
+            raise UnwarpError("--finish-early needs --out RUN")
+        ck = finish_early(a.out, a.finish_early)
+        print(f"{a.out}: stage {a.finish_early} finished at step {ck['step']} of {ck['planned_steps']} planned")
+        return
+    if a.export:
+        if not a.to:
+            raise UnwarpError("--export needs --to FILE.pt")
+        print(export_dense(a.export, a.to, force=a.force, completion_from=a.completion_from))
+        return
+    if not a.data or not a.out:
+        raise UnwarpError("training needs --data and --out")
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    name = a.config if a.config != "default" else ("gpu" if str(a.device).startswith("cuda") else "cpu")
+    cfg = config_by_name(name, batch=a.batch, lr=a.lr)
+    dist, device = init_distributed(a.device)
+    stages = [s.strip() for s in a.stage.split(",")]
+    for s in stages:
+        if s not in STAGES:
+            raise UnwarpError(f"unknown stage '{s}' (stages: {', '.join(STAGES)})")
+    tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init, prior=a.prior,
+                      pose_maps=a.pose_maps)
+    minutes = parse_minutes(a.minutes)
+    t0 = time.perf_counter()
+    for s in stages:
+        if tr.done(s):
+            continue
+        if s in minutes:
+            tr.cfg.steps[s] = tr.plan(s, 60 * minutes[s])
+        if dist.main:
+            print(f"{a.garment} dense {s}: {tr.n_views} training views, config {name}, {tr.cfg.steps[s]} steps, "
+                  f"device {device}", flush=True)
+        left = None if a.max_minutes is None else 60 * a.max_minutes - (time.perf_counter() - t0)
+        m = tr.run_stage(s, max_seconds=left)
+        if dist.main:
+            print(f"{s}: " + " ".join(f"{k} {v:.4f}" for k, v in m.items()), flush=True)
+        if not tr.done(s):
+            break
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m unwarp.train_dense", description=__doc__.splitlines()[0])
     p.add_argument("--garment", default="tshirt")
@@ -522,57 +565,7 @@ def main(argv=None) -> int:
                         "known-pose drape's maps as input channels")
     p.add_argument("--init", default=None, metavar="FILE.pt",
                    help="start each new stage from these weights (an exported dense file; same-shaped tensors)")
-    a = p.parse_args(argv)
-    try:
-        if a.finish_early:
-            if not a.out:
-                raise UnwarpError("--finish-early needs --out RUN")
-            ck = finish_early(a.out, a.finish_early)
-            print(f"{a.out}: stage {a.finish_early} finished at step {ck['step']} of {ck['planned_steps']} planned")
-            return 0
-        if a.export:
-            if not a.to:
-                raise UnwarpError("--export needs --to FILE.pt")
-            print(export_dense(a.export, a.to, force=a.force, completion_from=a.completion_from))
-            return 0
-        if not a.data or not a.out:
-            raise UnwarpError("training needs --data and --out")
-        if a.threads:
-            torch.set_num_threads(a.threads)
-        name = a.config if a.config != "default" else ("gpu" if str(a.device).startswith("cuda") else "cpu")
-        cfg = config_by_name(name, batch=a.batch, lr=a.lr)
-        dist, device = init_distributed(a.device)
-        stages = [s.strip() for s in a.stage.split(",")]
-        for s in stages:
-            if s not in STAGES:
-                raise UnwarpError(f"unknown stage '{s}' (stages: {', '.join(STAGES)})")
-        tr = DenseTrainer(cfg, a.garment, a.data, a.out, device=device, dist=dist, init=a.init, prior=a.prior,
-                          pose_maps=a.pose_maps)
-        minutes = parse_minutes(a.minutes)
-        t0 = time.perf_counter()
-        for s in stages:
-            if tr.done(s):
-                continue
-            if s in minutes:
-                tr.cfg.steps[s] = tr.plan(s, 60 * minutes[s])
-            if dist.main:
-                print(f"{a.garment} dense {s}: {tr.n_views} training views, config {name}, {tr.cfg.steps[s]} steps, "
-                      f"device {device}", flush=True)
-            left = None if a.max_minutes is None else 60 * a.max_minutes - (time.perf_counter() - t0)
-            m = tr.run_stage(s, max_seconds=left)
-            if dist.main:
-                print(f"{s}: " + " ".join(f"{k} {v:.4f}" for k, v in m.items()), flush=True)
-            if not tr.done(s):
-                break
-    except DeepironError as e:
-        print(f"deepiron: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    finally:
-        import torch.distributed as dist
-
-        if dist.is_available() and dist.is_initialized():
-            dist.destroy_process_group()
-    return 0
+    return run_cli(run_from_args, p.parse_args(argv))
 
 
 if __name__ == "__main__":
