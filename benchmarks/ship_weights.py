@@ -43,7 +43,10 @@ def main():
     man = {"note": a.note, "files": {}, "methods": {}, "ranking": {}}
     if a.update and (WEIGHTS_DIR / "manifest.json").is_file():
         man = json.loads((WEIGHTS_DIR / "manifest.json").read_text())
-        man["note"] = (man.get("note", "") + " | " + a.note).strip(" |") if a.note else man.get("note", "")
+        # the note is a history of ' | '-separated entries: a new one is added once (a --note that repeats the
+        # earlier history, as one update did, adds nothing twice)
+        parts = [p.strip() for p in (man.get("note", "") + " | " + a.note).split(" | ") if p.strip()]
+        man["note"] = " | ".join(dict.fromkeys(parts))
     for item in a.weights:
         key, _, path = item.partition("=")
         garment, method = key.split(":")
@@ -68,14 +71,20 @@ def main():
         key, _, other = item.partition("=")
         garment, method = key.split(":")
         man["methods"][garment][method] = {"file": man["methods"][garment][other]["file"], "part": "unwarper"}
+    given = set()  # a method named in several --results (rows from several runs) gets all their rows
     for item in a.results:
         key, _, ref = item.partition("=")
         garment, method = key.split(":")
         path, _, row = ref.partition("#")
         d = json.loads(Path(path).read_text())
-        man["methods"][garment][method]["eval"] = {
-            "command": d["command"], "rows": {r: {k: round(v, 6) for k, v in m.items()}
-                                              for r, m in d["results"][row].items()}}
+        rows = {r: {k: round(v, 6) for k, v in m.items()} for r, m in d["results"][row].items()}
+        entry = man["methods"][garment][method]
+        if (garment, method) in given:
+            entry["eval"]["command"] += " ; " + d["command"]
+            entry["eval"]["rows"].update(rows)
+        else:
+            entry["eval"] = {"command": d["command"], "rows": rows}
+        given.add((garment, method))
     for garment, ms in man["methods"].items():
         man["ranking"][garment] = sorted(ms, key=lambda m: -ms[m].get("eval", {}).get("rows", {})
                                          .get("procedural", {}).get("ssim_all", 0))

@@ -48,6 +48,31 @@ def test_framed_targets_name_the_panel_their_uv_lies_on(views256):
     assert bool((b.uv[~g] == -1).all())
 
 
+def test_bare_share_sets_the_pairs_with_a_body_alone_and_the_default_stream_is_unchanged(views256):
+    from unwarp.data import BARE_SHARE
+
+    synth, layout = _synth(views256)
+    lo, hi, lut = layout.tensors("cpu")
+    assert synth.bare_share == BARE_SHARE
+    ref = synth.dense_batch(16, 0, lut, seed=3)
+    synth.bare_share = 0.0
+    none = synth.dense_batch(16, 0, lut, seed=3)
+    synth.bare_share = 0.75
+    many = synth.dense_batch(16, 0, lut, seed=3)
+    bare = lambda b: ~(b.panel > 0).flatten(1).any(1)  # noqa: E731  (pairs whose every target is background)
+    assert int(bare(none).sum()) == 0
+    assert 8 <= int(bare(many).sum()) <= 16
+    # a bare pair's image shows skin where the garment was; its targets say no garment anywhere
+    b = bare(many) & ~bare(none)
+    assert bool(b.any()) and bool((many.uv[b] == -1).all())
+    assert not torch.equal(many.image[b], none.image[b])
+    # the other pairs are the same pairs: the share changes which are bare, not the stream
+    keep = ~bare(many) & ~bare(ref)
+    assert bool(keep.any()) and torch.equal(many.image[keep], ref.image[keep])
+    with pytest.raises(UnwarpError, match="bare_share"):
+        type(synth)(synth.views, synth.textures, bare_share=1.0)
+
+
 def test_splat_through_true_uv_recovers_the_seen_texels_and_a_shift_does_not(views256):
     synth, layout = _synth(views256, image_res=256)
     lo, hi, lut = layout.tensors("cpu")

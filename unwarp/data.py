@@ -34,6 +34,7 @@ from .posemaps import load_posemaps
 from .textures import SEED_RANGES
 
 CROP_MARGIN = 1.15  # side of the square crop / longest side of the garment's bounding box
+BARE_SHARE = 1 / 16  # the share of dense training pairs that show a body alone (PairSynthesizer.dense_batch)
 
 
 # ------------------------------------------------------------------------------------------------ framing
@@ -456,12 +457,17 @@ class PairSynthesizer:
             them (generation, not the GPU, bounds a fast device's training otherwise), each draw recoloured by a
             random channel permutation and, half the time, inversion (12 variants of each pooled texture).
         pose_drop: With pose maps in ``views``: the share of :meth:`dense_batch` pairs given no pose (zero maps).
+        bare_share: The share of :meth:`dense_batch` pairs that show a body alone (no garment; every target
+            background).
     """
 
     def __init__(self, views: ViewBank, textures, *, image_res: int = 128, device="cpu", augment: float = 1.0,
-                 dtype=torch.float32, pool: int = 0, pose_drop: float = 0.3):
+                 dtype=torch.float32, pool: int = 0, pose_drop: float = 0.3, bare_share: float = BARE_SHARE):
         self.device = torch.device(device)
         self.pose_drop = float(pose_drop)
+        if not 0 <= bare_share < 1:
+            raise UnwarpError(f"bare_share {bare_share}: the share of pairs with no garment must be in [0, 1)")
+        self.bare_share = float(bare_share)
         self.views = views.to(self.device)
         self.textures = textures
         self.image_res = image_res
@@ -503,12 +509,12 @@ class PairSynthesizer:
                     reframe: bool = True) -> PairBatch:
         """The ``step``-th batch of a seeded stream of pairs with correspondence targets, for the ``dense`` method.
 
-        Augmented more widely than :meth:`batch`: one pair in sixteen with no garment (its place painted as skin,
-        every pixel a background target: a body alone must read as no garment), a quarter of the skins any colour,
-        a third of the backgrounds another fabric, the lighting rescaled (a global gain, a tint and a smooth gain
-        field on the garment's and the body's shading, carried into the shading target), the camera distance and
-        framing varied (the crop box scaled by 0.9-2.2 and shifted), then the camera corruption of :func:`augment`
-        on the whole view.
+        Augmented more widely than :meth:`batch`: :attr:`bare_share` of the pairs with no garment (its place painted
+        as skin, every pixel a background target: a body alone must read as no garment; one in sixteen by default),
+        a quarter of the skins any colour, a third of the backgrounds another fabric, the lighting rescaled (a global
+        gain, a tint and a smooth gain field on the garment's and the body's shading, carried into the shading
+        target), the camera distance and framing varied (the crop box scaled by 0.9-2.2 and shifted), then the
+        camera corruption of :func:`augment` on the whole view.
 
         Args:
             n: Pairs. step: Stream position. lut: (L, L) long panel look-up of the atlas
@@ -537,8 +543,8 @@ class PairSynthesizer:
         bo = self.views.body_only[view_idx].float()[:, None] / 255
         bsh = self.views.body_shading[view_idx].float().permute(0, 3, 1, 2) * light
         garment = F.grid_sample(tex, uv_grid(uv), mode="bilinear", padding_mode="border", align_corners=False) * sh
-        # one pair in sixteen shows no garment: its place painted as skin (a body alone), every target background
-        bare = r(n) < 1 / 16
+        # bare_share of the pairs show no garment: its place painted as skin (a body alone), every target background
+        bare = r(n) < self.bare_share
         garment = torch.where(bare[:, None, None, None], skin[:, :, None, None] * sh, garment)
         behind = bo * skin[:, :, None, None] * bsh + (1 - bo) * bg
         c = cov[:, None]

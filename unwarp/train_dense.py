@@ -43,7 +43,7 @@ from .correspondence import (
     decode,
     layout_of_atlas,
 )
-from .data import PairSynthesizer, ViewBank
+from .data import BARE_SHARE, PairSynthesizer, ViewBank
 from .errors import UnwarpError
 from .splat import coverage_mask, pixel_correspondences, splat
 from .textures import SEED_RANGES, TextureSampler
@@ -74,7 +74,8 @@ class DenseConfig:
         (on the device, a small part of a step's cost). amp: bf16 autocast on CUDA. chroma_weight: The completion
         loss' colour term. augment: Camera corruption strength. ckpt_every_s: Checkpoint interval.
         pose_drop: With known-pose maps (``--pose-maps``): the share of pairs given no pose, so the network reads
-        an image without one too.
+        an image without one too. bare_share: The share of pairs that show a body alone, every pixel a background
+        target (``--bare-share``), so an image with no garment reads as none.
     """
 
     image_res: int = 256
@@ -92,6 +93,7 @@ class DenseConfig:
     ckpt_every_s: float = 60.0
     seed: int = 0
     pose_drop: float = 0.3
+    bare_share: float = BARE_SHARE
 
 
 CONFIGS = {
@@ -152,7 +154,8 @@ class DenseTrainer:
         self.n_views = len(views)
         self.textures = TextureSampler(atlas, cfg.atlas_res, device=self.device)
         self.synth = PairSynthesizer(views, self.textures, image_res=cfg.image_res, device=self.device,
-                                     pool=cfg.texture_pool, augment=cfg.augment, pose_drop=cfg.pose_drop)
+                                     pool=cfg.texture_pool, augment=cfg.augment, pose_drop=cfg.pose_drop,
+                                     bare_share=cfg.bare_share)
         self.ccfg = CorrespondenceConfig(self.layout.n_panels, cfg.image_res, cfg.corr_widths,
                                          pose_ch=POSE_CH if pose_maps is not None else 0)
         # the completion's prior atlas: the garment's U-Net, frozen, run on each training image (``prior``: its file)
@@ -511,7 +514,7 @@ def run_from_args(a) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     name = a.config if a.config != "default" else ("gpu" if str(a.device).startswith("cuda") else "cpu")
-    cfg = config_by_name(name, batch=a.batch, lr=a.lr)
+    cfg = config_by_name(name, batch=a.batch, lr=a.lr, bare_share=a.bare_share)
     dist, device = init_distributed(a.device)
     stages = [s.strip() for s in a.stage.split(",")]
     for s in stages:
@@ -550,6 +553,9 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--bare-share", type=float, default=None,
+                   help=f"share of training pairs that show a body alone (default {BARE_SHARE:.4g}): more teaches the "
+                        "correspondence network to read no garment on a bare body")
     p.add_argument("--export", default=None, metavar="RUN", help="export a finished run folder (with --to)")
     p.add_argument("--to", default=None, metavar="FILE.pt")
     p.add_argument("--completion-from", default=None, metavar="DENSE.pt",
