@@ -62,10 +62,21 @@ def test_bare_share_sets_the_pairs_with_a_body_alone_and_the_default_stream_is_u
     bare = lambda b: ~(b.panel > 0).flatten(1).any(1)  # noqa: E731  (pairs whose every target is background)
     assert int(bare(none).sum()) == 0
     assert 8 <= int(bare(many).sum()) <= 16
-    # a bare pair's image shows skin where the garment was; its targets say no garment anywhere
+    # a bare pair shows the body alone, lit by its own shading, the torso too (not a skin-coloured garment: the
+    # garment's shading and silhouette are gone); its targets say no garment anywhere
     b = bare(many) & ~bare(none)
     assert bool(b.any()) and bool((many.uv[b] == -1).all())
     assert not torch.equal(many.image[b], none.image[b])
+    for i in torch.nonzero(b)[:, 0].tolist():
+        v = int(many.view_idx[i])
+        body = synth.views.body_only[v] == 255
+        bsh = synth.views.body_shading[v].float()
+        img = many.full_image[i].permute(1, 2, 0)
+        ok = body & (bsh.min(-1).values > 0.1) & (img.max(-1).values < 0.99)  # lit, not clipped
+        under = ok & (synth.views.coverage[v] == 255)  # the torso the garment covered
+        assert int(under.sum()) > 100
+        skin = img[ok] / bsh[ok]  # one colour over the whole body: the skin
+        assert float((skin - skin.median(0).values).abs().max()) < 0.02
     # the other pairs are the same pairs: the share changes which are bare, not the stream
     keep = ~bare(many) & ~bare(ref)
     assert bool(keep.any()) and torch.equal(many.image[keep], ref.image[keep])

@@ -509,12 +509,12 @@ class PairSynthesizer:
                     reframe: bool = True) -> PairBatch:
         """The ``step``-th batch of a seeded stream of pairs with correspondence targets, for the ``dense`` method.
 
-        Augmented more widely than :meth:`batch`: :attr:`bare_share` of the pairs with no garment (its place painted
-        as skin, every pixel a background target: a body alone must read as no garment; one in sixteen by default),
-        a quarter of the skins any colour, a third of the backgrounds another fabric, the lighting rescaled (a global
-        gain, a tint and a smooth gain field on the garment's and the body's shading, carried into the shading
-        target), the camera distance and framing varied (the crop box scaled by 0.9-2.2 and shifted), then the
-        camera corruption of :func:`augment` on the whole view.
+        Augmented more widely than :meth:`batch`: :attr:`bare_share` of the pairs with no garment (the body alone as
+        the renderer draws it, every pixel a background target: a body alone must read as no garment; one in
+        sixteen by default), a quarter of the skins any colour, a third of the backgrounds another fabric, the
+        lighting rescaled (a global gain, a tint and a smooth gain field on the garment's and the body's shading,
+        carried into the shading target), the camera distance and framing varied (the crop box scaled by 0.9-2.2
+        and shifted), then the camera corruption of :func:`augment` on the whole view.
 
         Args:
             n: Pairs. step: Stream position. lut: (L, L) long panel look-up of the atlas
@@ -543,11 +543,12 @@ class PairSynthesizer:
         bo = self.views.body_only[view_idx].float()[:, None] / 255
         bsh = self.views.body_shading[view_idx].float().permute(0, 3, 1, 2) * light
         garment = F.grid_sample(tex, uv_grid(uv), mode="bilinear", padding_mode="border", align_corners=False) * sh
-        # bare_share of the pairs show no garment: its place painted as skin (a body alone), every target background
+        # bare_share of the pairs show no garment: the body alone, as the renderer draws it behind the garment (its
+        # own coverage and shading; the torso bare), every target background. (Until 2026-12-25 the garment's place
+        # was painted skin with the garment's shading and silhouette: a skin-coloured garment, not a bare body.)
         bare = r(n) < self.bare_share
-        garment = torch.where(bare[:, None, None, None], skin[:, :, None, None] * sh, garment)
         behind = bo * skin[:, :, None, None] * bsh + (1 - bo) * bg
-        c = cov[:, None]
+        c = torch.where(bare[:, None, None, None], torch.zeros_like(cov[:, None]), cov[:, None])
         img = (c * garment + (1 - c) * behind).clamp(0, 1)
         if self.augment > 0:
             img = augment(img, gen, self.augment)
