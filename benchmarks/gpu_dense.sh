@@ -9,7 +9,8 @@
 #   bash benchmarks/gpu_dense.sh train CORR_MIN COMP_MIN MAX_MIN [INIT_DIR]   # python -m unwarp.train_dense, both
 #       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr; PRIOR=1: the
 #       completion takes INIT_DIR/<garment>_unet.pt's atlas as an input, --prior, so carry the shipped U-Nets
-#       there, byte for byte: inference checks their sha; POSE=1: the correspondence network takes the known-pose
+#       there, byte for byte: inference checks their sha; BARE=S: S of the pairs show a body alone
+#       (train_dense --bare-share); POSE=1: the correspondence network takes the known-pose
 #       maps of data/<garment>_posemaps as input channels, --pose-maps). A second call
 #       with the same arguments on the same warm machine resumes the runs (their plan.json keeps the step counts)
 # A call cut short keeps what it exported: the finished dense file of each garment, else the correspondence
@@ -57,6 +58,7 @@ if [ "$mode" = train ]; then
     extra=()
     [ -n "$init" ] && extra=(--init "$init/${g}_dense.pt")
     [ -n "${LR:-}" ] && extra+=(--lr "$LR")
+    [ -n "${BARE:-}" ] && extra+=(--bare-share "$BARE")
     [ -n "${PRIOR:-}" ] && extra+=(--prior "$init/${g}_unet.pt")
     [ -n "${POSE:-}" ] && extra+=(--pose-maps "data/${g}_posemaps")
     python3 -m unwarp.train_dense --garment "$g" --data "data/${g}_dense" --config gpu --out "runs/${g}_dense" \
