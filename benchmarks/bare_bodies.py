@@ -61,7 +61,7 @@ def dressed_images(views: ViewBank, garment: str, n: int, seed: int = 5) -> list
     while len(out) < n:
         b = synth.dense_batch(8, step, lut, seed=seed, texture_split="val", reframe=False)
         for i in range(b.full_image.shape[0]):
-            if float(b.full_mask[i].sum()) >= 64:  # the rare pair drawn with no garment is not a dressed view
+            if bool((b.panel[i] > 0).any()):  # a pair drawn with no garment (a body alone) is not a dressed view
                 out.append((b.full_image[i].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8))
         step += 1
     return out[:n]
@@ -103,7 +103,7 @@ def main():
     ap.add_argument("--out", default=None, help="JSON of the shares")
     a = ap.parse_args()
     views = ViewBank.from_datasets(a.data, (a.split,))
-    bare = {t: bare_images(views, a.n, t) for t in a.tones.split(",")}
+    bare = {t: bare_images(views, a.n, t) for t in a.tones.split(",") if t}  # --tones '': dressed views only
     dressed = dressed_images(views, a.garment, a.n)
     res = {}
     for f in a.weights:

@@ -284,7 +284,6 @@ class DenseTrainer:
             plan[stage] = dict(seconds=seconds, seconds_per_step=sec, steps=max(10, int(0.95 * seconds / sec)),
                                device=str(self.device))
             if self.dist.main:
-
                 atomic_write_text(path, json.dumps(plan, indent=1))
         return int(plan[stage]["steps"])
 
