@@ -100,14 +100,18 @@ def main():
     ap.add_argument("--weights", nargs="+", required=True, help="dense files, read on the same images")
     ap.add_argument("--n", type=int, default=48, help="images of each kind")
     ap.add_argument("--tones", default="skin,any", help="skin tones of the bodies: skin (the palette), any")
+    ap.add_argument("--seed", type=int, default=5, help="which bodies, tones, backgrounds and textures")
+    ap.add_argument("--min-confidence", type=float, default=None,
+                    help="DensePredictor(min_confidence=...): default the module's MIN_CONFIDENCE; 0: no such gate")
     ap.add_argument("--out", default=None, help="JSON of the shares")
     a = ap.parse_args()
     views = ViewBank.from_datasets(a.data, (a.split,))
-    bare = {t: bare_images(views, a.n, t) for t in a.tones.split(",") if t}  # --tones '': dressed views only
-    dressed = dressed_images(views, a.garment, a.n)
+    bare = {t: bare_images(views, a.n, t, a.seed) for t in a.tones.split(",") if t}  # --tones '': dressed only
+    dressed = dressed_images(views, a.garment, a.n, a.seed)
+    gate = {} if a.min_confidence is None else dict(min_confidence=a.min_confidence)
     res = {}
     for f in a.weights:
-        pred = DensePredictor(f)
+        pred = DensePredictor(f, **gate)
         r = {}
         for t, ims in bare.items():
             k, counts = refusals(pred, ims)
@@ -119,7 +123,8 @@ def main():
                          for t, v in r.items() if t != "dressed")
         print(f"{f}: {line}; dressed views accepted {len(dressed) - k}/{len(dressed)}", flush=True)
     if a.out:
-        atomic_write_text(a.out, json.dumps(dict(garment=a.garment, data=a.data, n=a.n, results=res), indent=1))
+        atomic_write_text(a.out, json.dumps(dict(garment=a.garment, data=a.data, n=a.n, seed=a.seed,
+                                                 min_confidence=pred.min_confidence, results=res), indent=1))
 
 
 if __name__ == "__main__":

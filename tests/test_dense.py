@@ -221,8 +221,8 @@ def test_shipped_dense_reads_the_plaid_the_unet_paints_over(views256):
 
 
 @pytest.mark.xfail(strict=True, reason="a known miss of the shipped weights (docs/results.md): on this image the "
-                                       "dense atlas is plaid but blurred and too light, 0.54 against the U-Net's "
-                                       "0.48; the issue's target is +0.10")
+                                       "dense atlas is plaid but blurred and too light, 0.51 against the U-Net's "
+                                       "0.48 (the evening's files 0.54); the issue's target is +0.10")
 def test_shipped_dense_beats_the_unet_by_a_tenth_on_seen_plaid(views256):
     scores = _visible_scores(views256)
     assert scores["dense"] >= scores["unet"] + 0.1, scores
@@ -430,8 +430,10 @@ def test_dense_method_names_carry_their_options():
     assert dense_options("r2-learned-detail2.5")["detail_sigma"] == 2.5
     assert dense_options("dense-mask0-nopose") == dict(completion="net", use_pose=False, colour_ref=False,
                                                        mask_share=0.0)
-    for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur", "dense-maskx", "dense-mask"):
-        with pytest.raises(UnwarpError, match="dense option|DETAILS|MASKS"):
+    assert dense_options("dense-conf0.5")["min_confidence"] == 0.5
+    for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur", "dense-maskx", "dense-mask",
+                "dense-confx"):
+        with pytest.raises(UnwarpError, match="dense option|DETAILS|MASKS|CONFS"):
             dense_options(bad)
 
 
@@ -576,3 +578,36 @@ def test_a_mask_the_reading_covers_too_little_of_is_trusted(views256):
     was = coverage_mask(base.correspondence, lo, hi, m.shape)[0]
     assert float(got[m].float().mean()) > 0.97
     assert abs(float(got[~m].float().mean()) - float(was[~m].float().mean())) < 0.01
+
+
+def test_garment_confidence_is_the_mean_garment_probability_of_the_pixels_read_as_garment():
+    from unwarp.dense import garment_confidence
+
+    p = 3
+    logits = torch.zeros(2, 3 * p + 5, 4, 4)
+    logits[:, 0] = 10.0  # background everywhere ...
+    logits[0, 0, :2] = -10.0  # ... but two rows of the first reading: garment at probability ~1
+    logits[0, 0, 2, 0] = float(np.log(0.4 / 0.6 * p))  # one pixel at garment probability 0.6 (3 panels alike)
+    c = garment_confidence(logits, p)
+    assert c.shape == (2,)
+    assert abs(float(c[0]) - (8 * 1.0 + 0.6) / 9) < 1e-3, c
+    assert float(c[1]) == 0.0  # no pixel read as garment
+
+
+def test_without_a_mask_a_reading_below_the_confidence_gate_is_refused(views256):
+    """``min_confidence`` decides a reading without a mask: the same dressed view is accepted at the default gate
+    and refused, in one line that names the confidence, at a gate no reading passes; a mask given skips it."""
+    from unwarp.dense import MIN_CONFIDENCE, DensePredictor
+
+    path = _shipped_path("dense")
+    if not path.is_file():
+        pytest.skip("no shipped tshirt_dense.pt")
+    img, mask, *_ = _test_image(views256, "stripes")
+    assert DensePredictor(path).min_confidence == MIN_CONFIDENCE
+    assert DensePredictor(path).read(img).mask_from == "coverage"
+    strict = DensePredictor(path, min_confidence=0.9999)
+    with pytest.raises(UnwarpError, match=r"no garment found .*mean confidence of 0\.\d\d \(at least 1\.00"):
+        strict.predict(img)
+    assert strict.read(img, mask=mask).mask_from == "mask"
+    with pytest.raises(UnwarpError, match="min_confidence"):
+        DensePredictor(path, min_confidence=1.0)

@@ -59,6 +59,10 @@ DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than
 # both garments; on front and back views alone +0.000 / -0.001 (docs/results.md)
 MASK_SHARE = 0.75
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
+# no mask: the reading used must be this sure of its garment pixels (their mean garment probability, 1 - the
+# background's); a body alone reads scraps of skin at 0.60-0.89, a garment at 0.89-0.99. Chosen on validation views
+# (benchmarks/bare_bodies.py; docs/results.md), for the networks trained on 4 views a pose
+MIN_CONFIDENCE = 0.88
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
 MIN_SEARCH_PX = 48  # px: no search window smaller than this
@@ -66,6 +70,19 @@ SEARCH_BATCH = 8  # search windows read together
 SEARCH_CHECKS = 3  # a search level's candidate windows (most garment first) whose garment box is read to check it
 REFRAMES = 2  # no mask: how many times the box may be read again where its reading frames the garment otherwise
 REFRAME_TOL = 0.05  # no mask: a box whose reading frames the garment within this share of its side is kept
+
+
+def garment_confidence(logits: torch.Tensor, n_panels: int) -> torch.Tensor:
+    """(N,) the mean garment probability (1 - the background class's) over the pixels a reading takes for garment
+    (those of :func:`unwarp.correspondence.decode`: background probability below 0.5); 0 where it reads none.
+
+    Args:
+        logits: (N, 3P + 5, S, S) a correspondence network's output (its first P + 1 channels: background, panels).
+        n_panels: P.
+    """
+    fg = 1 - logits[:, :n_panels + 1].float().softmax(1)[:, 0]
+    garment = fg > 0.5
+    return (fg * garment).flatten(1).sum(1) / garment.flatten(1).sum(1).clamp(min=1)
 
 
 def window_centres(n: int, side: float) -> np.ndarray:
@@ -326,13 +343,18 @@ class DensePredictor:
             (a view unlike its training views, a dark fabric it takes for background), the mask is trusted: every
             pixel of it is splatted at its most likely panel, the background class left out
             (:data:`MASK_SHARE`). 0: only when it reads no garment at all.
+        min_confidence: Without a mask: the garment pixels of the reading used must average at least this garment
+            probability (:func:`garment_confidence`), else the image is refused as showing no garment
+            (:data:`MIN_CONFIDENCE`; a body alone reads scraps of lower confidence). 0: any reading of
+            :data:`MIN_COVERAGE_PX` pixels is a garment, as before 2026-12-25.
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
                  use_pose: bool = True, cache_dir=None, cuda_graphs: bool = True, colour_ref=None,
                  fold_norms: bool = True, channels_last: bool | None = None,
                  detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False,
-                 hidden_prior: float = HIDDEN_PRIOR, mask_share: float = MASK_SHARE):
+                 hidden_prior: float = HIDDEN_PRIOR, mask_share: float = MASK_SHARE,
+                 min_confidence: float = MIN_CONFIDENCE):
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -381,6 +403,9 @@ class DensePredictor:
         self.half = bool(half)
         self.hidden_prior = float(hidden_prior)
         self.mask_share = float(mask_share)
+        if not 0 <= min_confidence < 1:
+            raise UnwarpError(f"min_confidence {min_confidence}: a mean garment probability, in [0, 1)")
+        self.min_confidence = float(min_confidence)
         if colour_ref is not None and getattr(colour_ref, "garment", self.garment) != self.garment:
             raise UnwarpError(f"the colour reference is a {colour_ref.garment} predictor, this one reads a "
                               f"{self.garment}")
@@ -685,6 +710,11 @@ class DensePredictor:
             mt = None
             logits, framed, n, box = self._frame_from_coverage(img, add)
             mask_from = "coverage"
+            conf = float(garment_confidence(logits, self.layout.n_panels)[0])
+            if n >= MIN_COVERAGE_PX and conf < self.min_confidence:
+                raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
+                                  f"pixels, at a mean confidence of {conf:.2f} (at least {self.min_confidence:.2f} "
+                                  f"needed: a body alone reads so); is a {self.garment} in it? (a mask says so)")
             colour, weight, copied, pm, pbox = self._splat(img, logits, box, None)
         if n < MIN_COVERAGE_PX:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment pixels "

@@ -234,16 +234,17 @@ def dense_options(name: str) -> dict:
     completion network's own blend, no explicit copy), ``-nopose`` (no pose prior), ``-ref`` (the copied colours'
     brightness and tint set by the garment's shipped U-Net: ``colour_ref``), ``-detailS`` (the copy's detail scale
     in texels, ``detail_sigma``; ``-detail0``: the plain copy), ``-maskS`` (``mask_share``: the share of a given
-    mask the reading must cover, else the mask is trusted; ``-mask0``: only when it reads no garment), e.g.
+    mask the reading must cover, else the mask is trusted; ``-mask0``: only when it reads no garment), ``-confS``
+    (``min_confidence``: without a mask, the mean garment probability a reading needs; ``-conf0``: any), e.g.
     ``dense-fill-nopose``; the ``-ref`` option as ``colour_ref=True`` (the caller loads the U-Net)."""
     parts = name.split("-")[1:]
-    numeric = {"detail": "detail_sigma", "mask": "mask_share"}
+    numeric = {"detail": "detail_sigma", "mask": "mask_share", "conf": "min_confidence"}
     nums = [x for x in parts if any(x.startswith(k) for k in numeric)]
     parts = [x for x in parts if x not in nums]
     bad = [x for x in parts if x not in ("fill", "learned", "nopose", "ref")]
     if bad:
         raise UnwarpError(f"method '{name}': unknown dense option '{bad[0]}' (options: -fill, -learned, -nopose, "
-                          "-ref, -detailS, -maskS)")
+                          "-ref, -detailS, -maskS, -confS)")
     comp = "fill" if "fill" in parts else "learned" if "learned" in parts else "net"
     out = dict(completion=comp, use_pose="nopose" not in parts, colour_ref="ref" in parts)
     for x in nums:
