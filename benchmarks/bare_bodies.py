@@ -11,8 +11,14 @@ textures, the training compositor), which must not be refused. No mask and no po
         --out data/tshirt_val4
     python benchmarks/bare_bodies.py --garment tshirt --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt
 
-Prints, per file, the share of bodies refused and of dressed views accepted, and the garment pixels read on the
-bodies it accepted (of the framed 256² reading); ``--out`` writes them as JSON.
+Prints, per file, the bodies refused and the dressed views accepted, with the range of the readings' mean garment
+probability (``unwarp.dense.garment_confidence``, what ``MIN_CONFIDENCE`` gates; a refused image's is that of the
+reading the gate refused, 0 where no reading found a garment); ``--out`` writes every image's reading as JSON.
+``--min-confidence 0``: the gate off (its confidences say where any gate would fall). ``--testset``: the test rows'
+images too, as a report of how many images with a garment the gate refuses:
+
+    python benchmarks/bare_bodies.py --garment tshirt --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt \
+        --min-confidence 0 --testset data/test_tshirt --photos data/photos --out results/bare_gate0_tshirt.json
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import patterns
 from patterns.io_utils import atomic_write_text
 from unwarp.correspondence import layout_of_atlas
 from unwarp.data import SKIN_TONES, PairSynthesizer, ViewBank, random_backgrounds
-from unwarp.dense import DensePredictor
+from unwarp.dense import MIN_CONFIDENCE, DensePredictor, garment_confidence
 from unwarp.errors import UnwarpError
 from unwarp.textures import TextureSampler
 
@@ -67,29 +73,58 @@ def dressed_images(views: ViewBank, garment: str, n: int, seed: int = 5) -> list
     return out[:n]
 
 
-def refusals(pred: DensePredictor, images: list[np.ndarray]) -> tuple[int, list[int]]:
-    """(images refused with "no garment", garment pixels read on each accepted one)."""
-    counts: list[int] = []
+def readings(pred: DensePredictor, images: list[np.ndarray]) -> list[dict]:
+    """Per image, ``refused`` (an ``UnwarpError`` "no garment") and, where the search found a reading of at least
+    ``MIN_COVERAGE_PX`` garment pixels, its garment pixels ``px`` (of the framed 256² reading) and mean garment
+    probability ``confidence`` (:func:`unwarp.dense.garment_confidence`: what the gate of ``min_confidence``
+    decides on), whether the gate passed it or not."""
+    rows: list[dict] = []
     frame = pred._frame_from_coverage
+    seen: list[dict] = []
 
     def counted(img, add):
         out = frame(img, add)
-        counts.append(int(out[2]))
+        seen.append(dict(px=int(out[2]), confidence=round(float(garment_confidence(out[0], pred.layout.n_panels)[0]),
+                                                           4)))
         return out
 
     pred._frame_from_coverage = counted
-    refused = 0
     try:
         for im in images:
+            seen.clear()
             try:
                 pred.read(im)
+                refused = False
             except UnwarpError as e:
                 if "no garment" not in str(e):
                     raise
-                refused += 1
+                refused = True
+            rows.append(dict(refused=refused, **(seen[-1] if seen else dict(px=0, confidence=0.0))))
     finally:
         pred._frame_from_coverage = frame
-    return refused, counts
+    return rows
+
+
+def test_images(testset: str, photos: str | None, per_pose: int) -> dict[str, list[np.ndarray]]:
+    """The test rows' composited images (``per_pose`` textures a test pose), as ``deepiron eval`` makes them: a
+    report of how many images with a garment the gate refuses, never a set to choose it on."""
+    from unwarp.eval import Evaluator
+    from unwarp.photos import PhotoBank
+
+    rows = ("procedural", "held-out family", "photo", "rendered") if photos else ("procedural", "held-out family",
+                                                                                 "rendered")
+    ev = Evaluator(testset, res=128, textures_per_pose=per_pose, photos=PhotoBank(photos) if photos else None,
+                   rows=rows)
+    return {f"test {r}": [c.input.image for c in ev.cases(r)] for r in ev.rows}
+
+
+def summary(rows: list[dict]) -> dict:
+    conf = [r["confidence"] for r in rows]
+    gated = sum(not r["refused"] and r["confidence"] >= MIN_CONFIDENCE for r in rows)
+    return dict(refused=sum(r["refused"] for r in rows), of=len(rows), accepted=sum(not r["refused"] for r in rows),
+                accepted_at_default_gate=gated,
+                confidence_min=min(conf), confidence_max=max(conf), confidence_p10=float(np.percentile(conf, 10)),
+                images=rows)
 
 
 def main():
@@ -103,25 +138,31 @@ def main():
     ap.add_argument("--seed", type=int, default=5, help="which bodies, tones, backgrounds and textures")
     ap.add_argument("--min-confidence", type=float, default=None,
                     help="DensePredictor(min_confidence=...): default the module's MIN_CONFIDENCE; 0: no such gate")
-    ap.add_argument("--out", default=None, help="JSON of the shares")
+    ap.add_argument("--testset", default=None, help="also read the test rows' images (a report: the gate is not "
+                                                     "chosen on them)")
+    ap.add_argument("--photos", default=None, help="the photo folder for the test set's photo row")
+    ap.add_argument("--test-per-pose", type=int, default=2, help="textures a test pose and row")
+    ap.add_argument("--out", default=None, help="JSON of the shares and of every image's reading")
     a = ap.parse_args()
     views = ViewBank.from_datasets(a.data, (a.split,))
-    bare = {t: bare_images(views, a.n, t, a.seed) for t in a.tones.split(",") if t}  # --tones '': dressed only
-    dressed = dressed_images(views, a.garment, a.n, a.seed)
+    sets = {f"bodies {t}": bare_images(views, a.n, t, a.seed) for t in a.tones.split(",") if t}  # --tones '': none
+    sets["dressed"] = dressed_images(views, a.garment, a.n, a.seed)
+    if a.testset:
+        sets.update(test_images(a.testset, a.photos, a.test_per_pose))
     gate = {} if a.min_confidence is None else dict(min_confidence=a.min_confidence)
     res = {}
     for f in a.weights:
         pred = DensePredictor(f, **gate)
-        r = {}
-        for t, ims in bare.items():
-            k, counts = refusals(pred, ims)
-            r[f"bodies_{t}"] = dict(refused=k, of=len(ims), share=k / len(ims), read_px_accepted=sorted(counts))
-        k, _ = refusals(pred, dressed)
-        r["dressed"] = dict(refused=k, of=len(dressed), accepted_share=1 - k / len(dressed))
+        r = {k: summary(readings(pred, ims)) for k, ims in sets.items()}
         res[f] = r
-        line = ", ".join(f"bodies ({t.split('_')[1]} tones) refused {v['refused']}/{v['of']}"
-                         for t, v in r.items() if t != "dressed")
-        print(f"{f}: {line}; dressed views accepted {len(dressed) - k}/{len(dressed)}", flush=True)
+        parts = []
+        for k, v in r.items():
+            what = "refused" if k.startswith("bodies") else "accepted"
+            at = v["accepted_at_default_gate"]
+            parts.append(f"{k} {what} {v[what]}/{v['of']} ({v['of'] - at if what == 'refused' else at} at the "
+                         f"default gate {MIN_CONFIDENCE}; confidence {v['confidence_min']:.3f}-"
+                         f"{v['confidence_max']:.3f})")
+        print(f"{f} (min_confidence {pred.min_confidence}): " + "; ".join(parts), flush=True)
     if a.out:
         atomic_write_text(a.out, json.dumps(dict(garment=a.garment, data=a.data, n=a.n, seed=a.seed,
                                                  min_confidence=pred.min_confidence, results=res), indent=1))

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bare_bodies import bare_images, dressed_images  # noqa: E402
 
 
+@torch.no_grad()
 def reading_cell(pred: DensePredictor, img: np.ndarray, gate: float) -> np.ndarray:
     """(S, S, 3) uint8: the framed reading with its garment probability in red, and the gate's verdict."""
     x = torch.from_numpy(img).permute(2, 0, 1)[None].float().div(255)
