@@ -74,32 +74,33 @@ def dressed_images(views: ViewBank, garment: str, n: int, seed: int = 5) -> list
 
 
 def readings(pred: DensePredictor, images: list[np.ndarray]) -> list[dict]:
-    """Per image, ``refused`` (an ``UnwarpError`` "no garment") and, where the search found a reading of at least
-    ``MIN_COVERAGE_PX`` garment pixels, its garment pixels ``px`` (of the framed 256² reading) and mean garment
-    probability ``confidence`` (:func:`unwarp.dense.garment_confidence`: what the gate of ``min_confidence``
-    decides on), whether the gate passed it or not."""
+    """Per image, ``refused`` (an ``UnwarpError`` "no garment") with its ``reason`` (``"none read"``: no reading found
+    ``MIN_COVERAGE_PX`` garment pixels; ``"confidence"``: the gate; ``"other"``: none copied onto the pattern) and,
+    where the search found a reading, its garment pixels ``px`` (of the framed 256² reading) and mean garment
+    probability ``confidence`` (:func:`unwarp.dense.garment_confidence`, what ``min_confidence`` decides on;
+    without a pose, the network's own reading), whether the gate passed it or not; 0 and 0 where none was found."""
     rows: list[dict] = []
     frame = pred._frame_from_coverage
     seen: list[dict] = []
 
     def counted(img, add):
         out = frame(img, add)
-        seen.append(dict(px=int(out[2]), confidence=round(float(garment_confidence(out[0], pred.layout.n_panels)[0]),
-                                                           4)))
+        seen.append(dict(px=int(out[2]), confidence=float(garment_confidence(out[0], pred.layout.n_panels)[0])))
         return out
 
     pred._frame_from_coverage = counted
     try:
         for im in images:
             seen.clear()
+            reason = None
             try:
                 pred.read(im)
-                refused = False
             except UnwarpError as e:
                 if "no garment" not in str(e):
                     raise
-                refused = True
-            rows.append(dict(refused=refused, **(seen[-1] if seen else dict(px=0, confidence=0.0))))
+                reason = "confidence" if "mean confidence" in str(e) else "none read" if not seen else "other"
+            rows.append(dict(refused=reason is not None, reason=reason,
+                             **(seen[-1] if seen else dict(px=0, confidence=0.0))))
     finally:
         pred._frame_from_coverage = frame
     return rows
@@ -119,10 +120,14 @@ def test_images(testset: str, photos: str | None, per_pose: int) -> dict[str, li
 
 
 def summary(rows: list[dict]) -> dict:
-    conf = [r["confidence"] for r in rows]
-    gated = sum(not r["refused"] and r["confidence"] >= MIN_CONFIDENCE for r in rows)
+    """Counts of a set of :func:`readings`; ``accepted_at_default_gate``: those that read a garment (refused for no
+    other reason than a gate) at a confidence of at least :data:`MIN_CONFIDENCE`; the confidences' range counts 0 for
+    an image where no reading found a garment."""
+    conf = [r["confidence"] for r in rows] or [0.0]
+    gated = sum(r["reason"] in (None, "confidence") and r["confidence"] >= MIN_CONFIDENCE for r in rows)
     return dict(refused=sum(r["refused"] for r in rows), of=len(rows), accepted=sum(not r["refused"] for r in rows),
-                accepted_at_default_gate=gated,
+                accepted_at_default_gate=gated, refused_for={k: sum(r["reason"] == k for r in rows)
+                                                             for k in ("none read", "confidence", "other")},
                 confidence_min=min(conf), confidence_max=max(conf), confidence_p10=float(np.percentile(conf, 10)),
                 images=rows)
 
@@ -137,7 +142,8 @@ def main():
     ap.add_argument("--tones", default="skin,any", help="skin tones of the bodies: skin (the palette), any")
     ap.add_argument("--seed", type=int, default=5, help="which bodies, tones, backgrounds and textures")
     ap.add_argument("--min-confidence", type=float, default=None,
-                    help="DensePredictor(min_confidence=...): default the module's MIN_CONFIDENCE; 0: no such gate")
+                    help="DensePredictor(min_confidence=...): default the file's own (the shipped files': "
+                         "MIN_CONFIDENCE); 0: no gate")
     ap.add_argument("--testset", default=None, help="also read the test rows' images (a report: the gate is not "
                                                      "chosen on them)")
     ap.add_argument("--photos", default=None, help="the photo folder for the test set's photo row")

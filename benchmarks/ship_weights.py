@@ -22,7 +22,7 @@ import torch
 
 from patterns.io_utils import atomic_write_text
 from unwarp.predict import WEIGHTS_DIR
-from unwarp.train import load_checkpoint
+from unwarp.train import load_checkpoint, save_checkpoint
 
 MAX_FILE, MAX_TOTAL = 10e6, 40 * 2**20
 
@@ -33,6 +33,9 @@ def main():
     ap.add_argument("--results", nargs="*", default=[], help="GARMENT:METHOD=RESULTS.json#ROW_NAME")
     ap.add_argument("--also", nargs="*", default=[], help="GARMENT:METHOD=SHIPPED_METHOD (served by another file)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--gate", nargs="*", default=[], metavar="GARMENT:METHOD=C",
+                    help="a dense file's min_confidence, written into the shipped copy (benchmarks/bare_bodies.py "
+                         "--min-confidence 0 says where it belongs); a file shipped without one has no gate")
     ap.add_argument("--update", action="store_true",
                     help="keep the shipped files and their manifest entries; add or replace the ones given")
     ap.add_argument("--default", nargs="*", default=[], metavar="GARMENT:METHOD",
@@ -47,6 +50,7 @@ def main():
         # earlier history, as one update did, adds nothing twice)
         parts = [p.strip() for p in (man.get("note", "") + " | " + a.note).split(" | ") if p.strip()]
         man["note"] = " | ".join(dict.fromkeys(parts))
+    gates = {k: float(v) for k, _, v in (g.partition("=") for g in a.gate)}
     for item in a.weights:
         key, _, path = item.partition("=")
         garment, method = key.split(":")
@@ -54,7 +58,11 @@ def main():
         assert ck["garment"] == garment, (path, ck["garment"])
         assert all(v.dtype in (torch.float16, torch.int64, torch.long) for v in ck["model"].values()), "fp16 only"
         dst = WEIGHTS_DIR / f"{garment}_{method}.pt"
-        if Path(path).resolve() != dst.resolve():
+        if key in gates:  # the gate travels in the file: DensePredictor reads it
+            assert ck["kind"] == "DenseUnwarper" and 0 <= gates[key] < 1, (key, gates[key])
+            ck["min_confidence"] = gates[key]
+            save_checkpoint(dst, ck)
+        elif Path(path).resolve() != dst.resolve():
             shutil.copyfile(path, dst)
         size = dst.stat().st_size
         assert size <= MAX_FILE, f"{dst}: {size / 1e6:.1f} MB > 10 MB"
@@ -64,7 +72,8 @@ def main():
                                       pattern_hash=ck.get("pattern_hash"),
                                       sha256=hashlib.sha256(dst.read_bytes()).hexdigest(), source=str(path))
         man["methods"].setdefault(garment, {})[method] = {"file": dst.name}
-        for extra in ("steps", "planned_steps", "init"):  # a dense file's two stages and its warm start
+        # a dense file's two stages, its warm start and its gate
+        for extra in ("steps", "planned_steps", "init", "min_confidence"):
             if extra in ck:
                 man["files"][dst.name][extra] = ck[extra]
     for item in a.also:

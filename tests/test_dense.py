@@ -432,7 +432,7 @@ def test_dense_method_names_carry_their_options():
                                                        mask_share=0.0)
     assert dense_options("dense-conf0.5")["min_confidence"] == 0.5
     for bad in ("dense-detail", "dense-detailx", "dense-detail-1", "dense-blur", "dense-maskx", "dense-mask",
-                "dense-confx"):
+                "dense-confx", "dense-conf1.5"):
         with pytest.raises(UnwarpError, match="dense option|DETAILS|MASKS|CONFS"):
             dense_options(bad)
 
@@ -606,8 +606,33 @@ def test_without_a_mask_a_reading_below_the_confidence_gate_is_refused(views256)
     assert DensePredictor(path).min_confidence == MIN_CONFIDENCE
     assert DensePredictor(path).read(img).mask_from == "coverage"
     strict = DensePredictor(path, min_confidence=0.9999)
-    with pytest.raises(UnwarpError, match=r"no garment found .*mean confidence of 0\.\d\d \(at least 1\.00"):
+    with pytest.raises(UnwarpError, match=r"no garment found .*mean confidence of 0\.\d{3} \(at least 1\.000"):
         strict.predict(img)
     assert strict.read(img, mask=mask).mask_from == "mask"
     with pytest.raises(UnwarpError, match="min_confidence"):
         DensePredictor(path, min_confidence=1.0)
+
+
+def test_the_files_gate_refuses_a_body_alone_it_reads_scraps_of_garment_on(views256, tmp_path):
+    """A body alone (the second view's, the palette's last skin tone) on which the shipped network reads scraps of
+    garment: without a gate it passes for a T-shirt; the file's own gate (``min_confidence`` written into it)
+    refuses it, naming the confidence; a file without one has no gate."""
+    from unwarp.data import SKIN_TONES, ViewBank, random_backgrounds
+    from unwarp.dense import DensePredictor
+    from unwarp.train import load_checkpoint, save_checkpoint
+
+    path = _shipped_path("dense")
+    if not path.is_file():
+        pytest.skip("no shipped tshirt_dense.pt")
+    views = ViewBank.from_datasets(views256, ("train", "val"))
+    bg = random_backgrounds(1, views.res, views.res, torch.Generator().manual_seed(0), "cpu")[0]
+    bo = views.body_only[1].float()[None] / 255
+    img = (bo * SKIN_TONES[5][:, None, None] * views.body_shading[1].float().permute(2, 0, 1) + (1 - bo) * bg)
+    img = (img.clamp(0, 1).permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+    assert DensePredictor(path, min_confidence=0).read(img).mask_from == "coverage"
+    with pytest.raises(UnwarpError, match="mean confidence of 0.[0-8]"):
+        DensePredictor(path).predict(img)
+    ck = load_checkpoint(path)
+    del ck["min_confidence"]
+    save_checkpoint(tmp_path / "nogate.pt", ck)
+    assert DensePredictor(tmp_path / "nogate.pt").min_confidence == 0.0

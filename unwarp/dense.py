@@ -60,8 +60,10 @@ DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than
 MASK_SHARE = 0.75
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 # no mask: the reading used must be this sure of its garment pixels (their mean garment probability, 1 - the
-# background's); a body alone reads scraps of skin at 0.60-0.89, a garment at 0.89-0.99. Chosen on validation views
-# (benchmarks/bare_bodies.py; docs/results.md), for the networks trained on 4 views a pose
+# background's, as the network reads them, before a pose prior); a body alone reads scraps of skin at 0.56-0.95 (a
+# body in one plain colour, like plain pants, the top of that), a garment at 0.88-0.99. Chosen on validation views
+# for the files shipped since 2026-12-25 (benchmarks/bare_bodies.py; docs/results.md), and written into them: a
+# file without its own value has no gate (0), as a gate suits only the network it was chosen for
 MIN_CONFIDENCE = 0.88
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
@@ -344,9 +346,10 @@ class DensePredictor:
             pixel of it is splatted at its most likely panel, the background class left out
             (:data:`MASK_SHARE`). 0: only when it reads no garment at all.
         min_confidence: Without a mask: the garment pixels of the reading used must average at least this garment
-            probability (:func:`garment_confidence`), else the image is refused as showing no garment
-            (:data:`MIN_CONFIDENCE`; a body alone reads scraps of lower confidence). 0: any reading of
-            :data:`MIN_COVERAGE_PX` pixels is a garment, as before 2026-12-25.
+            probability (:func:`garment_confidence`, of the network's own reading, before a pose prior), else the
+            image is refused as showing no garment (a body alone reads scraps of lower confidence). None: the
+            file's own value (the shipped files: :data:`MIN_CONFIDENCE`), 0 for a file without one; 0: any reading
+            of :data:`MIN_COVERAGE_PX` pixels is a garment, as before 2026-12-25.
     """
 
     def __init__(self, path, *, device: str = "cpu", name: str | None = None, completion: str = "net",
@@ -354,7 +357,7 @@ class DensePredictor:
                  fold_norms: bool = True, channels_last: bool | None = None,
                  detail_sigma: float = DETAIL_SIGMA, prior=None, half: bool = False,
                  hidden_prior: float = HIDDEN_PRIOR, mask_share: float = MASK_SHARE,
-                 min_confidence: float = MIN_CONFIDENCE):
+                 min_confidence: float | None = None):
         ck = load_checkpoint(path)
         if ck["kind"] != "DenseUnwarper":
             raise UnwarpError(f"file {path}: a {ck['kind']} file, not a dense unwarper (python -m unwarp.train_dense "
@@ -403,6 +406,8 @@ class DensePredictor:
         self.half = bool(half)
         self.hidden_prior = float(hidden_prior)
         self.mask_share = float(mask_share)
+        if min_confidence is None:
+            min_confidence = float(ck.get("min_confidence", 0.0))
         if not 0 <= min_confidence < 1:
             raise UnwarpError(f"min_confidence {min_confidence}: a mean garment probability, in [0, 1)")
         self.min_confidence = float(min_confidence)
@@ -710,15 +715,22 @@ class DensePredictor:
             mt = None
             logits, framed, n, box = self._frame_from_coverage(img, add)
             mask_from = "coverage"
-            conf = float(garment_confidence(logits, self.layout.n_panels)[0])
-            if n >= MIN_COVERAGE_PX and conf < self.min_confidence:
-                raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
-                                  f"pixels, at a mean confidence of {conf:.2f} (at least {self.min_confidence:.2f} "
-                                  f"needed: a body alone reads so); is a {self.garment} in it? (a mask says so)")
+            if self.min_confidence > 0 and n >= MIN_COVERAGE_PX:
+                own = logits
+                if pmap is not None:  # the network's own reading: the pose prior's panel log-odds taken off again
+                    p = self.layout.n_panels
+                    own = torch.cat([logits[:, :1], logits[:, 1:p + 1] - add(box)[0], logits[:, p + 1:]], 1)
+                conf = float(garment_confidence(own, self.layout.n_panels)[0])
+                if conf < self.min_confidence:
+                    raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment "
+                                      f"pixels, at a mean confidence of {conf:.3f} (at least "
+                                      f"{self.min_confidence:.3f} needed; a body alone reads so); is a {self.garment} "
+                                      "in it? pass the garment's mask to skip this check")
             colour, weight, copied, pm, pbox = self._splat(img, logits, box, None)
         if n < MIN_COVERAGE_PX:
             raise UnwarpError(f"no garment found in the image: the correspondence network reads {n} garment pixels "
-                              "inside the mask's box")
+                              f"{'inside the mask' if m is not None else 'in the reading used'} (at least "
+                              f"{MIN_COVERAGE_PX} needed)")
         if float(copied[0]) <= 0:
             raise UnwarpError("no garment found in the image: no pixel could be copied onto the pattern")
         if self.colour_ref is not None:

@@ -251,11 +251,11 @@ def dense_options(name: str) -> dict:
         key = next(k for k in numeric if x.startswith(k))
         try:
             out[numeric[key]] = float(x[len(key):])
-            if not out[numeric[key]] >= 0:
+            if not out[numeric[key]] >= 0 or (key == "conf" and not out[numeric[key]] < 1):
                 raise ValueError
         except ValueError:
-            raise UnwarpError(f"method '{name}': '-{x}' is not -{key.upper()}S with a number S >= 0 (e.g. -{key}1)"
-                              ) from None
+            what = "0 <= S < 1 (e.g. -conf0.8)" if key == "conf" else f"S >= 0 (e.g. -{key}1)"
+            raise UnwarpError(f"method '{name}': '-{x}' is not -{key.upper()}S with a number {what}") from None
     return out
 
 
