@@ -35,6 +35,8 @@ from unwarp.correspondence import layout_of_atlas
 from unwarp.data import SKIN_TONES, PairSynthesizer, ViewBank, random_backgrounds
 from unwarp.dense import MIN_CONFIDENCE, DensePredictor, garment_confidence
 from unwarp.errors import UnwarpError
+from unwarp.eval import Evaluator
+from unwarp.photos import PhotoBank
 from unwarp.textures import TextureSampler
 
 
@@ -106,12 +108,9 @@ def readings(pred: DensePredictor, images: list[np.ndarray]) -> list[dict]:
     return rows
 
 
-def test_images(testset: str, photos: str | None, per_pose: int) -> dict[str, list[np.ndarray]]:
+def testset_images(testset: str, photos: str | None, per_pose: int) -> dict[str, list[np.ndarray]]:
     """The test rows' composited images (``per_pose`` textures a test pose), as ``deepiron eval`` makes them: a
     report of how many images with a garment the gate refuses, never a set to choose it on."""
-    from unwarp.eval import Evaluator
-    from unwarp.photos import PhotoBank
-
     rows = ("procedural", "held-out family", "photo", "rendered") if photos else ("procedural", "held-out family",
                                                                                  "rendered")
     ev = Evaluator(testset, res=128, textures_per_pose=per_pose, photos=PhotoBank(photos) if photos else None,
@@ -154,7 +153,7 @@ def main():
     sets = {f"bodies {t}": bare_images(views, a.n, t, a.seed) for t in a.tones.split(",") if t}  # --tones '': none
     sets["dressed"] = dressed_images(views, a.garment, a.n, a.seed)
     if a.testset:
-        sets.update(test_images(a.testset, a.photos, a.test_per_pose))
+        sets.update(testset_images(a.testset, a.photos, a.test_per_pose))
     gate = {} if a.min_confidence is None else dict(min_confidence=a.min_confidence)
     res = {}
     for f in a.weights:

@@ -167,17 +167,18 @@ def _test_image(views256, texture_family="plaid", res=128):
     return u8, (cov[0] >= 0.5).numpy(), tex, views, atlas
 
 
-def _body_alone(views256):
-    """The composited test view of :func:`_test_image` without its garment: the body as the renderer draws it behind
-    the garment (its own coverage and shading), on the same background; (H, W, 3) uint8."""
+def _body_alone(views256, view: int = 0, tone=(0.8, 0.6, 0.45), seed: int = 5):
+    """A view of ``views256`` without its garment (by default the composited test view of :func:`_test_image`): the
+    body as the renderer draws it behind the garment (its own coverage and shading), in skin ``tone`` (RGB in [0, 1])
+    on the background of ``seed``; (H, W, 3) uint8."""
     from unwarp.data import ViewBank, random_backgrounds
 
     views = ViewBank.from_datasets(views256, ("train", "val"))
-    gen = torch.Generator().manual_seed(5)
+    gen = torch.Generator().manual_seed(seed)
     bg = random_backgrounds(1, views.res, views.res, gen, "cpu")[0]
-    bo = views.body_only[0].float()[None] / 255
-    bsh = views.body_shading[0].float().permute(2, 0, 1)
-    img = (bo * torch.tensor([0.8, 0.6, 0.45])[:, None, None] * bsh + (1 - bo) * bg).clamp(0, 1)
+    bo = views.body_only[view].float()[None] / 255
+    bsh = views.body_shading[view].float().permute(2, 0, 1)
+    img = (bo * torch.as_tensor(tone, dtype=torch.float32)[:, None, None] * bsh + (1 - bo) * bg).clamp(0, 1)
     return (img.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
 
 
@@ -617,18 +618,14 @@ def test_the_files_gate_refuses_a_body_alone_it_reads_scraps_of_garment_on(views
     """A body alone (the second view's, the palette's last skin tone) on which the shipped network reads scraps of
     garment: without a gate it passes for a T-shirt; the file's own gate (``min_confidence`` written into it)
     refuses it, naming the confidence; a file without one has no gate."""
-    from unwarp.data import SKIN_TONES, ViewBank, random_backgrounds
+    from unwarp.data import SKIN_TONES
     from unwarp.dense import DensePredictor
     from unwarp.train import load_checkpoint, save_checkpoint
 
     path = _shipped_path("dense")
     if not path.is_file():
         pytest.skip("no shipped tshirt_dense.pt")
-    views = ViewBank.from_datasets(views256, ("train", "val"))
-    bg = random_backgrounds(1, views.res, views.res, torch.Generator().manual_seed(0), "cpu")[0]
-    bo = views.body_only[1].float()[None] / 255
-    img = (bo * SKIN_TONES[5][:, None, None] * views.body_shading[1].float().permute(2, 0, 1) + (1 - bo) * bg)
-    img = (img.clamp(0, 1).permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+    img = _body_alone(views256, view=1, tone=SKIN_TONES[5], seed=0)
     assert DensePredictor(path, min_confidence=0).read(img).mask_from == "coverage"
     with pytest.raises(UnwarpError, match="mean confidence of 0.[0-8]"):
         DensePredictor(path).predict(img)
