@@ -12,13 +12,16 @@ textures, the training compositor), which must not be refused. No mask and no po
     python benchmarks/bare_bodies.py --garment tshirt --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt
 
 Prints, per file, the bodies refused and the dressed views accepted, with the range of the readings' mean garment
-probability (``unwarp.dense.garment_confidence``, what ``MIN_CONFIDENCE`` gates; a refused image's is that of the
-reading the gate refused, 0 where no reading found a garment); ``--out`` writes every image's reading as JSON.
-``--min-confidence 0``: the gate off (its confidences say where any gate would fall). ``--testset``: the test rows'
-images too, as a report of how many images with a garment the gate refuses:
+probability (``unwarp.dense.garment_confidence``, what a file's gate, ``min_confidence``, decides on; a refused
+image's is that of the reading the gate refused, 0 where no reading found a garment); ``--out`` writes every image's
+reading as JSON. ``--min-confidence 0``: the gate off, so that the confidences say where a gate would fall;
+``--gates``: then the counts each of those gates would give, per file, the table a gate is chosen from (the bodies
+refused, the dressed views accepted: validation views only). ``--testset``: the test rows' images too, as a report
+of how many images with a garment the gate refuses, never to choose it on:
 
     python benchmarks/bare_bodies.py --garment tshirt --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt \
-        --min-confidence 0 --testset data/test_tshirt --photos data/photos --out results/bare_gate0_tshirt.json
+        --min-confidence 0 --gates 0.8,0.83,0.85,0.88,0.9,0.93 --testset data/test_tshirt --photos data/photos \
+        --out results/bare_gate0_tshirt.json
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import patterns
 from patterns.io_utils import atomic_write_text
 from unwarp.correspondence import layout_of_atlas
 from unwarp.data import SKIN_TONES, PairSynthesizer, ViewBank, random_backgrounds
-from unwarp.dense import MIN_CONFIDENCE, DensePredictor, garment_confidence
+from unwarp.dense import DensePredictor, garment_confidence
 from unwarp.errors import UnwarpError
 from unwarp.eval import Evaluator
 from unwarp.photos import PhotoBank
@@ -118,17 +121,32 @@ def testset_images(testset: str, photos: str | None, per_pose: int) -> dict[str,
     return {f"test {r}": [c.input.image for c in ev.cases(r)] for r in ev.rows}
 
 
-def summary(rows: list[dict]) -> dict:
-    """Counts of a set of :func:`readings`; ``accepted_at_default_gate``: those that read a garment (refused for no
-    other reason than a gate) at a confidence of at least :data:`MIN_CONFIDENCE`; the confidences' range counts 0 for
-    an image where no reading found a garment."""
+def passes(row: dict, gate: float) -> bool:
+    """Whether a reading of :func:`readings` is accepted at ``gate``: it read a garment (refused, if at all, by a
+    gate alone) at a mean garment probability of at least ``gate``."""
+    return row["reason"] in (None, "confidence") and row["confidence"] >= gate
+
+
+def summary(rows: list[dict], gate: float) -> dict:
+    """Counts of a set of :func:`readings`; ``accepted_at_gate``: those :func:`passes` at ``gate`` (the file's own,
+    whatever gate the readings were made at); the confidences' range counts 0 for an image where no reading found a
+    garment."""
     conf = [r["confidence"] for r in rows] or [0.0]
-    gated = sum(r["reason"] in (None, "confidence") and r["confidence"] >= MIN_CONFIDENCE for r in rows)
     return dict(refused=sum(r["refused"] for r in rows), of=len(rows), accepted=sum(not r["refused"] for r in rows),
-                accepted_at_default_gate=gated, refused_for={k: sum(r["reason"] == k for r in rows)
-                                                             for k in ("none read", "confidence", "other")},
+                gate=gate, accepted_at_gate=sum(passes(r, gate) for r in rows),
+                refused_for={k: sum(r["reason"] == k for r in rows) for k in ("none read", "confidence", "other")},
                 confidence_min=min(conf), confidence_max=max(conf), confidence_p10=float(np.percentile(conf, 10)),
                 images=rows)
+
+
+def gate_table(result: dict[str, dict], gates: list[float]) -> dict[str, dict[str, int]]:
+    """For each gate, the count each set of ``result`` (:func:`summary` by set name) would have: bodies refused,
+    images with a garment accepted. Meaningful for readings made with the gate off (``min_confidence=0``)."""
+    table = {}
+    for g in gates:
+        table[f"{g:g}"] = {k: (sum(not passes(r, g) for r in v["images"]) if k.startswith("bodies")
+                               else sum(passes(r, g) for r in v["images"])) for k, v in result.items()}
+    return table
 
 
 def main():
@@ -142,7 +160,9 @@ def main():
     ap.add_argument("--seed", type=int, default=5, help="which bodies, tones, backgrounds and textures")
     ap.add_argument("--min-confidence", type=float, default=None,
                     help="DensePredictor(min_confidence=...): default the file's own (the shipped files': "
-                         "MIN_CONFIDENCE); 0: no gate")
+                         "unwarp.dense.MIN_CONFIDENCE); 0: no gate")
+    ap.add_argument("--gates", default="", help="comma list of gates: the counts each would give (with "
+                                                "--min-confidence 0)")
     ap.add_argument("--testset", default=None, help="also read the test rows' images (a report: the gate is not "
                                                      "chosen on them)")
     ap.add_argument("--photos", default=None, help="the photo folder for the test set's photo row")
@@ -155,22 +175,31 @@ def main():
     if a.testset:
         sets.update(testset_images(a.testset, a.photos, a.test_per_pose))
     gate = {} if a.min_confidence is None else dict(min_confidence=a.min_confidence)
-    res = {}
+    gates = [float(g) for g in a.gates.split(",") if g]
+    if gates and a.min_confidence != 0:
+        raise SystemExit("bare_bodies: --gates needs --min-confidence 0 (readings made with the gate off)")
+    res, tables = {}, {}
     for f in a.weights:
         pred = DensePredictor(f, **gate)
-        r = {k: summary(readings(pred, ims)) for k, ims in sets.items()}
+        own = float(pred.meta.get("min_confidence", 0.0))  # the file's own gate, whatever it was read at
+        r = {k: summary(readings(pred, ims), own) for k, ims in sets.items()}
         res[f] = r
         parts = []
         for k, v in r.items():
             what = "refused" if k.startswith("bodies") else "accepted"
-            at = v["accepted_at_default_gate"]
+            at = v["accepted_at_gate"]
             parts.append(f"{k} {what} {v[what]}/{v['of']} ({v['of'] - at if what == 'refused' else at} at the "
-                         f"default gate {MIN_CONFIDENCE}; confidence {v['confidence_min']:.3f}-"
-                         f"{v['confidence_max']:.3f})")
-        print(f"{f} (min_confidence {pred.min_confidence}): " + "; ".join(parts), flush=True)
+                         f"file's gate {own:g}; confidence {v['confidence_min']:.3f}-{v['confidence_max']:.3f})")
+        print(f"{f} (read at min_confidence {pred.min_confidence:g}): " + "; ".join(parts), flush=True)
+        if gates:
+            tables[f] = gate_table(r, gates)
+            print("  gate  " + "  ".join(f"{k:>22}" for k in r), flush=True)
+            for g, row in tables[f].items():
+                print(f"  {g:<5} " + "  ".join(f"{row[k]:>19}/{r[k]['of']:<2}" for k in r), flush=True)
     if a.out:
         atomic_write_text(a.out, json.dumps(dict(garment=a.garment, data=a.data, n=a.n, seed=a.seed,
-                                                 min_confidence=pred.min_confidence, results=res), indent=1))
+                                                 min_confidence=pred.min_confidence, gates=tables, results=res),
+                                            indent=1))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """What the confidence gate sees: bodies alone and dressed views of validation poses, read with no mask by dense
 files. For each file, the reading used (the framing the search and the re-reads end on) with its garment
 probability over it (red: read as garment, brighter where surer), the mean garment probability of those pixels
-(:func:`unwarp.dense.garment_confidence`) and the verdict of the gate (:data:`unwarp.dense.MIN_CONFIDENCE`).
+(:func:`unwarp.dense.garment_confidence`) and the verdict of the file's gate (its own ``min_confidence``; for a
+file without one, as files trained before 2026-12-25, the shipped files' :data:`unwarp.dense.MIN_CONFIDENCE`).
 
     python docs/figures_gate.py --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt --bodies 4 \
         --dressed 2 --out docs/images/dense_gate_tshirt.png
@@ -62,15 +63,17 @@ def main() -> None:
     views = ViewBank.from_datasets([a.data], ("val",))
     named = [w.split("=", 1) if "=" in w else (Path(w).stem, w) for w in a.weights]
     preds = [(n, DensePredictor(f, min_confidence=0)) for n, f in named]
+    gates = [float(p.meta.get("min_confidence", 0.0)) or MIN_CONFIDENCE[views.garment] for _, p in preds]
     images = bare_images(views, a.bodies, "skin", a.seed) + dressed_images(views, views.garment, a.dressed, a.seed)
     rows = []
     for k, img in enumerate(images):
         cells = [np.asarray(Image.fromarray(img).resize((preds[0][1].image_res,) * 2))]
-        cells += [reading_cell(p, img, MIN_CONFIDENCE) for _, p in preds]
+        cells += [reading_cell(p, img, g) for (_, p), g in zip(preds, gates, strict=True)]
         row = Image.fromarray(np.concatenate(cells, 1))
         ImageDraw.Draw(row).text((4, 4), "body alone" if k < a.bodies else "dressed", fill="white")
         rows.append(np.asarray(row))
-    titles = ["image (no mask given)"] + [f"reading used: {n} (gate {MIN_CONFIDENCE:.2f})" for n, _ in preds]
+    titles = ["image (no mask given)"] + [f"reading used: {n} (gate {g:.2f})"
+                                          for (n, _), g in zip(preds, gates, strict=True)]
     Image.fromarray(with_column_titles(np.concatenate(rows, 0), titles)).save(a.out)
     print(a.out)
 

@@ -222,8 +222,8 @@ def test_shipped_dense_reads_the_plaid_the_unet_paints_over(views256):
 
 
 @pytest.mark.xfail(strict=True, reason="a known miss of the shipped weights (docs/results.md): on this image the "
-                                       "dense atlas is plaid but blurred and too light, 0.51 against the U-Net's "
-                                       "0.48 (the evening's files 0.54); the issue's target is +0.10")
+                                       "dense atlas is plaid but blurred and too light, 0.55 against the U-Net's "
+                                       "0.48 (the morning's files 0.51); the issue's target is +0.10")
 def test_shipped_dense_beats_the_unet_by_a_tenth_on_seen_plaid(views256):
     scores = _visible_scores(views256)
     assert scores["dense"] >= scores["unet"] + 0.1, scores
@@ -596,7 +596,7 @@ def test_garment_confidence_is_the_mean_garment_probability_of_the_pixels_read_a
 
 
 def test_without_a_mask_a_reading_below_the_confidence_gate_is_refused(views256):
-    """``min_confidence`` decides a reading without a mask: the same dressed view is accepted at the default gate
+    """``min_confidence`` decides a reading without a mask: the same dressed view is accepted at the file's gate
     and refused, in one line that names the confidence, at a gate no reading passes; a mask given skips it."""
     from unwarp.dense import MIN_CONFIDENCE, DensePredictor
 
@@ -604,7 +604,8 @@ def test_without_a_mask_a_reading_below_the_confidence_gate_is_refused(views256)
     if not path.is_file():
         pytest.skip("no shipped tshirt_dense.pt")
     img, mask, *_ = _test_image(views256, "stripes")
-    assert DensePredictor(path).min_confidence == MIN_CONFIDENCE
+    for garment, gate in MIN_CONFIDENCE.items():  # each shipped file carries the gate chosen for it
+        assert DensePredictor(path.with_name(f"{garment}_dense.pt")).min_confidence == gate
     assert DensePredictor(path).read(img).mask_from == "coverage"
     strict = DensePredictor(path, min_confidence=0.9999)
     with pytest.raises(UnwarpError, match=r"no garment found .*mean confidence of 0\.\d{3} \(at least 1\.000"):
@@ -633,3 +634,24 @@ def test_the_files_gate_refuses_a_body_alone_it_reads_scraps_of_garment_on(views
     del ck["min_confidence"]
     save_checkpoint(tmp_path / "nogate.pt", ck)
     assert DensePredictor(tmp_path / "nogate.pt").min_confidence == 0.0
+
+
+def test_the_gate_table_counts_bodies_refused_and_garments_accepted_at_each_gate():
+    """``benchmarks/bare_bodies.py --gates``, the table a shipped file's gate is chosen from: a body counts as refused
+    below the gate or when no reading found a garment; a garment counts as accepted at or above it, never when it was
+    refused for another reason than a gate."""
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bare_bodies import gate_table, summary
+
+    def row(conf, reason=None):
+        return dict(refused=reason is not None, reason=reason, px=100, confidence=conf)
+
+    bodies = [row(0.0, "none read"), row(0.7), row(0.85), row(0.9, "confidence")]
+    dressed = [row(0.84), row(0.95), row(0.99), row(0.99, "other")]
+    res = {"bodies skin": summary(bodies, 0.8), "dressed": summary(dressed, 0.8)}
+    assert res["bodies skin"]["accepted_at_gate"] == 2 and res["dressed"]["accepted_at_gate"] == 3
+    table = gate_table(res, [0.8, 0.88, 0.96])
+    assert table == {"0.8": {"bodies skin": 2, "dressed": 3}, "0.88": {"bodies skin": 3, "dressed": 2},
+                     "0.96": {"bodies skin": 4, "dressed": 1}}

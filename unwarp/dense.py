@@ -60,11 +60,13 @@ DETAIL_SIGMA = 1.5  # texels (256^2 atlas): the copy keeps the detail finer than
 MASK_SHARE = 0.75
 MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which the image shows no garment
 # no mask: the reading used must be this sure of its garment pixels (their mean garment probability, 1 - the
-# background's, as the network reads them, before a pose prior); a body alone reads scraps of skin at 0.56-0.95 (a
-# body in one plain colour, like plain pants, the top of that), a garment at 0.88-0.99. Chosen on validation views
-# for the files shipped since 2026-12-25 (benchmarks/bare_bodies.py; docs/results.md), and written into them: a
-# file without its own value has no gate (0), as a gate suits only the network it was chosen for
-MIN_CONFIDENCE = 0.88
+# background's, as the network reads them, before a pose prior). A body alone reads scraps of skin, a garment that is
+# there reads surer; where the line falls depends on the network, so each shipped file carries its own gate, chosen
+# on validation views (benchmarks/bare_bodies.py --min-confidence 0 --gates ...; docs/results.md) and written into it
+# by benchmarks/ship_weights.py --gate. These are the shipped files' (the sixth training, 2026-12-25): T-shirt bodies
+# read at most 0.81, its dressed views at least 0.86; pants bodies in skin tones at most 0.93 (a body painted one
+# plain colour, like plain pants, up to 0.95), dressed views at least 0.95. A file without its own value has no gate
+MIN_CONFIDENCE = {"tshirt": 0.83, "pants": 0.93}
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
 MIN_SEARCH_PX = 48  # px: no search window smaller than this
@@ -348,7 +350,7 @@ class DensePredictor:
         min_confidence: Without a mask: the garment pixels of the reading used must average at least this garment
             probability (:func:`garment_confidence`, of the network's own reading, before a pose prior), else the
             image is refused as showing no garment (a body alone reads scraps of lower confidence). None: the
-            file's own value (the shipped files: :data:`MIN_CONFIDENCE`), 0 for a file without one; 0: any reading
+            file's own value (the shipped files': :data:`MIN_CONFIDENCE`), 0 for a file without one; 0: any reading
             of :data:`MIN_COVERAGE_PX` pixels is a garment, as before 2026-12-25.
     """
 
