@@ -20,8 +20,8 @@ refused, the dressed views accepted: validation views only). ``--testset``: the 
 of how many images with a garment the gate refuses, never to choose it on:
 
     python benchmarks/bare_bodies.py --garment tshirt --data data/tshirt_val4 --weights unwarp/weights/tshirt_dense.pt \
-        --min-confidence 0 --gates 0.8,0.83,0.85,0.88,0.9,0.93 --testset data/test_tshirt --photos data/photos \
-        --out results/bare_gate0_tshirt.json
+        --min-confidence 0 --gates 0.8,0.83,0.85,0.88,0.9,0.92,0.93,0.94 --testset data/test_tshirt \
+        --photos data/photos --out results/bare_gate0_tshirt.json
 """
 
 from __future__ import annotations
@@ -169,21 +169,21 @@ def main():
     ap.add_argument("--test-per-pose", type=int, default=2, help="textures a test pose and row")
     ap.add_argument("--out", default=None, help="JSON of the shares and of every image's reading")
     a = ap.parse_args()
+    gates = [float(g) for g in a.gates.split(",") if g]
+    if gates and a.min_confidence != 0:
+        ap.error("--gates needs --min-confidence 0 (readings made with the gate off)")
     views = ViewBank.from_datasets(a.data, (a.split,))
     sets = {f"bodies {t}": bare_images(views, a.n, t, a.seed) for t in a.tones.split(",") if t}  # --tones '': none
     sets["dressed"] = dressed_images(views, a.garment, a.n, a.seed)
     if a.testset:
         sets.update(testset_images(a.testset, a.photos, a.test_per_pose))
     gate = {} if a.min_confidence is None else dict(min_confidence=a.min_confidence)
-    gates = [float(g) for g in a.gates.split(",") if g]
-    if gates and a.min_confidence != 0:
-        raise SystemExit("bare_bodies: --gates needs --min-confidence 0 (readings made with the gate off)")
-    res, tables = {}, {}
+    res, tables, read_at = {}, {}, {}
     for f in a.weights:
         pred = DensePredictor(f, **gate)
         own = float(pred.meta.get("min_confidence", 0.0))  # the file's own gate, whatever it was read at
         r = {k: summary(readings(pred, ims), own) for k, ims in sets.items()}
-        res[f] = r
+        res[f], read_at[f] = r, pred.min_confidence
         parts = []
         for k, v in r.items():
             what = "refused" if k.startswith("bodies") else "accepted"
@@ -198,7 +198,7 @@ def main():
                 print(f"  {g:<5} " + "  ".join(f"{row[k]:>19}/{r[k]['of']:<2}" for k in r), flush=True)
     if a.out:
         atomic_write_text(a.out, json.dumps(dict(garment=a.garment, data=a.data, n=a.n, seed=a.seed,
-                                                 min_confidence=pred.min_confidence, gates=tables, results=res),
+                                                 read_at=read_at, gates=tables, results=res),
                                             indent=1))
 
 

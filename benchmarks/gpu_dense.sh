@@ -9,7 +9,8 @@
 #   bash benchmarks/gpu_dense.sh train CORR_MIN COMP_MIN MAX_MIN [INIT_DIR]   # python -m unwarp.train_dense, both
 #       garments side by side (INIT_DIR/<garment>_dense.pt: warm starts, --init; LR=... sets --lr; PRIOR=1: the
 #       completion takes INIT_DIR/<garment>_unet.pt's atlas as an input, --prior, so carry the shipped U-Nets
-#       there, byte for byte: inference checks their sha; BARE=S: S of the pairs show a body alone
+#       there, byte for byte: inference checks their sha (no INIT_DIR, a training from scratch: unwarp/weights/'s,
+#       carry it); BARE=S: S of the pairs show a body alone
 #       (train_dense --bare-share); POSE=1: the correspondence network takes the known-pose
 #       maps of data/<garment>_posemaps as input channels, --pose-maps). A second call
 #       with the same arguments on the same warm machine resumes the runs (their plan.json keeps the step counts)
@@ -59,7 +60,7 @@ if [ "$mode" = train ]; then
     [ -n "$init" ] && extra=(--init "$init/${g}_dense.pt")
     [ -n "${LR:-}" ] && extra+=(--lr "$LR")
     [ -n "${BARE:-}" ] && extra+=(--bare-share "$BARE")
-    [ -n "${PRIOR:-}" ] && extra+=(--prior "$init/${g}_unet.pt")
+    [ -n "${PRIOR:-}" ] && extra+=(--prior "${init:-unwarp/weights}/${g}_unet.pt")  # no INIT_DIR: the shipped U-Nets
     [ -n "${POSE:-}" ] && extra+=(--pose-maps "data/${g}_posemaps")
     python3 -m unwarp.train_dense --garment "$g" --data "data/${g}_dense" --config gpu --out "runs/${g}_dense" \
       --minutes "corr=$corr,completion=$comp" --max-minutes "$max" "${extra[@]}" > "runs/${g}_dense.log" 2>&1 &

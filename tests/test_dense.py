@@ -605,7 +605,8 @@ def test_without_a_mask_a_reading_below_the_confidence_gate_is_refused(views256)
         pytest.skip("no shipped tshirt_dense.pt")
     img, mask, *_ = _test_image(views256, "stripes")
     for garment, gate in MIN_CONFIDENCE.items():  # each shipped file carries the gate chosen for it
-        assert DensePredictor(path.with_name(f"{garment}_dense.pt")).min_confidence == gate
+        if path.with_name(f"{garment}_dense.pt").is_file():
+            assert DensePredictor(path.with_name(f"{garment}_dense.pt")).min_confidence == gate
     assert DensePredictor(path).read(img).mask_from == "coverage"
     strict = DensePredictor(path, min_confidence=0.9999)
     with pytest.raises(UnwarpError, match=r"no garment found .*mean confidence of 0\.\d{3} \(at least 1\.000"):

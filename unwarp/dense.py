@@ -63,9 +63,10 @@ MIN_COVERAGE_PX = 48  # garment pixels (of the framed 256^2 reading) below which
 # background's, as the network reads them, before a pose prior). A body alone reads scraps of skin, a garment that is
 # there reads surer; where the line falls depends on the network, so each shipped file carries its own gate, chosen
 # on validation views (benchmarks/bare_bodies.py --min-confidence 0 --gates ...; docs/results.md) and written into it
-# by benchmarks/ship_weights.py --gate. These are the shipped files' (the sixth training, 2026-12-25): T-shirt bodies
-# read at most 0.81, its dressed views at least 0.86; pants bodies in skin tones at most 0.93 (a body painted one
-# plain colour, like plain pants, up to 0.95), dressed views at least 0.95. A file without its own value has no gate
+# by benchmarks/ship_weights.py --gate. These are the shipped files' (the sixth training, 2026-12-25), on the views
+# chosen on: T-shirt bodies alone read at most 0.783 (skin tones) / 0.806 (any colour), its dressed views at least
+# 0.863; pants bodies at most 0.925 / 0.955 (a body painted one plain colour looks like plain pants), dressed views
+# at least 0.948. A file without its own value has no gate
 MIN_CONFIDENCE = {"tshirt": 0.83, "pants": 0.93}
 SEARCH_LEVELS = (2, 4)  # no mask, little garment read in the whole image: windows of 1/2, then 1/4 of its longest side
 ACCEPT_SHARE = 1 / 16  # no mask: a reading whose garment covers this share of it ends the search for the garment
